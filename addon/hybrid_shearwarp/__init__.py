@@ -1,0 +1,27 @@
+"""Hybrid shear-warp rendering: volumes and translucent polygons composited through a zlist-buffer.
+
+Importing the package never needs ``bpy``; ``register()`` / ``unregister()`` load the Blender layer lazily.
+"""
+
+from __future__ import annotations
+
+from .core.io import load_volume
+from .core.render import render, render_reference
+from .core.scene import Camera, CuttingPlane, Light, Material, Mesh, Scene, TransferFunction, Volume
+
+__all__ = [
+    "Camera", "CuttingPlane", "Light", "Material", "Mesh", "Scene", "TransferFunction", "Volume",
+    "load_volume", "register", "render", "render_reference", "unregister",
+]
+
+
+def register() -> None:
+    from .blender import registration
+
+    registration.register()
+
+
+def unregister() -> None:
+    from .blender import registration
+
+    registration.unregister()

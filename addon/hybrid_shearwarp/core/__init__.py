@@ -1,0 +1,1 @@
+"""Pure-Python core of the package: scene types, rendering entry points, readers. Never imports bpy."""

@@ -1,0 +1,107 @@
+"""``render`` and ``render_reference``: turn a validated Scene into the native renderer's arguments."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .. import _core
+from .scene import Camera, Scene, TransferFunction
+
+DEFAULT_SETTINGS: dict[str, Any] = {
+    "threads": 0,
+    "max_ray_opacity": 0.99,
+    "zlist_opacity_threshold": 0.99,
+    "sampling_rate": None,
+    "min_voxel_opacity": 0.0,
+}
+
+
+def _settings(kwargs: dict[str, Any]) -> _core.RenderSettings:
+    unknown = sorted(set(kwargs) - set(DEFAULT_SETTINGS))
+    if unknown:
+        raise TypeError(f"unknown render setting(s) {unknown}; known settings: {sorted(DEFAULT_SETTINGS)}")
+    values = {**DEFAULT_SETTINGS, **kwargs}
+    s = _core.RenderSettings()
+    threads = values["threads"]
+    if not isinstance(threads, (int, np.integer)) or isinstance(threads, bool) or not 0 <= threads <= 1024:
+        raise ValueError(f"threads must be an integer in 0..1024 (0 = all cores), got {threads!r}")
+    s.threads = int(threads)
+    for name, low, high in (("max_ray_opacity", 0.0, 1.0), ("zlist_opacity_threshold", 0.0, 1.0),
+                            ("min_voxel_opacity", 0.0, 1.0)):
+        value = float(values[name])
+        if not (low < value <= high) and not (name == "min_voxel_opacity" and value == 0.0):
+            raise ValueError(f"{name} must be in ({low}, {high}], got {values[name]!r}")
+        setattr(s, name, value)
+    rate = values["sampling_rate"]
+    if rate is None:
+        s.sampling_rate = 0.0
+    else:
+        rate = float(rate)
+        if not math.isfinite(rate) or not 0.05 <= rate <= 64.0:
+            raise ValueError(f"sampling_rate must be None (match the output) or in [0.05, 64], got {rate!r}")
+        s.sampling_rate = rate
+    return s
+
+
+def _native_scene(scene: Scene, camera: Camera) -> _core.SceneData:
+    if not isinstance(scene, Scene):
+        raise ValueError(f"render() expects a hybrid_shearwarp.Scene, got {type(scene).__name__}")
+    if not isinstance(camera, Camera):
+        raise ValueError(f"render() expects a hybrid_shearwarp.Camera, got {type(camera).__name__}")
+    data = _core.SceneData()
+    volume = scene.volume
+    if volume is not None:
+        data.volume = volume._grid
+        if not volume.is_rgba:
+            transfer = scene.transfer
+            if transfer is None:
+                transfer = TransferFunction.fit(*volume.value_range())
+            data.transfer_points = np.array(transfer.points, dtype=np.float64)
+            data.gradient_points = np.array(transfer.gradient_opacity or (), dtype=np.float64).reshape(-1, 2)
+            data.unit_length = transfer.unit_length or 0.0
+        elif scene.transfer is not None and scene.transfer.unit_length:
+            data.unit_length = scene.transfer.unit_length
+    for mesh in scene.meshes:
+        if len(mesh.triangles):
+            data.add_mesh(mesh.vertices, mesh.triangles, mesh.colors, mesh.per_vertex_colors,
+                          mesh.normals, mesh.lit)
+    for light in scene.lights:
+        data.add_light(light.to_light, light.color, light.intensity)
+    for plane in scene.cutting_planes:
+        data.add_cutting_plane(plane.point, plane.normal, plane.show, plane.outer_color, plane.inner_color)
+    m = scene.material
+    data.shading = bool(scene.shading)
+    data.material = (m.ambient, m.diffuse, m.specular, m.shininess)
+    data.world_to_camera = camera.world_to_camera
+    data.projection = camera.projection
+    data.width, data.height = camera.width, camera.height
+    return data
+
+
+def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None, **settings: Any) -> np.ndarray:
+    """Render with hybrid shear-warp. Returns ``(height, width, 4)`` float32 premultiplied linear RGBA, row 0 top.
+
+    Settings: ``threads`` (0 = all cores), ``max_ray_opacity``, ``zlist_opacity_threshold``, ``sampling_rate``
+    (None = match the output resolution, 1.0 = classic shear-warp), ``min_voxel_opacity`` (voxels at or below it
+    are skipped as transparent). Pass a dict as ``stats`` to receive timings and zlist node counts.
+    """
+    native_settings = _settings(settings)
+    image, info = _core.render(_native_scene(scene, camera), native_settings)
+    if stats is not None:
+        stats.update(info)
+    return image
+
+
+def render_reference(scene: Scene, camera: Camera, step: float | None = None, **settings: Any) -> np.ndarray:
+    """Brute-force ray casting of the same model: trilinear samples every ``step`` world units (default a quarter
+    of the smallest voxel spacing) and exact ray-triangle intersections. Slow; the truth for tests."""
+    settings.setdefault("max_ray_opacity", 1.0)
+    native_settings = _settings(settings)
+    if step is not None:
+        step = float(step)
+        if not math.isfinite(step) or step <= 0:
+            raise ValueError(f"step must be a positive length, got {step!r}")
+    return _core.render_reference(_native_scene(scene, camera), native_settings, step or 0.0)

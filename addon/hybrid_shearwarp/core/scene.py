@@ -1,0 +1,438 @@
+"""Scene description types of the public API (see docs: the API contract).
+
+Pure Python + numpy: every constructor validates and normalises its input here, at the boundary, so that
+errors name the offending argument. The native module re-checks invariants and never trusts Python.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import _core
+
+SCALAR_DTYPES = (np.uint8, np.uint16, np.int16, np.float32)
+
+
+def _matrix4(value: object, name: str) -> np.ndarray:
+    try:
+        m = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a 4x4 matrix of numbers: {exc}") from None
+    if m.shape != (4, 4):
+        raise ValueError(f"{name} must be a 4x4 matrix, got shape {m.shape}")
+    if not np.isfinite(m).all():
+        raise ValueError(f"{name} contains NaN or infinite entries")
+    return m
+
+
+def _vector3(value: object, name: str, *, unit: bool = False) -> np.ndarray:
+    try:
+        v = np.array(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be 3 numbers: {exc}") from None
+    if v.shape != (3,) or not np.isfinite(v).all():
+        raise ValueError(f"{name} must be 3 finite numbers, got {value!r}")
+    if unit:
+        length = float(np.linalg.norm(v))
+        if length < 1e-12:
+            raise ValueError(f"{name} must not be the zero vector")
+        v = v / length
+    return v
+
+
+def _color(value: object, name: str, channels: int) -> tuple[float, ...]:
+    v = np.array(value, dtype=np.float64).reshape(-1)
+    if v.shape != (channels,) or not np.isfinite(v).all():
+        raise ValueError(f"{name} must be {channels} finite numbers, got {value!r}")
+    return tuple(float(x) for x in v)
+
+
+class Volume:
+    """A scalar or pre-classified RGBA voxel grid with its index-to-world affine matrix.
+
+    ``data[k, j, i]`` is voxel ``(i, j, k)``, centred at ``index_to_world @ (i, j, k, 1)``. A contiguous array is
+    referenced, not copied: do not modify it afterwards (classification caches depend on it).
+    """
+
+    def __init__(self, data: np.ndarray, index_to_world: object) -> None:
+        if not isinstance(data, np.ndarray):
+            raise ValueError(f"Volume data must be a numpy array, got {type(data).__name__}")
+        if data.ndim == 4:
+            if data.shape[3] != 4 or data.dtype != np.float32:
+                raise ValueError(
+                    f"an RGBA volume must be (nz, ny, nx, 4) float32, got shape {data.shape} dtype {data.dtype}"
+                )
+        elif data.ndim == 3:
+            if data.dtype.type not in SCALAR_DTYPES:
+                raise ValueError(
+                    f"scalar volume dtype must be uint8, uint16, int16 or float32, got {data.dtype}"
+                    " (convert with data.astype(np.float32))"
+                )
+        else:
+            raise ValueError(f"Volume data must be (nz, ny, nx) or (nz, ny, nx, 4), got shape {data.shape}")
+        if min(data.shape[:3]) < 1:
+            raise ValueError(f"Volume data has a zero-size axis: shape {data.shape}")
+        if not data.dtype.isnative:
+            data = data.astype(data.dtype.newbyteorder("="))
+        data = np.ascontiguousarray(data)
+        matrix = _matrix4(index_to_world, "index_to_world")
+        if not np.allclose(matrix[3], (0.0, 0.0, 0.0, 1.0)):
+            raise ValueError(f"index_to_world must be affine (last row 0 0 0 1), got last row {matrix[3]}")
+        # The native grid checks the data for NaN/inf and the matrix for singularity.
+        self._grid = _core.VolumeGrid(data, matrix)
+        self._data = data.view()
+        self._data.flags.writeable = False
+        self._matrix = matrix
+        self._matrix.flags.writeable = False
+
+    @property
+    def data(self) -> np.ndarray:
+        return self._data
+
+    @property
+    def index_to_world(self) -> np.ndarray:
+        return self._matrix
+
+    @property
+    def is_rgba(self) -> bool:
+        return self._data.ndim == 4
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(nx, ny, nz): the number of voxels along i, j, k."""
+        nz, ny, nx = self._data.shape[:3]
+        return nx, ny, nz
+
+    @property
+    def spacing(self) -> np.ndarray:
+        """World length of one index step along i, j, k."""
+        return np.linalg.norm(self._matrix[:3, :3], axis=0)
+
+    def value_range(self) -> tuple[float, float]:
+        if self.is_rgba:
+            return 0.0, 1.0
+        return float(self._data.min()), float(self._data.max())
+
+    def __repr__(self) -> str:
+        kind = "RGBA" if self.is_rgba else str(self._data.dtype)
+        nx, ny, nz = self.shape
+        return f"Volume({nx}x{ny}x{nz} {kind}, spacing={tuple(np.round(self.spacing, 6))})"
+
+
+@dataclass(frozen=True)
+class TransferFunction:
+    """Piecewise-linear colour and opacity by value, optionally times a gradient-magnitude opacity ramp.
+
+    ``points`` are ``(value, r, g, b, alpha)`` with straight colour; ``alpha`` is the opacity of a segment of
+    ``unit_length`` world units (default: the volume's smallest voxel spacing).
+    """
+
+    points: tuple[tuple[float, float, float, float, float], ...]
+    gradient_opacity: tuple[tuple[float, float], ...] | None = None
+    unit_length: float | None = None
+
+    def __init__(
+        self,
+        points: Sequence[Sequence[float]],
+        gradient_opacity: Sequence[Sequence[float]] | None = None,
+        unit_length: float | None = None,
+    ) -> None:
+        pts = np.array(points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 5 or len(pts) < 1:
+            raise ValueError("TransferFunction points must be a non-empty sequence of (value, r, g, b, alpha)")
+        if not np.isfinite(pts).all():
+            raise ValueError("TransferFunction points contain NaN or infinite values")
+        if np.any(np.diff(pts[:, 0]) < 0):
+            raise ValueError("TransferFunction point values must be in increasing order")
+        if np.any(pts[:, 1:] < 0) or np.any(pts[:, 4] > 1):
+            raise ValueError("TransferFunction colours must be >= 0 and alpha in [0, 1]")
+        object.__setattr__(self, "points", tuple(tuple(float(x) for x in p) for p in pts))
+        if gradient_opacity is not None:
+            g = np.array(gradient_opacity, dtype=np.float64)
+            if g.ndim != 2 or g.shape[1] != 2 or len(g) < 1 or not np.isfinite(g).all():
+                raise ValueError("gradient_opacity must be a non-empty sequence of (gradient_magnitude, factor)")
+            if np.any(np.diff(g[:, 0]) < 0) or np.any(g[:, 1] < 0):
+                raise ValueError("gradient_opacity magnitudes must increase and factors be >= 0")
+            gradient_opacity = tuple(tuple(float(x) for x in p) for p in g)
+        object.__setattr__(self, "gradient_opacity", gradient_opacity)
+        if unit_length is not None:
+            unit_length = float(unit_length)
+            if not np.isfinite(unit_length) or unit_length <= 0:
+                raise ValueError(f"unit_length must be a positive length, got {unit_length}")
+        object.__setattr__(self, "unit_length", unit_length)
+
+    # Presets. Values are Hounsfield units for CT, normalised intensity (0..1 of the range) for MR.
+    @classmethod
+    def ct_bone(cls, opacity: float = 0.9) -> TransferFunction:
+        return cls(
+            [(150, 0.9, 0.75, 0.6, 0.0), (300, 0.95, 0.85, 0.75, 0.4 * opacity),
+             (700, 1.0, 0.97, 0.9, opacity), (3000, 1.0, 1.0, 1.0, opacity)]
+        )
+
+    @classmethod
+    def ct_soft_tissue(cls, opacity: float = 0.25) -> TransferFunction:
+        return cls(
+            [(-200, 0.8, 0.4, 0.3, 0.0), (-50, 0.85, 0.45, 0.35, 0.2 * opacity), (60, 0.9, 0.55, 0.45, opacity),
+             (150, 0.95, 0.8, 0.7, 0.5 * opacity), (300, 1.0, 0.95, 0.9, 1.0), (3000, 1.0, 1.0, 1.0, 1.0)]
+        )
+
+    @classmethod
+    def ct_skin(cls, opacity: float = 0.6) -> TransferFunction:
+        return cls(
+            [(-600, 0.9, 0.65, 0.5, 0.0), (-300, 0.95, 0.7, 0.55, opacity), (100, 0.95, 0.72, 0.6, opacity),
+             (300, 1.0, 0.95, 0.9, 1.0), (3000, 1.0, 1.0, 1.0, 1.0)]
+        )
+
+    @classmethod
+    def mr(cls, low: float = 0.0, high: float = 1.0, opacity: float = 0.5) -> TransferFunction:
+        """A ramp over ``[low, high]`` (e.g. the data's value range) for MR or any unit-less scalar volume."""
+        span = high - low if high > low else 1.0
+        return cls(
+            [(low, 0.0, 0.0, 0.0, 0.0), (low + 0.1 * span, 0.8, 0.6, 0.5, 0.0),
+             (low + 0.3 * span, 0.95, 0.8, 0.7, opacity), (high, 1.0, 1.0, 1.0, opacity)]
+        )
+
+    @classmethod
+    def fit(cls, low: float, high: float, opacity: float = 0.5) -> TransferFunction:
+        """The default for data of unknown meaning: a warm ramp fitted to the value range ``[low, high]``."""
+        return cls.mr(low, high, opacity)
+
+    @classmethod
+    def volpack_brain(cls) -> TransferFunction:
+        """VolPack's example classification for brainsmall.den (density ramp times gradient ramp)."""
+        return cls(
+            [(0, 1, 1, 1, 0.0), (24, 1, 1, 1, 1.0), (255, 1, 1, 1, 1.0)],
+            gradient_opacity=[(0, 0.0), (5, 0.0), (20, 1.0), (221, 1.0)],
+        )
+
+    @classmethod
+    def preset(cls, name: str, **kwargs: float) -> TransferFunction:
+        presets = {"ct_bone": cls.ct_bone, "ct_soft_tissue": cls.ct_soft_tissue, "ct_skin": cls.ct_skin,
+                   "mr": cls.mr, "volpack_brain": cls.volpack_brain}
+        if name not in presets:
+            raise ValueError(f"unknown transfer function preset {name!r}; choose one of {sorted(presets)}")
+        return presets[name](**kwargs)
+
+
+@dataclass(frozen=True)
+class Light:
+    """A directional light; ``to_light`` points from the scene towards the light."""
+
+    to_light: tuple[float, float, float]
+    color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    intensity: float = 1.0
+
+    def __init__(self, to_light: object, color: object = (1.0, 1.0, 1.0), intensity: float = 1.0) -> None:
+        object.__setattr__(self, "to_light", tuple(_vector3(to_light, "Light.to_light", unit=True)))
+        c = _color(color, "Light.color", 3)
+        if min(c) < 0:
+            raise ValueError(f"Light.color must be >= 0, got {c}")
+        object.__setattr__(self, "color", c)
+        intensity = float(intensity)
+        if not np.isfinite(intensity) or intensity < 0:
+            raise ValueError(f"Light.intensity must be a finite number >= 0, got {intensity}")
+        object.__setattr__(self, "intensity", intensity)
+
+
+@dataclass(frozen=True)
+class Material:
+    """Phong coefficients used to light the volume (gradient normals) and lit meshes."""
+
+    ambient: float = 0.25
+    diffuse: float = 0.7
+    specular: float = 0.25
+    shininess: float = 20.0
+
+    def __post_init__(self) -> None:
+        for name in ("ambient", "diffuse", "specular", "shininess"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"Material.{name} must be a finite number >= 0, got {value}")
+
+
+class Mesh:
+    """A triangle mesh in world space with per-triangle ``(M, 4)`` or per-vertex ``(N, 4)`` straight RGBA."""
+
+    MAX_TRIANGLES = 50_000_000
+
+    def __init__(
+        self,
+        vertices: object,
+        triangles: object,
+        colors: object,
+        normals: object | None = None,
+        lit: bool = True,
+        name: str = "mesh",
+    ) -> None:
+        self.name = str(name)
+        v = np.ascontiguousarray(vertices, dtype=np.float32)
+        if v.ndim != 2 or v.shape[1] != 3:
+            raise ValueError(f"Mesh {self.name!r}: vertices must be (N, 3), got shape {v.shape}")
+        t = np.asarray(triangles)
+        if t.size == 0:
+            t = t.reshape(0, 3)
+        if t.ndim != 2 or t.shape[1] != 3 or not (np.issubdtype(t.dtype, np.integer) or t.size == 0):
+            raise ValueError(f"Mesh {self.name!r}: triangles must be (M, 3) integers, got {t.shape} {t.dtype}")
+        if len(t) > self.MAX_TRIANGLES:
+            raise ValueError(f"Mesh {self.name!r}: {len(t)} triangles exceeds the limit of {self.MAX_TRIANGLES}")
+        if len(t) and (t.min() < 0 or t.max() >= len(v)):
+            raise ValueError(
+                f"Mesh {self.name!r}: triangle indices must be in [0, {len(v) - 1}], got [{t.min()}, {t.max()}]"
+            )
+        t = np.ascontiguousarray(t, dtype=np.int32)
+        if not np.isfinite(v).all():
+            raise ValueError(f"Mesh {self.name!r}: vertices contain NaN or infinite values")
+        c = np.ascontiguousarray(colors, dtype=np.float32)
+        if c.ndim == 1 and c.shape == (4,):
+            c = np.ascontiguousarray(np.broadcast_to(c, (len(t), 4)))
+        if c.ndim != 2 or c.shape[1] != 4 or c.shape[0] not in (len(t), len(v)):
+            raise ValueError(
+                f"Mesh {self.name!r}: colors must be (M={len(t)}, 4) per triangle or (N={len(v)}, 4) per vertex,"
+                f" got {c.shape}"
+            )
+        if not np.isfinite(c).all() or c.min() < 0 or c[:, 3].max(initial=0) > 1:
+            raise ValueError(f"Mesh {self.name!r}: colors must be finite, >= 0, with alpha in [0, 1]")
+        per_vertex = c.shape[0] == len(v) and not (c.shape[0] == len(t) and len(t) != len(v))
+        n = None
+        if normals is not None:
+            n = np.ascontiguousarray(normals, dtype=np.float32)
+            if n.shape != v.shape or not np.isfinite(n).all():
+                raise ValueError(f"Mesh {self.name!r}: normals must be finite (N={len(v)}, 3), got {n.shape}")
+        self.vertices, self.triangles, self.colors, self.normals = v, t, c, n
+        self.per_vertex_colors = bool(per_vertex)
+        self.lit = bool(lit)
+
+    def __repr__(self) -> str:
+        return f"Mesh({self.name!r}, {len(self.vertices)} vertices, {len(self.triangles)} triangles)"
+
+
+@dataclass(frozen=True)
+class CuttingPlane:
+    """Removes the volume on the side ``normal`` points to.
+
+    With ``show=True`` the plane's section through the volume box is drawn as a two-sided polygon:
+    ``outer_color`` seen from the removed side, ``inner_color`` from the kept side (straight RGBA).
+    """
+
+    point: tuple[float, float, float]
+    normal: tuple[float, float, float]
+    show: bool = False
+    outer_color: tuple[float, float, float, float] = (0.2, 0.5, 1.0, 0.35)
+    inner_color: tuple[float, float, float, float] = (1.0, 0.8, 0.2, 0.35)
+
+    def __init__(
+        self,
+        point: object,
+        normal: object,
+        show: bool = False,
+        outer_color: object = (0.2, 0.5, 1.0, 0.35),
+        inner_color: object = (1.0, 0.8, 0.2, 0.35),
+    ) -> None:
+        object.__setattr__(self, "point", tuple(_vector3(point, "CuttingPlane.point")))
+        object.__setattr__(self, "normal", tuple(_vector3(normal, "CuttingPlane.normal", unit=True)))
+        object.__setattr__(self, "show", bool(show))
+        for name, value in (("outer_color", outer_color), ("inner_color", inner_color)):
+            c = _color(value, f"CuttingPlane.{name}", 4)
+            if min(c) < 0 or c[3] > 1:
+                raise ValueError(f"CuttingPlane.{name} must be >= 0 with alpha <= 1, got {c}")
+            object.__setattr__(self, name, c)
+
+
+class Camera:
+    """World-to-camera matrix (camera looks down -Z, +Y up) and an OpenGL clip matrix, as Blender gives them."""
+
+    MAX_PIXELS = 16384 * 16384
+
+    def __init__(self, world_to_camera: object, projection: object, width: int, height: int) -> None:
+        self.world_to_camera = _matrix4(world_to_camera, "Camera.world_to_camera")
+        self.projection = _matrix4(projection, "Camera.projection")
+        try:
+            self.width, self.height = int(width), int(height)
+        except (TypeError, ValueError):
+            raise ValueError(f"Camera width and height must be integers, got {width!r}, {height!r}") from None
+        if self.width < 1 or self.height < 1 or self.width > 16384 or self.height > 16384:
+            raise ValueError(f"Camera image size must be 1..16384 pixels per side, got {self.width}x{self.height}")
+        if abs(np.linalg.det(self.world_to_camera[:3, :3])) < 1e-12:
+            raise ValueError("Camera.world_to_camera is singular")
+        if abs(np.linalg.det(self.projection)) < 1e-300:
+            raise ValueError("Camera.projection is singular")
+
+    @property
+    def is_perspective(self) -> bool:
+        return abs(self.projection[3, 3]) < 1e-12
+
+    @classmethod
+    def look_at(
+        cls,
+        eye: object,
+        target: object,
+        up: object = (0.0, 0.0, 1.0),
+        *,
+        width: int = 256,
+        height: int = 256,
+        fov_degrees: float | None = 40.0,
+        ortho_scale: float | None = None,
+        near: float = 0.01,
+        far: float = 1000.0,
+    ) -> Camera:
+        """A convenience camera: perspective with a horizontal ``fov_degrees``, or orthographic when
+        ``ortho_scale`` (the width of the view in world units, as Blender's) is given."""
+        e, t = _vector3(eye, "eye"), _vector3(target, "target")
+        u = _vector3(up, "up", unit=True)
+        forward = t - e
+        if np.linalg.norm(forward) < 1e-12:
+            raise ValueError("look_at: eye and target coincide")
+        f = forward / np.linalg.norm(forward)
+        s = np.cross(f, u)
+        if np.linalg.norm(s) < 1e-9:
+            s = np.cross(f, (1.0, 0.0, 0.0) if abs(f[0]) < 0.9 else (0.0, 1.0, 0.0))
+        s /= np.linalg.norm(s)
+        up_cam = np.cross(s, f)
+        view = np.eye(4)
+        view[0, :3], view[1, :3], view[2, :3] = s, up_cam, -f
+        view[:3, 3] = -view[:3, :3] @ e
+        aspect = width / height
+        proj = np.zeros((4, 4))
+        if ortho_scale is not None:
+            half_w = ortho_scale / 2 if aspect >= 1 else ortho_scale / 2 * aspect
+            half_h = half_w / aspect
+            proj[0, 0], proj[1, 1] = 1 / half_w, 1 / half_h
+            proj[2, 2], proj[2, 3], proj[3, 3] = -2 / (far - near), -(far + near) / (far - near), 1.0
+        else:
+            half = np.tan(np.radians(float(fov_degrees)) / 2)
+            half_w, half_h = (half, half / aspect) if aspect >= 1 else (half * aspect, half)
+            proj[0, 0], proj[1, 1] = 1 / half_w, 1 / half_h
+            proj[2, 2], proj[2, 3] = -(far + near) / (far - near), -2 * far * near / (far - near)
+            proj[3, 2] = -1.0
+        return cls(view, proj, width, height)
+
+
+@dataclass
+class Scene:
+    """What to render: an optional volume (with its transfer function), meshes, lights and cutting planes."""
+
+    volume: Volume | None = None
+    transfer: TransferFunction | None = None
+    meshes: Sequence[Mesh] = ()
+    lights: Sequence[Light] = ()
+    cutting_planes: Sequence[CuttingPlane] = ()
+    shading: bool = True
+    material: Material = field(default_factory=Material)
+
+    def __post_init__(self) -> None:
+        if self.volume is not None and not isinstance(self.volume, Volume):
+            raise ValueError(f"Scene.volume must be a hybrid_shearwarp.Volume, got {type(self.volume).__name__}")
+        if self.transfer is not None and not isinstance(self.transfer, TransferFunction):
+            raise ValueError("Scene.transfer must be a TransferFunction")
+        self.meshes = tuple(self.meshes)
+        self.lights = tuple(self.lights)
+        self.cutting_planes = tuple(self.cutting_planes)
+        for items, kind in ((self.meshes, Mesh), (self.lights, Light), (self.cutting_planes, CuttingPlane)):
+            for item in items:
+                if not isinstance(item, kind):
+                    raise ValueError(f"Scene expects {kind.__name__} objects, got {type(item).__name__}")
+        if not isinstance(self.material, Material):
+            raise ValueError("Scene.material must be a Material")

@@ -1,0 +1,60 @@
+#pragma once
+// Classification at the voxels (pre-classification, as VolPack and the paper): a piecewise-linear transfer
+// function of the value times an optional gradient-magnitude ramp gives each voxel a straight colour and an
+// opacity per unit length; the gradient gives the shading normal.
+#include <array>
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+#include "hsw/volume.h"
+
+namespace hsw {
+
+struct TransferFunction {
+    std::vector<std::array<double, 5>> points;    // (value, r, g, b, alpha), increasing value
+    std::vector<std::array<double, 2>> gradient;  // (gradient magnitude, factor); empty = no gradient term
+    double min_voxel_opacity = 0.0;               // voxels at or below it are transparent
+
+    bool operator==(const TransferFunction& o) const {
+        return points == o.points && gradient == o.gradient && min_voxel_opacity == o.min_voxel_opacity;
+    }
+    void validate() const;
+    // Colour and alpha at a value (clamped at the ends).
+    std::array<float, 4> evaluate(double value) const;
+    double gradient_factor(double magnitude) const;
+};
+
+// One classified, non-transparent voxel: straight colour, opacity per unit length, unit world normal * 32767
+// (zero where the gradient vanishes).
+struct ClassifiedVoxel {
+    float r, g, b, a;
+    std::int16_t nx, ny, nz, unused;
+};
+
+struct RleVolume;  // rle.h
+
+// Per-grid cache for one transfer function: dense opacities plus the run-length volumes built so far.
+struct ClassificationCache {
+    TransferFunction transfer;
+    std::vector<float> alpha;  // per voxel, grid order; 0 where transparent
+    std::size_t nontransparent = 0;
+    std::array<std::shared_ptr<const RleVolume>, 3> rle;
+};
+
+// Classifies every voxel of `grid` (threads as given). Throws std::invalid_argument when it would not fit.
+std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, const TransferFunction& transfer,
+                                                     int threads);
+
+// Full classification of one voxel (colour, alpha, normal) given its precomputed alpha.
+ClassifiedVoxel classify_voxel(const VolumeGrid& grid, const TransferFunction& transfer, std::size_t i,
+                               std::size_t j, std::size_t k, float alpha);
+
+// The cached run-length volume for `axis` under `transfer`, building what is missing (thread safe).
+std::shared_ptr<const RleVolume> classified_rle(const VolumeGrid& grid, const TransferFunction& transfer, int axis,
+                                                int threads, double* seconds_spent);
+
+// Bytes of physical memory, for refusing work that cannot fit.
+std::size_t physical_memory_bytes();
+
+}  // namespace hsw

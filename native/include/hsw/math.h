@@ -1,0 +1,115 @@
+#pragma once
+// Small fixed-size linear algebra used by every stage (double precision for geometry set-up).
+#include <array>
+#include <cmath>
+#include <stdexcept>
+
+namespace hsw {
+
+struct Vec3 {
+    double x = 0, y = 0, z = 0;
+    double& operator[](int i) { return i == 0 ? x : (i == 1 ? y : z); }
+    double operator[](int i) const { return i == 0 ? x : (i == 1 ? y : z); }
+};
+
+inline Vec3 operator+(Vec3 a, Vec3 b) { return {a.x + b.x, a.y + b.y, a.z + b.z}; }
+inline Vec3 operator-(Vec3 a, Vec3 b) { return {a.x - b.x, a.y - b.y, a.z - b.z}; }
+inline Vec3 operator*(Vec3 a, double s) { return {a.x * s, a.y * s, a.z * s}; }
+inline Vec3 operator*(double s, Vec3 a) { return a * s; }
+inline double dot(Vec3 a, Vec3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+inline Vec3 cross(Vec3 a, Vec3 b) { return {a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x}; }
+inline double length(Vec3 a) { return std::sqrt(dot(a, a)); }
+inline Vec3 normalized(Vec3 a) {
+    double l = length(a);
+    return l > 0 ? a * (1.0 / l) : Vec3{};
+}
+
+struct Vec4 {
+    double x = 0, y = 0, z = 0, w = 0;
+    Vec3 xyz() const { return {x, y, z}; }
+    Vec3 project() const { return {x / w, y / w, z / w}; }
+};
+
+// Row-major 4x4 matrix: m[row][col]; column vectors (p' = M p).
+struct Mat4 {
+    std::array<std::array<double, 4>, 4> m{};
+
+    static Mat4 identity() {
+        Mat4 r;
+        for (int i = 0; i < 4; ++i) r.m[i][i] = 1.0;
+        return r;
+    }
+    Vec4 operator*(Vec4 v) const {
+        return {m[0][0] * v.x + m[0][1] * v.y + m[0][2] * v.z + m[0][3] * v.w,
+                m[1][0] * v.x + m[1][1] * v.y + m[1][2] * v.z + m[1][3] * v.w,
+                m[2][0] * v.x + m[2][1] * v.y + m[2][2] * v.z + m[2][3] * v.w,
+                m[3][0] * v.x + m[3][1] * v.y + m[3][2] * v.z + m[3][3] * v.w};
+    }
+    Vec3 point(Vec3 p) const { return (*this * Vec4{p.x, p.y, p.z, 1.0}).xyz(); }
+    Vec3 vector(Vec3 v) const { return (*this * Vec4{v.x, v.y, v.z, 0.0}).xyz(); }
+    Mat4 operator*(const Mat4& b) const {
+        Mat4 r;
+        for (int i = 0; i < 4; ++i)
+            for (int j = 0; j < 4; ++j) {
+                double s = 0;
+                for (int k = 0; k < 4; ++k) s += m[i][k] * b.m[k][j];
+                r.m[i][j] = s;
+            }
+        return r;
+    }
+    Mat4 transposed() const {
+        Mat4 r;
+        for (int i = 0; i < 4; ++i)
+            for (int j = 0; j < 4; ++j) r.m[i][j] = m[j][i];
+        return r;
+    }
+    bool finite() const {
+        for (auto& row : m)
+            for (double v : row)
+                if (!std::isfinite(v)) return false;
+        return true;
+    }
+    // Gauss-Jordan with partial pivoting; throws std::invalid_argument when (nearly) singular.
+    Mat4 inverse(const char* what) const {
+        std::array<std::array<double, 8>, 4> a{};
+        double scale = 0;
+        for (int i = 0; i < 4; ++i)
+            for (int j = 0; j < 4; ++j) {
+                a[i][j] = m[i][j];
+                scale = std::fmax(scale, std::fabs(m[i][j]));
+            }
+        for (int i = 0; i < 4; ++i) a[i][4 + i] = 1.0;
+        if (!(scale > 0)) throw std::invalid_argument(std::string(what) + " is singular (all zero)");
+        for (int c = 0; c < 4; ++c) {
+            int piv = c;
+            for (int r = c + 1; r < 4; ++r)
+                if (std::fabs(a[r][c]) > std::fabs(a[piv][c])) piv = r;
+            if (std::fabs(a[piv][c]) < 1e-14 * scale)
+                throw std::invalid_argument(std::string(what) + " is singular and cannot be inverted");
+            std::swap(a[c], a[piv]);
+            double inv = 1.0 / a[c][c];
+            for (double& v : a[c]) v *= inv;
+            for (int r = 0; r < 4; ++r)
+                if (r != c) {
+                    double f = a[r][c];
+                    if (f != 0)
+                        for (int k = 0; k < 8; ++k) a[r][k] -= f * a[c][k];
+                }
+        }
+        Mat4 r;
+        for (int i = 0; i < 4; ++i)
+            for (int j = 0; j < 4; ++j) r.m[i][j] = a[i][4 + j];
+        return r;
+    }
+};
+
+// Four packed floats for the compositing kernels (premultiplied r, g, b, alpha).
+typedef float Float4 __attribute__((vector_size(16)));
+
+inline Float4 float4(float r, float g, float b, float a) { return Float4{r, g, b, a}; }
+inline Float4 splat(float s) { return Float4{s, s, s, s}; }
+
+// "Over" for front-to-back compositing of premultiplied colour.
+inline void composite_over(Float4& acc, Float4 sample) { acc += splat(1.0f - acc[3]) * sample; }
+
+}  // namespace hsw

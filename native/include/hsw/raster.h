@@ -1,0 +1,29 @@
+#pragma once
+// Scan conversion of triangles into the zlist-buffer in the volume's sheared space: vertices go through the
+// same permutation and shear (and perspective scale) as the slices, are clipped against the near planes,
+// and are filled row by row with a half-open rule (x >= left, x < right; y >= top, y < bottom) evaluated
+// identically for shared edges, so closed meshes are watertight with no double hits.
+#include <vector>
+
+#include "hsw/factor.h"
+#include "hsw/shade.h"
+#include "hsw/zlist.h"
+
+namespace hsw {
+
+struct RasterInput {
+    const std::vector<MeshData>* meshes;
+    const Factorization* factor;
+    const CameraView* view;
+    const Shader* shader;                 // lights lit meshes
+    std::vector<ClipPlane> clip_planes;   // in permuted space
+};
+
+// Fills `zlists` (bands in parallel); returns the number of triangles that produced any fragment test.
+std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, int threads);
+
+// Shading of a fragment (or of a ray-triangle hit in the reference): lit straight colour and alpha.
+ZNode shade_fragment(const Shader& shader, bool lit, const float rgba[4], Vec3 normal, Vec3 position,
+                     const CameraView& view, float key);
+
+}  // namespace hsw

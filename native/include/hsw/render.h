@@ -1,0 +1,27 @@
+#pragma once
+// Orchestration of one hybrid shear-warp render: classify (cached) -> shade -> rasterize props into the
+// zlist-buffer -> composite slices with fragments -> warp. Also the preparation shared with the reference.
+#include <vector>
+
+#include "hsw/clip.h"
+#include "hsw/shade.h"
+
+namespace hsw {
+
+// What both renderers derive from the scene before drawing anything.
+struct PreparedScene {
+    CameraView view;
+    std::vector<MeshData> meshes;  // the scene's meshes plus visible cutting-plane polygons
+    Shader volume_shader, mesh_shader;
+    TransferFunction transfer;
+    double unit_length = 1;
+    std::vector<ClipPlane> volume_clip;  // world space
+};
+
+// Validates everything native code relies on (throws std::invalid_argument with a clear message).
+void validate(const SceneData& scene, const RenderSettings& settings);
+PreparedScene prepare(const SceneData& scene, const RenderSettings& settings);
+
+Image render(const SceneData& scene, const RenderSettings& settings, RenderStats& stats);
+
+}  // namespace hsw

@@ -1,0 +1,32 @@
+#pragma once
+// Run-length encoded classified volume for one principal axis: slices along k, scanlines along j, voxels
+// along i (the permuted "standard object" order of Lacroute). Only non-transparent voxels are stored.
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include "hsw/classify.h"
+
+namespace hsw {
+
+struct RleSpan {
+    std::uint32_t start, length;  // a run of non-transparent voxels along i
+};
+
+// Axis permutation: permuted (i, j, k) are original axes ((c+1)%3, (c+2)%3, c), which keeps handedness.
+inline int permuted_axis(int principal, int which) { return (principal + 1 + which) % 3; }
+
+struct RleVolume {
+    int axis = 2;
+    std::size_t ni = 0, nj = 0, nk = 0;
+    std::vector<std::size_t> row_span_begin;   // nk * nj + 1 offsets into spans
+    std::vector<std::size_t> row_voxel_begin;  // nk * nj + 1 offsets into voxels
+    std::vector<RleSpan> spans;
+    std::vector<ClassifiedVoxel> voxels;
+
+    std::size_t row(std::size_t j, std::size_t k) const { return k * nj + j; }
+};
+
+RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, int axis, int threads);
+
+}  // namespace hsw

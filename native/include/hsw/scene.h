@@ -1,0 +1,73 @@
+#pragma once
+// What a render receives: the scene as validated by the bindings, the camera and the settings.
+#include <array>
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "hsw/classify.h"
+#include "hsw/math.h"
+
+namespace hsw {
+
+struct MeshData {
+    std::vector<float> vertices;       // N * 3, world space
+    std::vector<std::int32_t> triangles;  // M * 3
+    std::vector<float> colors;         // (M or N) * 4 straight RGBA
+    bool per_vertex_colors = false;
+    std::vector<float> normals;        // N * 3 or empty (flat shading)
+    bool lit = true;
+
+    std::size_t vertex_count() const { return vertices.size() / 3; }
+    std::size_t triangle_count() const { return triangles.size() / 3; }
+    Vec3 vertex(std::size_t v) const { return {vertices[3 * v], vertices[3 * v + 1], vertices[3 * v + 2]}; }
+    void validate(std::size_t index) const;
+};
+
+struct LightData {
+    Vec3 to_light;  // unit, world space
+    Vec3 color;     // colour times intensity
+};
+
+struct CuttingPlaneData {
+    Vec3 point, normal;  // removes the volume where dot(x - point, normal) > 0
+    bool show = false;
+    std::array<float, 4> outer_color{}, inner_color{};
+};
+
+struct MaterialData {
+    double ambient = 0.25, diffuse = 0.7, specular = 0.25, shininess = 20.0;
+};
+
+struct SceneData {
+    std::shared_ptr<const VolumeGrid> volume;
+    TransferFunction transfer;  // ignored for RGBA volumes
+    double unit_length = 0;     // 0: the volume's smallest voxel spacing
+    std::vector<MeshData> meshes;
+    std::vector<LightData> lights;
+    std::vector<CuttingPlaneData> cutting_planes;
+    bool shading = true;
+    MaterialData material;
+    Mat4 world_to_camera = Mat4::identity(), projection = Mat4::identity();
+    int width = 0, height = 0;
+};
+
+struct RenderSettings {
+    int threads = 0;
+    double max_ray_opacity = 0.99;
+    double zlist_opacity_threshold = 0.99;
+    double sampling_rate = 0;  // 0: match the output resolution
+    double min_voxel_opacity = 0;
+};
+
+// Numbers a render reports back (timings in seconds, counts).
+using RenderStats = std::map<std::string, double>;
+
+struct Image {
+    int width = 0, height = 0;
+    std::vector<float> rgba;  // row 0 = top, premultiplied
+};
+
+}  // namespace hsw

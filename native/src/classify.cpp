@@ -1,0 +1,216 @@
+#include "hsw/classify.h"
+
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <stdexcept>
+#include <string>
+
+#include "hsw/parallel.h"
+#include "hsw/rle.h"
+
+namespace hsw {
+
+namespace {
+
+template <std::size_t N>
+std::size_t segment_of(const std::vector<std::array<double, N>>& pts, double x) {
+    // Index of the last point with value <= x (caller handles the clamped ends).
+    auto it = std::upper_bound(pts.begin(), pts.end(), x,
+                               [](double v, const std::array<double, N>& p) { return v < p[0]; });
+    return static_cast<std::size_t>(it - pts.begin()) - 1;
+}
+
+// Value of voxel `index` as float, for each storage type.
+template <class T>
+struct Reader {
+    const T* data;
+    float operator()(std::size_t index) const { return static_cast<float>(data[index]); }
+};
+struct AlphaReader {
+    const float* data;
+    float operator()(std::size_t index) const { return data[index * 4 + 3]; }
+};
+
+// Central differences in index space, one-sided at the faces (value units per voxel step).
+template <class R>
+Vec3 gradient_at(const R& read, const std::array<std::size_t, 3>& dims, std::size_t i, std::size_t j,
+                 std::size_t k) {
+    const std::size_t stride[3] = {1, dims[0], dims[0] * dims[1]};
+    const std::size_t pos[3] = {i, j, k};
+    const std::size_t base = i + j * stride[1] + k * stride[2];
+    Vec3 g;
+    for (int a = 0; a < 3; ++a) {
+        std::size_t lo = pos[a] > 0 ? 1 : 0, hi = pos[a] + 1 < dims[a] ? 1 : 0;
+        if (lo + hi == 0) continue;
+        g[a] = (read(base + hi * stride[a]) - read(base - lo * stride[a])) / static_cast<double>(lo + hi);
+    }
+    return g;
+}
+
+// Dispatch point: calls f(reader) with the reader for the grid's storage type.
+template <class F>
+void with_reader(const VolumeGrid& grid, F&& f) {
+    switch (grid.type()) {
+        case VoxelType::U8: f(Reader<std::uint8_t>{static_cast<const std::uint8_t*>(grid.data())}); break;
+        case VoxelType::U16: f(Reader<std::uint16_t>{static_cast<const std::uint16_t*>(grid.data())}); break;
+        case VoxelType::I16: f(Reader<std::int16_t>{static_cast<const std::int16_t*>(grid.data())}); break;
+        case VoxelType::F32: f(Reader<float>{static_cast<const float*>(grid.data())}); break;
+        case VoxelType::RGBA32F: f(AlphaReader{static_cast<const float*>(grid.data())}); break;
+    }
+}
+
+std::string gib(double bytes) { return std::to_string(bytes / (1024.0 * 1024.0 * 1024.0)).substr(0, 5) + " GiB"; }
+
+void require_memory(double bytes, const char* what) {
+    double limit = 0.6 * static_cast<double>(physical_memory_bytes());
+    if (bytes > limit)
+        throw std::invalid_argument(std::string("the volume is too large: ") + what + " needs " + gib(bytes) +
+                                    " but this machine has " + gib(limit / 0.6) +
+                                    " of memory; downsample or crop it (e.g. data[::2, ::2, ::2])");
+}
+
+}  // namespace
+
+std::size_t physical_memory_bytes() {
+    long pages = sysconf(_SC_PHYS_PAGES), size = sysconf(_SC_PAGE_SIZE);
+    if (pages <= 0 || size <= 0) return std::size_t(1) << 34;
+    return static_cast<std::size_t>(pages) * static_cast<std::size_t>(size);
+}
+
+void TransferFunction::validate() const {
+    if (points.empty()) throw std::invalid_argument("transfer function has no points");
+    for (std::size_t n = 0; n < points.size(); ++n) {
+        for (double v : points[n])
+            if (!std::isfinite(v)) throw std::invalid_argument("transfer function point is not finite");
+        if (n && points[n][0] < points[n - 1][0])
+            throw std::invalid_argument("transfer function values must increase");
+        if (points[n][4] < 0 || points[n][4] > 1) throw std::invalid_argument("transfer alpha must be in [0, 1]");
+    }
+    for (std::size_t n = 0; n < gradient.size(); ++n) {
+        if (!std::isfinite(gradient[n][0]) || !std::isfinite(gradient[n][1]) || gradient[n][1] < 0)
+            throw std::invalid_argument("gradient opacity points must be finite with factors >= 0");
+        if (n && gradient[n][0] < gradient[n - 1][0])
+            throw std::invalid_argument("gradient opacity magnitudes must increase");
+    }
+}
+
+std::array<float, 4> TransferFunction::evaluate(double value) const {
+    const auto* p = &points.front();
+    if (value <= points.front()[0]) {
+    } else if (value >= points.back()[0]) {
+        p = &points.back();
+    } else {
+        std::size_t s = segment_of(points, value);
+        const auto &a = points[s], &b = points[s + 1];
+        double t = b[0] > a[0] ? (value - a[0]) / (b[0] - a[0]) : 1.0;
+        return {static_cast<float>(a[1] + t * (b[1] - a[1])), static_cast<float>(a[2] + t * (b[2] - a[2])),
+                static_cast<float>(a[3] + t * (b[3] - a[3])), static_cast<float>(a[4] + t * (b[4] - a[4]))};
+    }
+    return {static_cast<float>((*p)[1]), static_cast<float>((*p)[2]), static_cast<float>((*p)[3]),
+            static_cast<float>((*p)[4])};
+}
+
+double TransferFunction::gradient_factor(double magnitude) const {
+    if (gradient.empty()) return 1.0;
+    if (magnitude <= gradient.front()[0]) return gradient.front()[1];
+    if (magnitude >= gradient.back()[0]) return gradient.back()[1];
+    std::size_t s = segment_of(gradient, magnitude);
+    const auto &a = gradient[s], &b = gradient[s + 1];
+    double t = b[0] > a[0] ? (magnitude - a[0]) / (b[0] - a[0]) : 1.0;
+    return a[1] + t * (b[1] - a[1]);
+}
+
+std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, const TransferFunction& transfer,
+                                                     int threads) {
+    if (!grid.is_rgba()) transfer.validate();
+    const std::size_t n = grid.voxel_count();
+    require_memory(4.0 * static_cast<double>(n), "classification");
+    auto cache = std::make_shared<ClassificationCache>();
+    cache->transfer = transfer;
+    cache->alpha.resize(n);
+    const auto& dims = grid.dims();
+    const bool use_gradient = !grid.is_rgba() && !transfer.gradient.empty();
+    const float threshold = static_cast<float>(transfer.min_voxel_opacity);
+    std::vector<std::size_t> counts(dims[2], 0);
+
+    with_reader(grid, [&](auto read) {
+        // Integer data: tabulate the transfer function once per possible value.
+        std::vector<float> table;
+        float table_offset = 0;
+        if (grid.type() == VoxelType::U8 || grid.type() == VoxelType::U16 || grid.type() == VoxelType::I16) {
+            std::size_t size = grid.type() == VoxelType::U8 ? 256 : 65536;
+            table_offset = grid.type() == VoxelType::I16 ? 32768.0f : 0.0f;
+            table.resize(size);
+            for (std::size_t v = 0; v < size; ++v)
+                table[v] = transfer.evaluate(static_cast<double>(v) - table_offset)[3];
+        }
+        parallel_for(dims[2], threads, [&](std::size_t k, int) {
+            std::size_t count = 0;
+            for (std::size_t j = 0; j < dims[1]; ++j)
+                for (std::size_t i = 0; i < dims[0]; ++i) {
+                    std::size_t idx = grid.linear_index(i, j, k);
+                    float v = read(idx);
+                    float a;
+                    if (grid.is_rgba())
+                        a = std::clamp(v, 0.0f, 1.0f);
+                    else if (!table.empty())
+                        a = table[static_cast<std::size_t>(v + table_offset)];
+                    else
+                        a = transfer.evaluate(v)[3];
+                    if (use_gradient && a > 0)
+                        a *= static_cast<float>(
+                            transfer.gradient_factor(length(gradient_at(read, dims, i, j, k))));
+                    a = std::min(a, 1.0f);
+                    if (a <= threshold || !(a > 0)) a = 0;
+                    count += a > 0;
+                    cache->alpha[idx] = a;
+                }
+            counts[k] = count;
+        });
+    });
+    for (std::size_t c : counts) cache->nontransparent += c;
+    require_memory(static_cast<double>(cache->nontransparent) * sizeof(ClassifiedVoxel) * 1.5 + 4.0 * n,
+                   "the run-length encoded volume");
+    return cache;
+}
+
+ClassifiedVoxel classify_voxel(const VolumeGrid& grid, const TransferFunction& transfer, std::size_t i,
+                               std::size_t j, std::size_t k, float alpha) {
+    ClassifiedVoxel out{};
+    out.a = alpha;
+    Vec3 g;
+    with_reader(grid, [&](auto read) { g = gradient_at(read, grid.dims(), i, j, k); });
+    std::size_t idx = grid.linear_index(i, j, k);
+    if (grid.is_rgba()) {
+        const float* c = static_cast<const float*>(grid.data()) + idx * 4;
+        out.r = std::max(c[0], 0.0f), out.g = std::max(c[1], 0.0f), out.b = std::max(c[2], 0.0f);
+    } else {
+        auto c = transfer.evaluate(grid.value(idx));
+        out.r = c[0], out.g = c[1], out.b = c[2];
+    }
+    Vec3 n = normalized(grid.normal_matrix().vector(g));
+    out.nx = static_cast<std::int16_t>(std::lround(n.x * 32767.0));
+    out.ny = static_cast<std::int16_t>(std::lround(n.y * 32767.0));
+    out.nz = static_cast<std::int16_t>(std::lround(n.z * 32767.0));
+    return out;
+}
+
+std::shared_ptr<const RleVolume> classified_rle(const VolumeGrid& grid, const TransferFunction& transfer, int axis,
+                                                int threads, double* seconds_spent) {
+    auto start = std::chrono::steady_clock::now();
+    std::lock_guard<std::mutex> lock(grid.cache_mutex());
+    auto& cache = grid.cache();
+    if (!cache || !(cache->transfer == transfer)) {
+        cache.reset();  // free the old classification before building the new one
+        cache = classify_volume(grid, transfer, threads);
+    }
+    if (!cache->rle[axis]) cache->rle[axis] = std::make_shared<const RleVolume>(build_rle(grid, *cache, axis, threads));
+    if (seconds_spent)
+        *seconds_spent = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    return cache->rle[axis];
+}
+
+}  // namespace hsw

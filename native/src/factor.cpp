@@ -1,0 +1,273 @@
+#include "hsw/factor.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+#include <string>
+
+#include "hsw/rle.h"
+
+namespace hsw {
+
+namespace {
+
+constexpr double kInf = std::numeric_limits<double>::infinity();
+
+struct Box2 {
+    double lo_x = kInf, lo_y = kInf, hi_x = -kInf, hi_y = -kInf;
+    bool unbounded = false;
+    void add(double x, double y) {
+        lo_x = std::min(lo_x, x), lo_y = std::min(lo_y, y), hi_x = std::max(hi_x, x), hi_y = std::max(hi_y, y);
+    }
+    bool empty() const { return !unbounded && !(lo_x <= hi_x && lo_y <= hi_y); }
+};
+
+Vec4 column(const Mat4& m, int c) { return {m.m[0][c], m.m[1][c], m.m[2][c], m.m[3][c]}; }
+
+// The content to cover: volume box corners and mesh bounding-box corners, in world space.
+std::vector<Vec3> content_corners(const SceneData& scene) {
+    std::vector<Vec3> corners;
+    auto add_box = [&](Vec3 lo, Vec3 hi, const Mat4& to_world) {
+        for (int c = 0; c < 8; ++c)
+            corners.push_back(to_world.point({c & 1 ? hi.x : lo.x, c & 2 ? hi.y : lo.y, c & 4 ? hi.z : lo.z}));
+    };
+    if (scene.volume) {
+        const auto& d = scene.volume->dims();
+        add_box({0, 0, 0}, {double(d[0] - 1), double(d[1] - 1), double(d[2] - 1)}, scene.volume->index_to_world());
+    }
+    for (const MeshData& mesh : scene.meshes) {
+        if (!mesh.triangle_count()) continue;
+        Vec3 lo{kInf, kInf, kInf}, hi{-kInf, -kInf, -kInf};
+        for (std::size_t v = 0; v < mesh.vertex_count(); ++v) {
+            Vec3 p = mesh.vertex(v);
+            for (int a = 0; a < 3; ++a) lo[a] = std::min(lo[a], p[a]), hi[a] = std::max(hi[a], p[a]);
+        }
+        add_box(lo, hi, Mat4::identity());
+    }
+    return corners;
+}
+
+}  // namespace
+
+CameraView make_camera_view(const SceneData& scene) {
+    if (!scene.world_to_camera.finite() || !scene.projection.finite())
+        throw std::invalid_argument("camera matrices contain NaN or infinite entries");
+    if (scene.width < 1 || scene.height < 1) throw std::invalid_argument("image size must be at least 1x1");
+    CameraView v;
+    v.width = scene.width, v.height = scene.height;
+    v.world_to_clip = scene.projection * scene.world_to_camera;
+    v.clip_to_world = v.world_to_clip.inverse("the camera's projection * world_to_camera matrix");
+    const Mat4& p = scene.projection;
+    v.perspective = std::fabs(p.m[3][0]) + std::fabs(p.m[3][1]) + std::fabs(p.m[3][2]) > 1e-12;
+    Mat4 camera_to_world = scene.world_to_camera.inverse("world_to_camera");
+    v.eye = camera_to_world.point({0, 0, 0});
+    v.forward = normalized(camera_to_world.vector({0, 0, -1}));
+    Vec4 near_camera = p.inverse("projection") * Vec4{0, 0, -1, 1};
+    double near_z = near_camera.z / near_camera.w;
+    v.near = -near_z;
+    if (v.perspective && !(v.near > 0))
+        throw std::invalid_argument("the perspective projection has no positive near clip distance");
+    const auto& row = scene.world_to_camera.m[2];
+    v.near_plane = {{row[0], row[1], row[2]}, -(row[3] - near_z)};
+    return v;
+}
+
+SliceMap Factorization::slice_map(double k) const {
+    if (perspective) {
+        double g = (k_ref - eye.z) / (k - eye.z);
+        return {scale_i * g, scale_i * eye.x * (1 - g) - origin_x, scale_j * g, scale_j * eye.y * (1 - g) - origin_y};
+    }
+    double shift = sign * (k - k_ref);
+    return {scale_i, -scale_i * dir.x * shift - origin_x, scale_j, -scale_j * dir.y * shift - origin_y};
+}
+
+Vec3 Factorization::ray_point(double x, double y, double k) const {
+    double bx = (x + origin_x) / scale_i, by = (y + origin_y) / scale_j;
+    if (perspective) {
+        double t = (k - eye.z) / (k_ref - eye.z);
+        return {eye.x + (bx - eye.x) * t, eye.y + (by - eye.y) * t, k};
+    }
+    double shift = sign * (k - k_ref);
+    return {bx + dir.x * shift, by + dir.y * shift, k};
+}
+
+void Factorization::to_intermediate(Vec3 p, double& x, double& y, double& w) const {
+    if (perspective) {
+        double h = sign * (p.z - eye.z);
+        double g = sign * (k_ref - eye.z) / h;
+        x = scale_i * (eye.x + (p.x - eye.x) * g) - origin_x;
+        y = scale_j * (eye.y + (p.y - eye.y) * g) - origin_y;
+        w = 1.0 / h;
+        return;
+    }
+    double shift = sign * (p.z - k_ref);
+    x = scale_i * (p.x - dir.x * shift) - origin_x;
+    y = scale_j * (p.y - dir.y * shift) - origin_y;
+    w = 1.0;
+}
+
+double Factorization::length_per_k(Vec3 p) const {
+    Vec3 d = perspective ? p - eye : dir;
+    if (std::fabs(d.z) < 1e-12) return 1.0;
+    return length(perm_to_world.vector(d * (1.0 / std::fabs(d.z))));
+}
+
+bool Factorization::output_to_intermediate(double px, double py, double& x, double& y) const {
+    if (perspective && warp_valid(px, py) <= 0) return false;
+    double w = warp_w(px, py);
+    if (std::fabs(w) < 1e-300) return false;
+    x = scale_i * (warp_i(px, py) / w) - origin_x;
+    y = scale_j * (warp_j(px, py) / w) - origin_y;
+    return std::isfinite(x) && std::isfinite(y);
+}
+
+Factorization factorize(const SceneData& scene, const CameraView& view, const RenderSettings& settings) {
+    Factorization f;
+    f.perspective = view.perspective;
+    const Mat4 identity = Mat4::identity();
+    const Mat4& index_to_world = scene.volume ? scene.volume->index_to_world() : identity;
+    const Mat4& world_to_index = scene.volume ? scene.volume->world_to_index() : identity;
+
+    Vec3 d = world_to_index.vector(view.forward);
+    f.axis = 2;
+    for (int a = 1; a >= 0; --a)
+        if (std::fabs(d[a]) > std::fabs(d[f.axis])) f.axis = a;
+    Mat4 perm;
+    for (int r = 0; r < 3; ++r) perm.m[r][permuted_axis(f.axis, r)] = 1.0;
+    perm.m[3][3] = 1.0;
+    f.world_to_perm = perm * world_to_index;
+    f.perm_to_world = index_to_world * perm.transposed();
+    if (scene.volume) {
+        const auto& dims = scene.volume->dims();
+        f.ni = dims[permuted_axis(f.axis, 0)], f.nj = dims[permuted_axis(f.axis, 1)], f.nk = dims[f.axis];
+    }
+    f.dir = f.world_to_perm.vector(view.forward);
+    f.sign = f.dir.z > 0 ? 1.0 : -1.0;
+    f.dir = f.dir * (1.0 / std::fabs(f.dir.z));
+    f.eye = f.world_to_perm.point(view.eye);
+
+    std::vector<Vec3> corners = content_corners(scene);
+    if (corners.empty()) return f;  // nothing to render: a 0x0 intermediate image
+    Vec3 lo{kInf, kInf, kInf}, hi{-kInf, -kInf, -kInf};
+    for (Vec3& c : corners) {
+        c = f.world_to_perm.point(c);
+        for (int a = 0; a < 3; ++a) lo[a] = std::min(lo[a], c[a]), hi[a] = std::max(hi[a], c[a]);
+    }
+    double centre_k = 0.5 * (lo.z + hi.z);
+    f.k_ref = f.perspective ? f.eye.z + f.sign * std::max(f.sign * (centre_k - f.eye.z), 1.0) : centre_k;
+
+    // Output pixel -> base plane, as ratios of affine functions (see header).
+    const Mat4 clip_to_perm = f.world_to_perm * view.clip_to_world;
+    const Vec4 qx = column(clip_to_perm, 0), qy = column(clip_to_perm, 1), b = column(clip_to_perm, 2);
+    const Vec4 q0 = {clip_to_perm.m[0][3] - b.x, clip_to_perm.m[1][3] - b.y, clip_to_perm.m[2][3] - b.z,
+                     clip_to_perm.m[3][3] - b.w};  // A at NDC (0, 0) on the near plane
+    const double beta = b.z - f.k_ref * b.w;
+    const double w_sign = q0.w >= 0 ? 1.0 : -1.0;
+    auto affine_in_pixels = [&](auto fn) {
+        double c0 = fn(q0), cx = fn(qx), cy = fn(qy);  // fn is linear in A, so A's affine parts map through
+        double w = view.width, h = view.height;
+        return Affine2{c0 + cx * (1.0 / w - 1.0) + cy * (1.0 - 1.0 / h), 2.0 * cx / w, -2.0 * cy / h};
+    };
+    auto g = [&](const Vec4& a) { return a.z - f.k_ref * a.w; };
+    f.warp_i = affine_in_pixels([&](const Vec4& a) { return a.x * beta - g(a) * b.x; });
+    f.warp_j = affine_in_pixels([&](const Vec4& a) { return a.y * beta - g(a) * b.y; });
+    f.warp_w = affine_in_pixels([&](const Vec4& a) { return a.w * beta - g(a) * b.w; });
+    f.warp_valid = affine_in_pixels([&](const Vec4& a) { return w_sign * f.sign * (a.z - f.eye.z * a.w); });
+    auto to_base = [&](double px, double py, double& bx, double& by) {
+        if (f.perspective && f.warp_valid(px, py) <= 0) return false;
+        double w = f.warp_w(px, py);
+        if (std::fabs(w) < 1e-300) return false;
+        bx = f.warp_i(px, py) / w, by = f.warp_j(px, py) / w;
+        return std::isfinite(bx) && std::isfinite(by);
+    };
+
+    // Footprint on the base plane: the content's projection intersected with the view frustum's.
+    Box2 content, frustum, footprint;
+    for (const Vec3& c : corners) {
+        if (f.perspective) {
+            double h = f.sign * (c.z - f.eye.z);
+            if (h <= 1e-9) {
+                content.unbounded = true;
+                continue;
+            }
+            double s = (f.k_ref - f.eye.z) / (c.z - f.eye.z);
+            content.add(f.eye.x + (c.x - f.eye.x) * s, f.eye.y + (c.y - f.eye.y) * s);
+        } else {
+            double shift = f.sign * (c.z - f.k_ref);
+            content.add(c.x - f.dir.x * shift, c.y - f.dir.y * shift);
+        }
+    }
+    const double W = view.width, H = view.height;
+    const double edge_x[2] = {-0.5, W - 0.5}, edge_y[2] = {-0.5, H - 0.5};
+    for (double ey : edge_y)
+        for (double ex : edge_x) {
+            double bx, by;
+            if (to_base(ex, ey, bx, by))
+                frustum.add(bx, by);
+            else
+                frustum.unbounded = true;
+        }
+    if (content.unbounded && frustum.unbounded) {
+        // Camera inside the content with a view wider than the base plane: cover the visible hits generously.
+        double bx, by;
+        if (to_base(0.5 * W, 0.5 * H, bx, by)) frustum.add(bx, by);
+        double rx = 2.0 * (frustum.hi_x - frustum.lo_x) + 1.0, ry = 2.0 * (frustum.hi_y - frustum.lo_y) + 1.0;
+        footprint = {frustum.lo_x - rx, frustum.lo_y - ry, frustum.hi_x + rx, frustum.hi_y + ry, false};
+    } else if (content.unbounded) {
+        footprint = frustum;
+    } else if (frustum.unbounded) {
+        footprint = content;
+    } else {
+        footprint = {std::max(content.lo_x, frustum.lo_x), std::max(content.lo_y, frustum.lo_y),
+                     std::min(content.hi_x, frustum.hi_x), std::min(content.hi_y, frustum.hi_y), false};
+    }
+    if (footprint.empty() || !std::isfinite(footprint.lo_x + footprint.hi_x + footprint.lo_y + footprint.hi_y))
+        return f;
+
+    // Intermediate pixels per base-plane unit: given, or as fine as the output pixels wherever they look.
+    bool automatic = !(settings.sampling_rate > 0);
+    if (automatic) {
+        double si = 0, sj = 0, centre_i = 0, centre_j = 0;
+        const double probes[5][2] = {{0.5 * W, 0.5 * H}, {0, 0}, {W - 1, 0}, {0, H - 1}, {W - 1, H - 1}};
+        for (int n = 0; n < 5; ++n) {
+            double px = probes[n][0], py = probes[n][1], b0x, b0y, b1x, b1y, b2x, b2y;
+            if (!to_base(px, py, b0x, b0y) || !to_base(px + 1, py, b1x, b1y) || !to_base(px, py + 1, b2x, b2y))
+                continue;
+            // Jacobian of base plane w.r.t. pixels, inverted: pixels per base-plane unit along i and j.
+            double j00 = b1x - b0x, j10 = b1y - b0y, j01 = b2x - b0x, j11 = b2y - b0y;
+            double det = j00 * j11 - j01 * j10;
+            if (!(std::fabs(det) > 0)) continue;
+            double k00 = j11 / det, k10 = -j10 / det, k01 = -j01 / det, k11 = j00 / det;
+            double pi = std::hypot(k00, k10), pj = std::hypot(k01, k11);
+            if (n == 0) centre_i = pi, centre_j = pj;
+            if (centre_i > 0) pi = std::min(pi, 4 * centre_i), pj = std::min(pj, 4 * centre_j);
+            si = std::max(si, pi), sj = std::max(sj, pj);
+        }
+        if (!(si > 0) || !(sj > 0) || !std::isfinite(si + sj)) si = sj = 1.0;
+        f.scale_i = si, f.scale_j = sj;
+    } else {
+        f.scale_i = f.scale_j = settings.sampling_rate;
+    }
+    for (;;) {
+        double x0 = std::floor(f.scale_i * footprint.lo_x) - 2, x1 = std::ceil(f.scale_i * footprint.hi_x) + 2;
+        double y0 = std::floor(f.scale_j * footprint.lo_y) - 2, y1 = std::ceil(f.scale_j * footprint.hi_y) + 2;
+        double pixels = (x1 - x0 + 1) * (y1 - y0 + 1);
+        if (pixels <= kMaxIntermediatePixels && x1 - x0 < 32768 && y1 - y0 < 32768) {
+            f.origin_x = x0, f.origin_y = y0;
+            f.width = static_cast<int>(x1 - x0 + 1), f.height = static_cast<int>(y1 - y0 + 1);
+            return f;
+        }
+        if (!automatic)
+            throw std::invalid_argument(
+                "sampling_rate " + std::to_string(settings.sampling_rate) + " needs an intermediate image of " +
+                std::to_string(static_cast<long long>(x1 - x0 + 1)) + "x" +
+                std::to_string(static_cast<long long>(y1 - y0 + 1)) + " pixels, more than the renderer allows; " +
+                "lower sampling_rate or use None to match the output resolution");
+        double shrink = std::sqrt(kMaxIntermediatePixels / pixels) * 0.95;
+        shrink = std::min(shrink, 0.95);
+        f.scale_i *= shrink, f.scale_j *= shrink;
+    }
+}
+
+}  // namespace hsw

@@ -1,0 +1,219 @@
+#include "hsw/reference.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+#include "hsw/parallel.h"
+#include "hsw/raster.h"
+#include "hsw/render.h"
+#include "hsw/zlist.h"
+
+namespace hsw {
+
+namespace {
+
+struct Hit {
+    double t;
+    ZNode fragment;
+};
+
+// Moller-Trumbore; fills barycentrics (u, v) of vertices 1 and 2.
+bool intersect(Vec3 o, Vec3 d, Vec3 a, Vec3 b, Vec3 c, double& t, double& u, double& v) {
+    Vec3 e1 = b - a, e2 = c - a, p = cross(d, e2);
+    double det = dot(e1, p);
+    if (std::fabs(det) < 1e-300) return false;
+    double inv = 1.0 / det;
+    Vec3 s = o - a;
+    u = dot(s, p) * inv;
+    if (u < 0 || u > 1) return false;
+    Vec3 q = cross(s, e1);
+    v = dot(d, q) * inv;
+    if (v < 0 || u + v > 1) return false;
+    t = dot(e2, q) * inv;
+    return true;
+}
+
+void mesh_hits(const PreparedScene& prep, Vec3 o, Vec3 d, double t_min, std::vector<Hit>& hits) {
+    hits.clear();
+    for (const MeshData& mesh : prep.meshes)
+        for (std::size_t tri = 0; tri < mesh.triangle_count(); ++tri) {
+            const std::int32_t* idx = &mesh.triangles[3 * tri];
+            Vec3 p[3] = {mesh.vertex(idx[0]), mesh.vertex(idx[1]), mesh.vertex(idx[2])};
+            double t, u, v;
+            if (!intersect(o, d, p[0], p[1], p[2], t, u, v) || t < t_min) continue;
+            const double w[3] = {1 - u - v, u, v};
+            float rgba[4];
+            for (int ch = 0; ch < 4; ++ch) {
+                if (mesh.per_vertex_colors) {
+                    double s = 0;
+                    for (int c = 0; c < 3; ++c) s += w[c] * mesh.colors[4 * idx[c] + ch];
+                    rgba[ch] = static_cast<float>(s);
+                } else {
+                    rgba[ch] = mesh.colors[4 * tri + ch];
+                }
+            }
+            rgba[3] = std::min(rgba[3], 1.0f);
+            if (!(rgba[3] > 0)) continue;
+            Vec3 n = normalized(cross(p[1] - p[0], p[2] - p[0]));
+            if (!mesh.normals.empty()) {
+                Vec3 s{0, 0, 0};
+                for (int c = 0; c < 3; ++c) {
+                    const float* nn = &mesh.normals[3 * idx[c]];
+                    s = s + Vec3{nn[0], nn[1], nn[2]} * w[c];
+                }
+                n = normalized(s);
+            }
+            hits.push_back({t, shade_fragment(prep.mesh_shader, mesh.lit, rgba, n, o + d * t, prep.view, float(t))});
+        }
+    std::sort(hits.begin(), hits.end(), [](const Hit& a, const Hit& b) {
+        return a.t != b.t ? a.t < b.t : fragment_before(a.fragment, b.fragment);
+    });
+}
+
+struct DenseVolume {
+    std::array<std::size_t, 3> dims{};
+    std::vector<Float4> rgba;  // premultiplied, lit, per unit length
+    Float4 at(double x, double y, double z) const {
+        const double pos[3] = {x, y, z};
+        long long i0[3];
+        double w[3];
+        for (int a = 0; a < 3; ++a) {
+            long long top = static_cast<long long>(dims[a]) - 1;
+            if (pos[a] < 0 || pos[a] > double(top)) return Float4{0, 0, 0, 0};
+            i0[a] = std::min(static_cast<long long>(std::floor(pos[a])), std::max(top - 1, 0LL));
+            w[a] = pos[a] - double(i0[a]);
+        }
+        Float4 sum{0, 0, 0, 0};
+        for (int c = 0; c < 8; ++c) {
+            double weight = 1;
+            std::size_t idx[3];
+            for (int a = 0; a < 3; ++a) {
+                bool up = (c >> a) & 1;
+                weight *= up ? w[a] : 1 - w[a];
+                idx[a] = static_cast<std::size_t>(std::min(i0[a] + (up ? 1 : 0), static_cast<long long>(dims[a]) - 1));
+            }
+            if (weight == 0) continue;
+            sum += splat(static_cast<float>(weight)) * rgba[(idx[2] * dims[1] + idx[1]) * dims[0] + idx[0]];
+        }
+        return sum;
+    }
+};
+
+DenseVolume dense_volume(const VolumeGrid& grid, const PreparedScene& prep, int threads) {
+    DenseVolume dv;
+    dv.dims = grid.dims();
+    auto classes = classify_volume(grid, prep.transfer, threads);
+    dv.rgba.assign(grid.voxel_count(), Float4{0, 0, 0, 0});
+    parallel_for(dv.dims[2], threads, [&](std::size_t k, int) {
+        for (std::size_t j = 0; j < dv.dims[1]; ++j)
+            for (std::size_t i = 0; i < dv.dims[0]; ++i) {
+                std::size_t idx = grid.linear_index(i, j, k);
+                float a = classes->alpha[idx];
+                if (a <= 0) continue;
+                ClassifiedVoxel v = classify_voxel(grid, prep.transfer, i, j, k, a);
+                dv.rgba[idx] = shade_voxel(v, prep.volume_shader, prep.view,
+                                           grid.index_to_world().point({double(i), double(j), double(k)}));
+            }
+    });
+    return dv;
+}
+
+}  // namespace
+
+Image render_reference(const SceneData& scene, const RenderSettings& settings, double step) {
+    PreparedScene prep = prepare(scene, settings);
+    const int threads = resolve_threads(settings.threads);
+    const CameraView& view = prep.view;
+    DenseVolume dense;
+    if (scene.volume) {
+        dense = dense_volume(*scene.volume, prep, threads);
+        if (!(step > 0)) step = scene.volume->min_spacing() / 4;
+    }
+    const float max_opacity = static_cast<float>(settings.max_ray_opacity);
+    Image out;
+    out.width = scene.width, out.height = scene.height;
+    out.rgba.assign(static_cast<std::size_t>(out.width) * out.height * 4, 0.0f);
+    parallel_for(static_cast<std::size_t>(out.height), threads, [&](std::size_t py, int) {
+        std::vector<Hit> hits;
+        for (int px = 0; px < out.width; ++px) {
+            Vec3 near = view.unproject_near(view.ndc_x(px), view.ndc_y(double(py)));
+            Vec3 origin = view.perspective ? view.eye : near;
+            Vec3 dir = view.perspective ? normalized(near - view.eye) : view.forward;
+            double t_start = view.perspective ? length(near - view.eye) : 0.0;
+            mesh_hits(prep, origin, dir, t_start, hits);
+
+            // The ray's stretch inside the volume box and on the kept side of every clipping plane.
+            double t0 = t_start, t1 = -1;
+            Vec3 o, d;
+            if (scene.volume) {
+                o = scene.volume->world_to_index().point(origin), d = scene.volume->world_to_index().vector(dir);
+                t1 = std::numeric_limits<double>::infinity();
+                for (int a = 0; a < 3; ++a) {
+                    double hi = double(dense.dims[a]) - 1;
+                    if (std::fabs(d[a]) < 1e-300) {
+                        if (o[a] < 0 || o[a] > hi) t1 = -1;
+                        continue;
+                    }
+                    double ta = (0 - o[a]) / d[a], tb = (hi - o[a]) / d[a];
+                    t0 = std::max(t0, std::min(ta, tb)), t1 = std::min(t1, std::max(ta, tb));
+                }
+                for (const ClipPlane& plane : prep.volume_clip) {
+                    double f0 = plane.signed_distance(origin), fd = dot(plane.normal, dir);
+                    if (std::fabs(fd) < 1e-300) {
+                        if (f0 > 0) t1 = -1;
+                        continue;
+                    }
+                    double t = -f0 / fd;
+                    if (fd > 0)
+                        t1 = std::min(t1, t);
+                    else
+                        t0 = std::max(t0, t);
+                }
+            }
+            Float4 acc{0, 0, 0, 0};
+            auto piece = [&](double a, double b) {
+                a = std::max(a, t0), b = std::min(b, t1);
+                if (!(b > a) || acc[3] >= max_opacity) return;
+                double mid = 0.5 * (a + b);
+                Vec3 p = o + d * mid;
+                Float4 s = dense.at(p.x, p.y, p.z);
+                float alpha = s[3];
+                if (!(alpha > 0)) return;
+                float corrected = alpha >= 1 ? 1.0f
+                                             : static_cast<float>(-std::expm1((b - a) / prep.unit_length *
+                                                                              std::log1p(-double(alpha))));
+                composite_over(acc, s * splat(corrected / alpha));
+            };
+            std::size_t h = 0;
+            auto fragments_until = [&](double t_end, double& t) {
+                for (; h < hits.size() && hits[h].t < t_end && acc[3] < max_opacity; ++h) {
+                    if (hits[h].t > t) {
+                        piece(t, hits[h].t);
+                        t = hits[h].t;
+                    }
+                    const ZNode& n = hits[h].fragment;
+                    composite_over(acc, Float4{n.r * n.a, n.g * n.a, n.b * n.a, n.a});
+                }
+            };
+            double t = -std::numeric_limits<double>::infinity();
+            if (t1 > t0) {
+                fragments_until(t0, t);  // in front of the volume: no volume pieces before t0
+                t = t0;
+                while (t < t1 && acc[3] < max_opacity) {
+                    double next = std::min(t + step, t1);
+                    fragments_until(next, t);
+                    piece(t, next);
+                    t = next;
+                }
+            }
+            t = std::numeric_limits<double>::infinity();
+            fragments_until(std::numeric_limits<double>::infinity(), t);
+            float* dst = &out.rgba[(py * out.width + px) * 4];
+            for (int ch = 0; ch < 4; ++ch) dst[ch] = acc[ch];
+        }
+    });
+    return out;
+}
+
+}  // namespace hsw

@@ -1,0 +1,151 @@
+#include "hsw/render.h"
+
+#include <chrono>
+#include <cmath>
+#include <memory>
+#include <stdexcept>
+#include <string>
+
+#include "hsw/composite.h"
+#include "hsw/parallel.h"
+#include "hsw/raster.h"
+#include "hsw/warp.h"
+
+namespace hsw {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double seconds_since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
+
+void check_unit_interval(double v, const char* name, bool allow_zero) {
+    if (!std::isfinite(v) || v > 1.0 || v < 0.0 || (!allow_zero && v == 0.0))
+        throw std::invalid_argument(std::string(name) + " must be in " + (allow_zero ? "[0, 1]" : "(0, 1]"));
+}
+
+}  // namespace
+
+void MeshData::validate(std::size_t index) const {
+    const std::string which = "mesh " + std::to_string(index);
+    if (vertices.size() % 3 || triangles.size() % 3)
+        throw std::invalid_argument(which + ": vertices and triangles must have 3 columns");
+    const std::size_t n = vertex_count(), m = triangle_count();
+    for (float v : vertices)
+        if (!std::isfinite(v)) throw std::invalid_argument(which + ": vertices contain NaN or infinite values");
+    for (std::int32_t t : triangles)
+        if (t < 0 || static_cast<std::size_t>(t) >= n)
+            throw std::invalid_argument(which + ": triangle index " + std::to_string(t) + " is out of range [0, " +
+                                        std::to_string(n) + ")");
+    if (colors.size() != 4 * (per_vertex_colors ? n : m))
+        throw std::invalid_argument(which + ": colors must have 4 channels per " +
+                                    (per_vertex_colors ? "vertex" : "triangle"));
+    for (float c : colors)
+        if (!std::isfinite(c) || c < 0) throw std::invalid_argument(which + ": colors must be finite and >= 0");
+    if (!normals.empty() && normals.size() != vertices.size())
+        throw std::invalid_argument(which + ": normals must be given per vertex");
+    for (float v : normals)
+        if (!std::isfinite(v)) throw std::invalid_argument(which + ": normals contain NaN or infinite values");
+}
+
+void validate(const SceneData& scene, const RenderSettings& settings) {
+    check_unit_interval(settings.max_ray_opacity, "max_ray_opacity", false);
+    check_unit_interval(settings.zlist_opacity_threshold, "zlist_opacity_threshold", false);
+    check_unit_interval(settings.min_voxel_opacity, "min_voxel_opacity", true);
+    if (!std::isfinite(settings.sampling_rate) || settings.sampling_rate < 0 || settings.sampling_rate > 64)
+        throw std::invalid_argument("sampling_rate must be in (0, 64], or 0 to match the output resolution");
+    if (settings.threads < 0 || settings.threads > 1024) throw std::invalid_argument("threads must be in 0..1024");
+    if (scene.width < 1 || scene.height < 1 || double(scene.width) * scene.height > 64.0 * 1024 * 1024 ||
+        scene.width > 16384 || scene.height > 16384)
+        throw std::invalid_argument("image size " + std::to_string(scene.width) + "x" + std::to_string(scene.height) +
+                                    " is out of range (at most 16384 per side and 64 Mpixels)");
+    for (std::size_t n = 0; n < scene.meshes.size(); ++n) scene.meshes[n].validate(n);
+    for (const auto& p : scene.cutting_planes)
+        if (!std::isfinite(length(p.point) + length(p.normal)) || !(length(p.normal) > 0))
+            throw std::invalid_argument("cutting plane point and normal must be finite, normal non-zero");
+    for (const auto& l : scene.lights)
+        if (!std::isfinite(length(l.to_light) + length(l.color)) || !(length(l.to_light) > 0))
+            throw std::invalid_argument("light direction and colour must be finite, direction non-zero");
+    if (!std::isfinite(scene.unit_length) || scene.unit_length < 0)
+        throw std::invalid_argument("unit_length must be a positive length");
+}
+
+PreparedScene prepare(const SceneData& scene, const RenderSettings& settings) {
+    validate(scene, settings);
+    PreparedScene p;
+    p.view = make_camera_view(scene);
+    p.meshes = scene.meshes;
+    for (MeshData& m : cutting_plane_polygons(scene, p.view)) p.meshes.push_back(std::move(m));
+    p.volume_shader = make_shader(scene, scene.shading, p.view.forward);
+    p.mesh_shader = make_shader(scene, true, p.view.forward);
+    p.transfer = scene.transfer;
+    p.transfer.min_voxel_opacity = settings.min_voxel_opacity;
+    if (scene.volume) {
+        p.unit_length = scene.unit_length > 0 ? scene.unit_length : scene.volume->min_spacing();
+        p.volume_clip = volume_clip_planes(scene, p.view);
+    }
+    return p;
+}
+
+Image render(const SceneData& scene, const RenderSettings& settings, RenderStats& stats) {
+    const auto start = Clock::now();
+    PreparedScene prep = prepare(scene, settings);
+    const int threads = resolve_threads(settings.threads);
+    SceneData content = scene;  // the factorisation covers the plane polygons too
+    content.meshes = prep.meshes;
+    const Factorization f = factorize(content, prep.view, settings);
+    stats["principal_axis"] = f.axis;
+    stats["intermediate_width"] = f.width;
+    stats["intermediate_height"] = f.height;
+    stats["sampling_rate_i"] = f.scale_i;
+    stats["sampling_rate_j"] = f.scale_j;
+    stats["threads"] = threads;
+
+    std::shared_ptr<const RleVolume> rle;
+    std::vector<Float4> shaded;
+    if (scene.volume && f.width > 0) {
+        double classify_seconds = 0;
+        rle = classified_rle(*scene.volume, prep.transfer, f.axis, threads, &classify_seconds);
+        stats["classify_seconds"] = classify_seconds;
+        auto t = Clock::now();
+        shaded = shade_voxels(*rle, f, prep.volume_shader, prep.view, prep.unit_length, threads);
+        stats["shade_seconds"] = seconds_since(t);
+        stats["stored_voxels"] = double(rle->voxels.size());
+    }
+
+    std::unique_ptr<ZlistBuffer> zlists;
+    if (!prep.meshes.empty() && f.width > 0) {
+        auto t = Clock::now();
+        zlists = std::make_unique<ZlistBuffer>(f.width, f.height, 16,
+                                               static_cast<float>(settings.zlist_opacity_threshold));
+        RasterInput in{&prep.meshes, &f, &prep.view, &prep.mesh_shader, {}};
+        in.clip_planes.push_back(to_permuted(prep.view.near_plane, f));
+        if (f.perspective) in.clip_planes.push_back({{0, 0, -f.sign}, -f.sign * f.eye.z - 1e-6});
+        stats["triangles_drawn"] = double(rasterize(in, *zlists, threads));
+        ZlistCounts counts = zlists->counts();
+        stats["zlist_nodes"] = double(zlists->live_nodes());
+        stats["zlist_peak_nodes"] = double(zlists->peak_nodes());
+        stats["zlist_inserted"] = double(counts.inserted);
+        stats["zlist_rejected"] = double(counts.rejected);
+        stats["zlist_freed"] = double(counts.freed);
+        stats["raster_seconds"] = seconds_since(t);
+    }
+
+    auto t = Clock::now();
+    KeyIntervals clip = rle ? clip_intervals(prep.volume_clip, f, threads) : KeyIntervals{};
+    CompositeInput in;
+    in.factor = &f;
+    in.rle = rle.get();
+    in.shaded = &shaded;
+    in.zlists = zlists.get();
+    in.clip = &clip;
+    in.max_ray_opacity = static_cast<float>(settings.max_ray_opacity);
+    std::vector<Float4> intermediate = composite(in, threads);
+    stats["composite_seconds"] = seconds_since(t);
+    t = Clock::now();
+    Image image = warp(f, intermediate, scene.width, scene.height, threads);
+    stats["warp_seconds"] = seconds_since(t);
+    stats["total_seconds"] = seconds_since(start);
+    return image;
+}
+
+}  // namespace hsw

@@ -1,0 +1,71 @@
+#include "hsw/rle.h"
+
+#include "hsw/parallel.h"
+
+namespace hsw {
+
+RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, int axis, int threads) {
+    const auto& dims = grid.dims();
+    const int ai = permuted_axis(axis, 0), aj = permuted_axis(axis, 1);
+    RleVolume rle;
+    rle.axis = axis;
+    rle.ni = dims[ai], rle.nj = dims[aj], rle.nk = dims[axis];
+    const std::size_t stride[3] = {1, dims[0], dims[0] * dims[1]};
+
+    struct SliceRuns {
+        std::vector<RleSpan> spans;
+        std::vector<ClassifiedVoxel> voxels;
+        std::vector<std::uint32_t> spans_per_row, voxels_per_row;
+    };
+    std::vector<SliceRuns> slices(rle.nk);
+    parallel_for(rle.nk, threads, [&](std::size_t k, int) {
+        SliceRuns& out = slices[k];
+        out.spans_per_row.assign(rle.nj, 0);
+        out.voxels_per_row.assign(rle.nj, 0);
+        std::size_t pos[3];
+        pos[axis] = k;
+        for (std::size_t j = 0; j < rle.nj; ++j) {
+            pos[aj] = j;
+            std::size_t row_base = pos[aj] * stride[aj] + k * stride[axis];
+            std::size_t i = 0;
+            while (i < rle.ni) {
+                while (i < rle.ni && classes.alpha[row_base + i * stride[ai]] == 0) ++i;
+                if (i == rle.ni) break;
+                std::size_t start = i;
+                for (; i < rle.ni; ++i) {
+                    float a = classes.alpha[row_base + i * stride[ai]];
+                    if (a == 0) break;
+                    pos[ai] = i;
+                    out.voxels.push_back(classify_voxel(grid, classes.transfer, pos[0], pos[1], pos[2], a));
+                }
+                out.spans.push_back({static_cast<std::uint32_t>(start), static_cast<std::uint32_t>(i - start)});
+                out.spans_per_row[j] += 1;
+                out.voxels_per_row[j] += static_cast<std::uint32_t>(i - start);
+            }
+        }
+    });
+
+    const std::size_t rows = rle.nk * rle.nj;
+    rle.row_span_begin.resize(rows + 1);
+    rle.row_voxel_begin.resize(rows + 1);
+    std::size_t span_total = 0, voxel_total = 0;
+    for (std::size_t k = 0; k < rle.nk; ++k)
+        for (std::size_t j = 0; j < rle.nj; ++j) {
+            rle.row_span_begin[rle.row(j, k)] = span_total;
+            rle.row_voxel_begin[rle.row(j, k)] = voxel_total;
+            span_total += slices[k].spans_per_row[j];
+            voxel_total += slices[k].voxels_per_row[j];
+        }
+    rle.row_span_begin[rows] = span_total;
+    rle.row_voxel_begin[rows] = voxel_total;
+    rle.spans.reserve(span_total);
+    rle.voxels.reserve(voxel_total);
+    for (auto& s : slices) {
+        rle.spans.insert(rle.spans.end(), s.spans.begin(), s.spans.end());
+        rle.voxels.insert(rle.voxels.end(), s.voxels.begin(), s.voxels.end());
+        s = SliceRuns{};
+    }
+    return rle;
+}
+
+}  // namespace hsw
