@@ -1,0 +1,329 @@
+"""Evaluated depsgraph -> ``hsw.Scene`` + ``hsw.Camera`` + render settings.
+
+What is exported:
+- every visible mesh-like object (meshes, curves, text, metaballs, surfaces, geometry-nodes output, collection
+  and geometry-nodes instances, each with its instance matrix) as world-space triangles with per-triangle
+  material colours and corner normals (see ``meshes`` and ``materials``);
+- the first Volume object by name (Volume objects, and volumes made by geometry nodes), with its settings; the
+  others are skipped with a warning until multi-volume rendering exists;
+- objects flagged as cutting planes, as ``hsw.CuttingPlane`` through the origin with the local Z axis as
+  normal; the flagged objects themselves are not drawn;
+- lights as directional lights. A Sun shines from its +Z axis with intensity = Strength (irradiance, W/m^2).
+  Point, Spot and Area lights are approximated by a directional light from the light's position towards the
+  centre of the scene's bounding box, with the irradiance they give there: Power / (4 pi d^2) for point and
+  spot lights, Power / (pi d^2) for area lights (on their axis). Without any light a headlight shines from the
+  camera, so a scene never renders unlit;
+- the scene camera through ``calc_matrix_camera`` (sensor fit, shift, ortho scale, resolution percentage,
+  pixel aspect) cropped to the render border;
+- the world colour as an opaque background, unless Film > Transparent.
+
+In a viewport depsgraph (the render-image operator) objects hidden from renders are skipped as well, so that
+the operator shows what F12 would; modifiers are evaluated with their viewport settings there.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..core.scene import Camera, CuttingPlane, Light, Scene, TransferFunction, Volume
+from .errors import SceneError
+from .materials import world_color
+from .meshes import MeshCollector, TriangleMesh, triangulate
+from .transfer import transfer_from_settings
+from .volumes import dense_grid_of
+
+HEADLIGHT_INTENSITY = 1.0
+
+
+@dataclass(frozen=True)
+class FrameLayout:
+    """Where the rendered region (the render border, or the whole frame) sits in the output frame.
+
+    ``x``/``y`` are the region's top-left pixel in the frame, rows counted from the top as in our images.
+    """
+
+    frame_width: int
+    frame_height: int
+    x: int
+    y: int
+    width: int
+    height: int
+    crop: bool
+
+    @classmethod
+    def from_render_settings(cls, render: Any) -> FrameLayout:
+        frame_width = render.resolution_x * render.resolution_percentage // 100
+        frame_height = render.resolution_y * render.resolution_percentage // 100
+        if frame_width < 1 or frame_height < 1:
+            raise SceneError(f"the render resolution is empty ({frame_width}x{frame_height} pixels)")
+        if not render.use_border:
+            return cls(frame_width, frame_height, 0, 0, frame_width, frame_height, False)
+        # Blender truncates the border's fractions to pixels the same way.
+        x0, x1 = int(render.border_min_x * frame_width), int(render.border_max_x * frame_width)
+        y0, y1 = int(render.border_min_y * frame_height), int(render.border_max_y * frame_height)
+        if x1 <= x0 or y1 <= y0:
+            raise SceneError("the render border is empty: widen it or turn it off")
+        return cls(frame_width, frame_height, x0, frame_height - y1, x1 - x0, y1 - y0,
+                   render.use_crop_to_border)
+
+    def crop_matrix(self) -> np.ndarray:
+        """Maps the frame's clip space to the region's, so that the region fills the renderer's image."""
+        centre_x = (2 * self.x + self.width) / self.frame_width - 1
+        centre_y = 1 - (2 * self.y + self.height) / self.frame_height
+        half_w, half_h = self.width / self.frame_width, self.height / self.frame_height
+        matrix = np.eye(4)
+        matrix[0, 0], matrix[0, 3] = 1 / half_w, -centre_x / half_w
+        matrix[1, 1], matrix[1, 3] = 1 / half_h, -centre_y / half_h
+        return matrix
+
+    def output_image(self, region: np.ndarray) -> np.ndarray:
+        """The region as the saved image would be: cropped, or pasted into a transparent full frame."""
+        if self.crop or (self.width, self.height) == (self.frame_width, self.frame_height):
+            return region
+        frame = np.zeros((self.frame_height, self.frame_width, 4), np.float32)
+        frame[self.y:self.y + self.height, self.x:self.x + self.width] = region
+        return frame
+
+
+@dataclass
+class ExportedScene:
+    scene: Scene
+    camera: Camera
+    settings: dict[str, Any]  # keyword settings of hsw.render
+    layout: FrameLayout
+    background: tuple[float, float, float] | None  # opaque colour composited under; None = transparent film
+    volume_object: str | None = None
+    warnings: list[str] = field(default_factory=list)
+
+    def composite(self, image: np.ndarray) -> np.ndarray:
+        """The renderer's premultiplied image over the background."""
+        if self.background is None:
+            return image
+        out = image.copy()
+        out[..., :3] += (1.0 - image[..., 3:4]) * np.asarray(self.background, np.float32)
+        out[..., 3] = 1.0
+        return out
+
+
+def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
+    """Export what ``depsgraph`` shows through ``camera_object`` (default: the scene camera).
+
+    Raises ``SceneError`` with a message naming the object and the problem.
+    """
+    scene = depsgraph.scene
+    render = scene.render
+    camera_object = camera_object or depsgraph.scene_eval.camera
+    if camera_object is None:
+        raise SceneError(f"Scene '{scene.name}' has no camera")
+    layout = FrameLayout.from_render_settings(render)
+    camera = _export_camera(depsgraph, camera_object.evaluated_get(depsgraph), layout)
+    hidden = _render_hidden_test(scene) if depsgraph.mode == "VIEWPORT" else (lambda instance: False)
+    collector = MeshCollector()
+    triangulated: dict[int, TriangleMesh] = {}
+    volume_names: list[str] = []
+    planes: dict[tuple[float, ...], CuttingPlane] = {}
+    lights: list[_LightSource] = []
+    for instance in _visible_instances(depsgraph, hidden):
+        obj = instance.object
+        # Settings and names come from the original object: for geometry-nodes output and instances, the
+        # object that produced the geometry or is instanced.
+        owner = obj.original
+        role = _role(obj)
+        matrix_world = np.array(instance.matrix_world)
+        if role == "LIGHT":
+            light = obj.data
+            lights.append(_LightSource(owner.name, light.type, tuple(light.color), light.energy,
+                                       matrix_world))
+        elif role == "CUTTING_PLANE":
+            # Curves and text reach the depsgraph twice (as themselves and as their mesh): one cut is enough.
+            plane = _cutting_plane(owner.name, owner.hybrid_shearwarp, matrix_world)
+            planes[plane.point + plane.normal] = plane
+        elif role == "MESH":
+            key = obj.data.as_pointer()
+            if key not in triangulated:
+                triangulated[key] = triangulate(obj.data)
+            collector.add(owner.name, triangulated[key], matrix_world, _materials(obj))
+        elif role == "VOLUME":
+            volume_names.append(owner.name)
+
+    exported = ExportedScene(
+        scene=Scene(),
+        camera=camera,
+        settings=_render_settings(scene),
+        layout=layout,
+        background=None if render.film_transparent else world_color(scene.world),
+    )
+    volume, transfer, shading = _export_volume(depsgraph, hidden, volume_names, exported)
+    bounds = _scene_bounds(collector, volume)
+    directional = [light.directional(bounds) for light in lights if light.energy > 0]
+    if not directional:
+        to_camera = np.linalg.inv(camera.world_to_camera)[:3, 2]
+        directional = [Light(to_camera, intensity=HEADLIGHT_INTENSITY)]
+    exported.scene = Scene(volume=volume, transfer=transfer, meshes=collector.meshes(), lights=directional,
+                           cutting_planes=list(planes.values()), shading=shading)
+    if volume is None and collector.is_empty:
+        exported.warnings.append(f"Scene '{scene.name}': nothing to render (no visible meshes or volumes)")
+    return exported
+
+
+def _export_camera(depsgraph: Any, camera: Any, layout: FrameLayout) -> Camera:
+    if camera.type == "CAMERA" and camera.data.type == "PANO":
+        raise SceneError(f"Camera '{camera.name}': panoramic cameras are not supported")
+    render = depsgraph.scene.render
+    projection = camera.calc_matrix_camera(depsgraph, x=layout.frame_width, y=layout.frame_height,
+                                           scale_x=render.pixel_aspect_x, scale_y=render.pixel_aspect_y)
+    world_to_camera = np.array(camera.matrix_world.inverted())
+    return Camera(world_to_camera, layout.crop_matrix() @ np.array(projection), layout.width, layout.height)
+
+
+def _render_settings(scene: Any) -> dict[str, Any]:
+    settings = scene.hybrid_shearwarp
+    threads = settings.threads
+    if threads == 0 and scene.render.threads_mode == "FIXED":
+        threads = scene.render.threads
+    return {
+        "threads": threads,
+        "max_ray_opacity": settings.max_ray_opacity,
+        "zlist_opacity_threshold": settings.zlist_opacity_threshold,
+        "sampling_rate": None if settings.auto_sampling_rate else settings.sampling_rate,
+    }
+
+
+def _materials(obj: Any) -> list[Any]:
+    """The material of each slot as the evaluated object renders it: the object's own for slots linked to the
+    object, else the (evaluated) mesh's, which geometry nodes may have set."""
+    mesh_materials = list(obj.data.materials)
+    materials = []
+    for index in range(max(len(obj.material_slots), len(mesh_materials))):
+        slot = obj.material_slots[index] if index < len(obj.material_slots) else None
+        if slot is not None and slot.link == "OBJECT":
+            materials.append(slot.material)
+        else:
+            materials.append(mesh_materials[index] if index < len(mesh_materials) else None)
+    return materials
+
+
+def _role(obj: Any) -> str | None:
+    """What an evaluated object contributes: LIGHT, CUTTING_PLANE, MESH, VOLUME, or None."""
+    if obj.type == "LIGHT":
+        return "LIGHT"
+    settings = obj.original.hybrid_shearwarp
+    if settings.is_cutting_plane and obj.original.type != "VOLUME":
+        return "CUTTING_PLANE"
+    if obj.type in ("MESH", "VOLUME") and obj.visible_camera:
+        return obj.type
+    return None
+
+
+def _visible_instances(depsgraph: Any, hidden: Callable[[Any], bool]) -> Iterator[Any]:
+    """The depsgraph's object instances that render. Each is valid only until the iteration moves on."""
+    for instance in depsgraph.object_instances:
+        if (instance.is_instance or instance.show_self) and not hidden(instance):
+            yield instance
+
+
+def _export_volume(depsgraph: Any, hidden: Callable[[Any], bool], names: list[str],
+                   exported: ExportedScene) -> tuple[Volume | None, TransferFunction | None, bool]:
+    """Read the first volume by name. Instances do not outlive the iteration that produced them, so the chosen
+    one is found again by its rank among the volume instances."""
+    if not names:
+        return None, None, True
+    name = min(names)
+    if len(names) > 1:
+        skipped = ", ".join(f"'{n}'" for n in sorted(names)[1:])
+        exported.warnings.append(f"only one volume is rendered: '{name}'; skipped {skipped}")
+    rank = names.index(name)
+    volume_instances = (i for i in _visible_instances(depsgraph, hidden) if _role(i.object) == "VOLUME")
+    for index, instance in enumerate(volume_instances):
+        if index == rank:
+            return _read_volume(name, instance, exported)
+    raise AssertionError("the depsgraph changed between two iterations")
+
+
+def _read_volume(name: str, instance: Any,
+                 exported: ExportedScene) -> tuple[Volume | None, TransferFunction | None, bool]:
+    settings = instance.object.original.hybrid_shearwarp.volume
+    grid_name, dense = dense_grid_of(instance.object, instance.is_instance, settings.grid_name, name)
+    if dense is None:
+        exported.warnings.append(f"Volume object '{name}': grid '{grid_name}' is empty; rendered without it")
+        return None, None, True
+    exported.volume_object = name
+    try:
+        volume = dense.volume(np.array(instance.matrix_world))
+    except ValueError as exc:
+        raise SceneError(f"Volume object '{name}': {exc}") from None
+    return volume, transfer_from_settings(settings, dense.value_range, name), settings.shading
+
+
+def _cutting_plane(name: str, settings: Any, matrix_world: np.ndarray) -> CuttingPlane:
+    linear = matrix_world[:3, :3]
+    # A zero scale leaves no normal; CuttingPlane rejects the zero vector with a message.
+    normal = np.linalg.inv(linear).T[:, 2] if abs(np.linalg.det(linear)) > 1e-18 else np.zeros(3)
+    if settings.flip_cutting_plane:
+        normal = -normal
+    try:
+        return CuttingPlane(matrix_world[:3, 3], normal, show=settings.show_cutting_plane)
+    except ValueError as exc:
+        raise SceneError(f"Cutting plane '{name}': {exc} (is its scale zero?)") from None
+
+
+def _scene_bounds(collector: MeshCollector, volume: Volume | None) -> tuple[np.ndarray, np.ndarray]:
+    low, high = collector.bounds_min.copy(), collector.bounds_max.copy()
+    if volume is not None:
+        nx, ny, nz = volume.shape
+        corners = np.array([(i, j, k, 1.0) for i in (0, nx - 1) for j in (0, ny - 1) for k in (0, nz - 1)])
+        world = corners @ volume.index_to_world.T
+        low, high = np.minimum(low, world[:, :3].min(axis=0)), np.maximum(high, world[:, :3].max(axis=0))
+    if not np.isfinite(low).all():
+        low = high = np.zeros(3)
+    return low, high
+
+
+@dataclass(frozen=True)
+class _LightSource:
+    name: str
+    kind: str
+    color: tuple[float, float, float]
+    energy: float
+    matrix_world: np.ndarray
+
+    def directional(self, bounds: tuple[np.ndarray, np.ndarray]) -> Light:
+        axis = self.matrix_world[:3, 2]
+        offset = self.matrix_world[:3, 3] - (bounds[0] + bounds[1]) / 2
+        distance = float(np.linalg.norm(offset))
+        try:
+            if self.kind == "SUN" or distance < 1e-9:
+                return Light(axis, self.color, self.energy)
+            solid_angle = math.pi if self.kind == "AREA" else 4 * math.pi
+            return Light(offset, self.color, self.energy / (solid_angle * distance * distance))
+        except ValueError as exc:
+            raise SceneError(f"Light '{self.name}': {exc}") from None
+
+
+def _render_hidden_test(scene: Any) -> Callable[[Any], bool]:
+    """A predicate for instances hidden from renders, for viewport depsgraphs that include them: an object
+    with 'Disable in Renders', or in no collection that renders (hiding a collection hides its children)."""
+    rendered: set[int] = set()
+
+    def visit(collection: Any) -> None:
+        for obj in collection.objects:
+            rendered.add(obj.as_pointer())
+        for child in collection.children:
+            if not child.hide_render:
+                visit(child)
+
+    visit(scene.collection)
+
+    def hidden(instance: Any) -> bool:
+        obj = instance.object.original
+        if obj.hide_render:
+            return True
+        top = instance.parent.original if instance.is_instance else obj
+        return top.hide_render or top.as_pointer() not in rendered
+
+    return hidden

@@ -1,0 +1,129 @@
+"""Evaluated meshes -> world-space triangle arrays, merged into at most two ``hsw.Mesh`` (lit and unlit).
+
+Triangles index mesh *corners* rather than vertices, so that corner normals (smooth, flat and custom-split
+shading alike) come through exactly; every triangle carries its material's flat colour.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..core.scene import Mesh
+from .errors import SceneError
+from .materials import SurfaceColor, surface_color
+
+
+@dataclass(frozen=True)
+class TriangleMesh:
+    """A mesh datablock's triangulation in its own (object) space."""
+
+    positions: np.ndarray  # (V, 3) float32
+    corner_verts: np.ndarray  # (L,) int32: vertex of each corner
+    corner_normals: np.ndarray  # (L, 3) float32
+    triangles: np.ndarray  # (M, 3) int32 corner indices
+    material_indices: np.ndarray  # (M,) int32
+
+
+def triangulate(mesh: Any) -> TriangleMesh:
+    """Read an (evaluated) mesh with ``foreach_get`` only: no per-element Python."""
+    mesh.calc_loop_triangles()
+    n_verts, n_corners, n_tris = len(mesh.vertices), len(mesh.loops), len(mesh.loop_triangles)
+    positions = np.empty(n_verts * 3, np.float32)
+    mesh.attributes["position"].data.foreach_get("vector", positions)
+    corner_verts = np.empty(n_corners, np.int32)
+    mesh.attributes[".corner_vert"].data.foreach_get("value", corner_verts)
+    corner_normals = np.empty(n_corners * 3, np.float32)
+    mesh.corner_normals.foreach_get("vector", corner_normals)
+    triangles = np.empty(n_tris * 3, np.int32)
+    mesh.loop_triangles.foreach_get("loops", triangles)
+    material_indices = np.zeros(n_tris, np.int32)
+    face_materials = mesh.attributes.get("material_index")
+    if face_materials is not None and n_tris:
+        per_face = np.empty(len(mesh.polygons), np.int32)
+        face_materials.data.foreach_get("value", per_face)
+        triangle_faces = np.empty(n_tris, np.int32)
+        mesh.loop_triangle_polygons.foreach_get("value", triangle_faces)
+        material_indices = per_face[triangle_faces]
+    return TriangleMesh(positions.reshape(-1, 3), corner_verts, corner_normals.reshape(-1, 3),
+                        triangles.reshape(-1, 3), material_indices)
+
+
+@dataclass
+class _Chunk:
+    vertices: np.ndarray
+    normals: np.ndarray
+    triangles: np.ndarray
+    colors: np.ndarray
+
+
+@dataclass
+class MeshCollector:
+    """Accumulates object instances in world space; ``meshes()`` merges them for the renderer."""
+
+    _chunks: dict[bool, list[_Chunk]] = field(default_factory=lambda: {True: [], False: []})
+    _colors: dict[int, SurfaceColor] = field(default_factory=dict)
+    bounds_min: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
+    bounds_max: np.ndarray = field(default_factory=lambda: np.full(3, -np.inf))
+
+    def add(self, object_name: str, mesh: TriangleMesh, matrix_world: np.ndarray,
+            materials: list[Any]) -> None:
+        if not len(mesh.triangles):
+            return
+        linear, offset = matrix_world[:3, :3], matrix_world[:3, 3]
+        world_positions = (mesh.positions @ linear.T + offset).astype(np.float32)
+        if not np.isfinite(world_positions).all():
+            raise SceneError(f"Object '{object_name}': vertex positions are NaN or infinite in world space")
+        self.bounds_min = np.minimum(self.bounds_min, world_positions.min(axis=0))
+        self.bounds_max = np.maximum(self.bounds_max, world_positions.max(axis=0))
+        normals = mesh.corner_normals @ _normal_matrix(linear).T
+        lengths = np.linalg.norm(normals, axis=1, keepdims=True)
+        normals = (normals / np.maximum(lengths, 1e-20)).astype(np.float32)
+        surfaces = [self._surface(material) for material in materials] or [self._surface(None)]
+        palette = np.array([s.rgba for s in surfaces], np.float32)
+        lit_palette = np.array([s.lit for s in surfaces])
+        # Blender clamps out-of-range material indices to the last slot.
+        slots = np.clip(mesh.material_indices, 0, len(surfaces) - 1)
+        colors, lit = palette[slots], lit_palette[slots]
+        visible = colors[:, 3] > 0
+        vertices = world_positions[mesh.corner_verts]
+        for flag in (True, False):
+            keep = visible & (lit == flag)
+            if keep.any():
+                self._chunks[flag].append(_Chunk(vertices, normals, mesh.triangles[keep], colors[keep]))
+
+    def _surface(self, material: Any) -> SurfaceColor:
+        key = material.as_pointer() if material is not None else 0
+        if key not in self._colors:
+            self._colors[key] = surface_color(material)
+        return self._colors[key]
+
+    def meshes(self) -> list[Mesh]:
+        result = []
+        for lit, chunks in self._chunks.items():
+            if not chunks:
+                continue
+            starts = np.cumsum([0] + [len(c.vertices) for c in chunks[:-1]])
+            result.append(Mesh(
+                np.concatenate([c.vertices for c in chunks]),
+                np.concatenate([c.triangles + start for c, start in zip(chunks, starts, strict=True)]),
+                np.concatenate([c.colors for c in chunks]),
+                normals=np.concatenate([c.normals for c in chunks]),
+                lit=lit,
+                name="lit surfaces" if lit else "emitting surfaces",
+            ))
+        return result
+
+    @property
+    def is_empty(self) -> bool:
+        return not (self._chunks[True] or self._chunks[False])
+
+
+def _normal_matrix(linear: np.ndarray) -> np.ndarray:
+    """Normals transform by the inverse transpose; a degenerate (zero-scale) matrix keeps its directions."""
+    try:
+        return np.linalg.inv(linear).T
+    except np.linalg.LinAlgError:
+        return linear

@@ -1,0 +1,74 @@
+"""Export + render + write-back, shared by the render engine and the render-image operator."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..core.render import render
+from .errors import SceneError
+from .export import ExportedScene, export_scene
+from .image import write_image
+
+# Seconds spent in each stage of the most recent render, for the status bar and benchmarks.
+last_timings: dict[str, float] = {}
+
+
+@dataclass
+class RenderedFrame:
+    exported: ExportedScene
+    region: np.ndarray  # the rendered region over the background: premultiplied RGBA, row 0 = top
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def output_image(self) -> np.ndarray:
+        """What the saved file shows: the region, or the full frame around it if the border is not cropped."""
+        return self.exported.layout.output_image(self.region)
+
+
+def render_depsgraph(
+    depsgraph: Any,
+    camera_object: Any = None,
+    *,
+    progress: Callable[[float], None] = lambda fraction: None,
+    cancelled: Callable[[], bool] = lambda: False,
+) -> RenderedFrame | None:
+    """Export and render; None when cancelled. Raises ``SceneError`` for problems in the scene."""
+    start = time.perf_counter()
+    exported = export_scene(depsgraph, camera_object)
+    exported_at = time.perf_counter()
+    progress(0.2)
+    if cancelled():
+        return None
+    try:
+        image = render(exported.scene, exported.camera, **exported.settings)
+    except ValueError as exc:
+        raise SceneError(f"the renderer rejected the scene: {exc}") from None
+    rendered_at = time.perf_counter()
+    progress(0.9)
+    region = exported.composite(image)
+    timings = {"export": exported_at - start, "render": rendered_at - exported_at}
+    return RenderedFrame(exported, region, timings)
+
+
+def record_timings(frame: RenderedFrame, write_back_seconds: float) -> str:
+    """Remember the frame's stage timings as the latest, and describe them for the status bar."""
+    frame.timings["write_back"] = write_back_seconds
+    last_timings.clear()
+    last_timings.update(frame.timings)
+    return " | ".join(f"{stage.replace('_', ' ')} {seconds * 1000:.1f} ms"
+                      for stage, seconds in frame.timings.items())
+
+
+def render_scene_into_image(depsgraph: Any) -> tuple[RenderedFrame, str]:
+    """Render the depsgraph's scene into the add-on's image datablock, without Blender's render pipeline.
+    Returns the frame and a summary of its timings."""
+    frame = render_depsgraph(depsgraph)
+    assert frame is not None  # nothing cancels an operator's render
+    start = time.perf_counter()
+    write_image(depsgraph.scene.hybrid_shearwarp.image_name, frame.output_image)
+    return frame, record_timings(frame, time.perf_counter() - start)

@@ -1,0 +1,1 @@
+"""Settings, panels and operators of the Blender add-on; each module lists its classes in ``CLASSES``."""
