@@ -37,9 +37,10 @@ def head_phantom_array(shape: tuple[int, int, int] = (96, 96, 80), smooth: bool 
     hu[ellipsoid(0, -0.86, -0.2, 0.08, 0.1, 0.18) <= 1.0] = 30.0  # nose
     hu[(ellipsoid(0, 0.0, -0.75, 0.3, 0.3, 0.2) <= 1.0) & (brain > 1.0)] = 700.0  # skull base
     if smooth:
-        # Partial-volume blur as a scanner gives: one pass of a separable [1, 2, 1] filter.
-        for axis in range(3):
-            hu = 0.25 * np.roll(hu, -1, axis) + 0.5 * hu + 0.25 * np.roll(hu, 1, axis)
+        # Partial-volume blur as a scanner gives: two passes of a separable [1, 2, 1] filter.
+        for _ in range(2):
+            for axis in range(3):
+                hu = 0.25 * np.roll(hu, -1, axis) + 0.5 * hu + 0.25 * np.roll(hu, 1, axis)
     return np.round(hu).astype(np.int16)
 
 

@@ -1,0 +1,43 @@
+"""Writing rendered images to files (PNG/JPEG as 8-bit sRGB, EXR/TIFF as linear float) with OpenImageIO."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+
+def linear_to_srgb(linear: np.ndarray) -> np.ndarray:
+    c = np.clip(linear, 0.0, 1.0)
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1 / 2.4) - 0.055)
+
+
+def save_image(path: str | Path, image: np.ndarray, background: Sequence[float] | None = None) -> Path:
+    """Saves a premultiplied linear RGBA render. With ``background`` (linear RGB) the image is composited over
+    it and saved opaque; otherwise alpha is kept (straight alpha for 8-bit formats)."""
+    import OpenImageIO as oiio
+
+    path = Path(path)
+    if image.ndim != 3 or image.shape[2] != 4:
+        raise ValueError(f"expected an (height, width, 4) RGBA image, got shape {image.shape}")
+    rgba = np.asarray(image, dtype=np.float32)
+    if background is not None:
+        bg = np.asarray(background, dtype=np.float32).reshape(1, 1, 3)
+        rgba = np.concatenate([rgba[..., :3] + bg * (1 - rgba[..., 3:4]), np.ones_like(rgba[..., 3:4])], axis=2)
+    floating = path.suffix.lower() in (".exr", ".tif", ".tiff", ".hdr")
+    if floating:
+        pixels, fmt = rgba, "float"
+    else:
+        alpha = rgba[..., 3:4]
+        straight = np.where(alpha > 0, rgba[..., :3] / np.maximum(alpha, 1e-12), 0.0)
+        pixels = np.concatenate([linear_to_srgb(straight), np.clip(alpha, 0, 1)], axis=2)
+        pixels, fmt = np.round(pixels * 255).astype(np.uint8), "uint8"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out = oiio.ImageOutput.create(str(path))
+    if out is None:
+        raise ValueError(f"cannot write image {path}: {oiio.geterror()}")
+    spec = oiio.ImageSpec(rgba.shape[1], rgba.shape[0], 4, fmt)
+    if not out.open(str(path), spec) or not out.write_image(pixels) or not out.close():
+        raise ValueError(f"cannot write image {path}: {out.geterror()}")
+    return path
