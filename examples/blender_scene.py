@@ -16,7 +16,6 @@ import os
 from dataclasses import dataclass
 from typing import Any
 
-import bmesh
 import bpy
 import numpy as np
 from mathutils import Vector
@@ -84,6 +83,8 @@ def _material(name: str, color: tuple[float, ...], alpha: float = 1.0) -> Any:
 
 
 def _mesh_object(name: str, build: Any, material: Any, location: tuple[float, ...]) -> Any:
+    import bmesh  # exists only once bpy is imported
+
     mesh = bpy.data.meshes.new(name)
     bm = bmesh.new()
     build(bm)
@@ -125,6 +126,8 @@ def build_demo_scene(folder: str, width: int = 64, height: int = 48,
     volume_data.materials.append(volume_material)
     volume = bpy.data.objects.new("Blob", volume_data)
     scene.collection.objects.link(volume)
+
+    import bmesh
 
     plane = _mesh_object(
         "Plane", lambda bm: bmesh.ops.create_grid(bm, x_segments=1, y_segments=1, size=PLANE_SIZE / 2),

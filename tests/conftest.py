@@ -4,10 +4,8 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import shutil
-import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -15,25 +13,14 @@ from types import ModuleType
 from typing import Any
 
 import pytest
+from examples_loader import load_example
 
 BLENDER_USER_FOLDER = tempfile.mkdtemp(prefix="hybrid_shearwarp_blender_user_")
 os.environ["BLENDER_USER_RESOURCES"] = BLENDER_USER_FOLDER
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
     shutil.rmtree(BLENDER_USER_FOLDER, ignore_errors=True)
-
-
-def load_example(name: str) -> ModuleType:
-    """Import ``examples/<name>.py`` (examples are scripts, not a package)."""
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 @pytest.fixture(scope="session")
@@ -59,3 +46,15 @@ def empty_blender(addon: ModuleType, bpy_module: ModuleType) -> Iterator[Any]:
     bpy_module.ops.wm.read_homefile(use_empty=True)
     yield bpy_module.context.scene
     bpy_module.ops.wm.read_homefile(use_empty=True)
+
+
+@pytest.fixture(scope="session")
+def blender_scene(bpy_module: ModuleType) -> ModuleType:
+    """``examples/blender_scene.py``: the demo scene builder shared with the Cycles benchmark."""
+    return load_example("blender_scene")
+
+
+@pytest.fixture
+def demo(empty_blender: Any, blender_scene: ModuleType, tmp_path: Path) -> Any:
+    """The demo scene (VDB blob, translucent plane through it, red sphere in front, sun, camera) at 64x48."""
+    return blender_scene.build_demo_scene(str(tmp_path), width=64, height=48)

@@ -13,7 +13,7 @@ from .engine import ENGINE_ID, HybridShearWarpRenderEngine
 from .image import discard_pending
 from .volumes import grid_cache
 
-_CLASSES = (*properties.CLASSES, *operators.CLASSES, *panels.CLASSES, HybridShearWarpRenderEngine)
+CLASSES = (*properties.CLASSES, *operators.CLASSES, *panels.CLASSES, HybridShearWarpRenderEngine)
 
 # Built-in panels written for any engine ('BLENDER_RENDER' marks those) show for this one too, except for
 # features it does not render. The EEVEE material and world panels draw the node inputs it reads.
@@ -29,7 +29,7 @@ def register() -> None:
     global _registered
     if _registered:
         return
-    for cls in _CLASSES:
+    for cls in CLASSES:
         bpy.utils.register_class(cls)
     for owner, attribute, settings in properties.POINTERS:
         setattr(owner, attribute, bpy.props.PointerProperty(type=settings))
@@ -50,7 +50,7 @@ def unregister() -> None:
     _shared_panels.clear()
     for owner, attribute, _ in properties.POINTERS:
         delattr(owner, attribute)
-    for cls in reversed(_CLASSES):
+    for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)
     _registered = False
 

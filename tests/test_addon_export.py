@@ -1,0 +1,309 @@
+"""Scene export from the evaluated depsgraph: meshes, instances, materials, lights, cuts, volumes."""
+
+from __future__ import annotations
+
+import math
+
+import bpy
+import hybrid_shearwarp as hsw
+import numpy as np
+import pytest
+from hybrid_shearwarp.blender import volumes
+from hybrid_shearwarp.blender.export import export_scene
+from mathutils import Matrix
+
+
+def _export():
+    return export_scene(bpy.context.evaluated_depsgraph_get())
+
+
+def _triangle_count(exported) -> int:
+    return sum(len(mesh.triangles) for mesh in exported.scene.meshes)
+
+
+def _add_camera():
+    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    camera.location = (0.0, -10.0, 0.0)
+    camera.rotation_euler = (math.pi / 2, 0.0, 0.0)
+    bpy.context.scene.collection.objects.link(camera)
+    bpy.context.scene.camera = camera
+
+
+def _volume_object(name: str, path: str):
+    data = bpy.data.volumes.new(name)
+    data.filepath = path
+    obj = bpy.data.objects.new(name, data)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def test_meshes_are_triangulated_in_world_space_with_corner_normals(demo):
+    exported = _export()
+    (mesh,) = exported.scene.meshes  # plane and sphere merge into one lit mesh
+    sphere_triangles = 32 * 16 * 2 - 2 * 32
+    assert len(mesh.triangles) == sphere_triangles + 2
+    # The sphere's vertices are at its radius around its world location; its smooth normals point outwards.
+    centre = np.array(demo.sphere.location)
+    distance = np.linalg.norm(mesh.vertices - centre, axis=1)
+    on_sphere = np.abs(distance - 0.3) < 1e-5
+    assert on_sphere.sum() > 0.9 * (len(mesh.vertices) - 4)
+    outward = (mesh.vertices[on_sphere] - centre) / 0.3
+    np.testing.assert_allclose(np.sum(outward * mesh.normals[on_sphere], axis=1), 1.0, atol=1e-3)
+
+
+def test_modifiers_and_collection_instances_are_exported(demo):
+    modifier = demo.sphere.modifiers.new("Subdivision", "SUBSURF")
+    modifier.levels = modifier.render_levels = 1
+    base = _triangle_count(_export())
+    instances = bpy.data.collections.new("Instanced")
+    instances.objects.link(demo.sphere)
+    for offset in (1.0, 2.0):
+        empty = bpy.data.objects.new(f"Instance {offset}", None)
+        empty.instance_type, empty.instance_collection = "COLLECTION", instances
+        empty.location = (offset, 0.0, 0.0)
+        demo.scene.collection.objects.link(empty)
+    exported = _export()
+    sphere_triangles = base - 2
+    assert _triangle_count(exported) == base + 2 * sphere_triangles
+    assert exported.scene.meshes[0].vertices[:, 0].max() > 2.0 + 0.3 - 1e-3
+
+
+def test_text_and_curves_come_through_their_evaluated_mesh_once(empty_blender, blender_scene, tmp_path):
+    demo = blender_scene.build_demo_scene(str(tmp_path))
+    base = _triangle_count(_export())
+    text = bpy.data.objects.new("Text", bpy.data.curves.new("Text", "FONT"))
+    text.data.body = "Hi"
+    demo.scene.collection.objects.link(text)
+    assert _triangle_count(_export()) > base
+
+
+def test_objects_hidden_from_renders_are_skipped_by_the_operator(demo):
+    base = _triangle_count(_export())
+    demo.sphere.hide_render = True
+    assert _triangle_count(_export()) == 2
+    demo.sphere.hide_render = False
+    collection = bpy.data.collections.new("Hidden")
+    demo.scene.collection.children.link(collection)
+    demo.scene.collection.objects.unlink(demo.sphere)
+    collection.objects.link(demo.sphere)
+    collection.hide_render = True
+    assert _triangle_count(_export()) == 2
+    collection.hide_render = False
+    assert _triangle_count(_export()) == base
+
+
+def _material(shader_type: str | None, **inputs):
+    material = bpy.data.materials.new(shader_type or "viewport")
+    material.diffuse_color = (0.1, 0.6, 0.2, 0.7)
+    tree = material.node_tree
+    if shader_type is not None:
+        tree.nodes.remove(tree.nodes["Principled BSDF"])
+        shader = tree.nodes.new(shader_type)
+        tree.links.new(shader.outputs[0], tree.get_output_node("ALL").inputs["Surface"])
+    else:
+        shader = tree.nodes["Principled BSDF"]
+        texture = tree.nodes.new("ShaderNodeTexNoise")
+        tree.links.new(texture.outputs["Color"], shader.inputs["Base Color"])
+        tree.links.new(texture.outputs["Fac"], shader.inputs["Alpha"])
+    for name, value in inputs.items():
+        shader.inputs[name].default_value = value
+    return material
+
+
+PRINCIPLED = "ShaderNodeBsdfPrincipled"
+
+
+@pytest.mark.parametrize(("shader", "inputs", "rgba", "lit"), [
+    (PRINCIPLED, {"Base Color": (0.9, 0.5, 0.1, 1.0), "Alpha": 0.4}, (0.9, 0.5, 0.1, 0.4), True),
+    (PRINCIPLED, {"Base Color": (1, 1, 1, 1), "Transmission Weight": 1.0}, (1, 1, 1, 0.1), True),
+    ("ShaderNodeBsdfDiffuse", {"Color": (0.2, 0.3, 0.4, 1.0)}, (0.2, 0.3, 0.4, 0.7), True),
+    ("ShaderNodeEmission", {"Color": (1.0, 0.5, 0.0, 1.0), "Strength": 2.0}, (2.0, 1.0, 0.0, 1.0), False),
+    (None, {}, (0.1, 0.6, 0.2, 0.7), True),  # a texture-driven Principled falls back to the viewport colour
+])
+def test_material_colours(demo, shader, inputs, rgba, lit):
+    demo.sphere.data.materials[0] = _material(shader, **inputs)
+    demo.plane.hide_render = True
+    (mesh,) = _export().scene.meshes
+    np.testing.assert_allclose(mesh.colors, np.broadcast_to(rgba, mesh.colors.shape), atol=1e-6)
+    assert mesh.lit == lit
+
+
+def test_faces_pick_their_material_slot_and_no_material_is_grey(demo):
+    demo.plane.hide_render = True
+    mesh = demo.sphere.data
+    mesh.materials.append(_material("ShaderNodeBsdfDiffuse", Color=(0.0, 0.0, 1.0, 1.0)))
+    faces = np.zeros(len(mesh.polygons), np.int32)
+    faces[: len(faces) // 2] = 1
+    mesh.attributes.new("material_index", "INT", "FACE").data.foreach_set("value", faces)
+    colors = _export().scene.meshes[0].colors
+    distinct = {tuple(round(float(x), 3) for x in c) for c in colors}
+    assert distinct == {(1.0, 0.05, 0.02, 1.0), (0.0, 0.0, 1.0, 0.7)}
+    mesh.materials.clear()
+    np.testing.assert_allclose(_export().scene.meshes[0].colors[:, :3], 0.8)
+
+
+def test_lights(demo):
+    (sun,) = _export().scene.lights
+    np.testing.assert_allclose(sun.to_light, np.array(demo.sun.matrix_world.col[2][:3]), atol=1e-9)
+    assert sun.intensity == 2.0
+    point = bpy.data.objects.new("Lamp", bpy.data.lights.new("Lamp", "POINT"))
+    point.data.energy = 1000.0
+    point.location = (0.0, -4.0, 3.0)
+    demo.scene.collection.objects.link(point)
+    lamp = next(light for light in _export().scene.lights if light.intensity != 2.0)
+    exported = _export()
+    low, high = exported.scene.meshes[0].vertices.min(0), exported.scene.meshes[0].vertices.max(0)
+    nx, ny, nz = exported.scene.volume.shape
+    corners = exported.scene.volume.index_to_world @ np.array([[0, nx - 1], [0, ny - 1], [0, nz - 1], [1, 1]])
+    centre = (np.minimum(low, corners[:3].min(1)) + np.maximum(high, corners[:3].max(1))) / 2
+    offset = np.array(point.location) - centre
+    np.testing.assert_allclose(lamp.to_light, offset / np.linalg.norm(offset), atol=1e-6)
+    assert lamp.intensity == pytest.approx(1000.0 / (4 * math.pi * offset @ offset))
+
+
+def test_without_lights_a_headlight_shines_from_the_camera(demo):
+    bpy.data.objects.remove(demo.sun)
+    (light,) = _export().scene.lights
+    np.testing.assert_allclose(light.to_light, np.array(demo.camera.matrix_world.col[2][:3]), atol=1e-9)
+
+
+def test_cutting_plane_objects_cut_and_are_not_drawn(demo):
+    demo.plane.hybrid_shearwarp.is_cutting_plane = True
+    demo.plane.rotation_euler = (0.0, math.radians(90), 0.0)  # normal along +x
+    exported = _export()
+    (plane,) = exported.scene.cutting_planes
+    np.testing.assert_allclose(plane.normal, (1.0, 0.0, 0.0), atol=1e-7)
+    assert _triangle_count(exported) == 32 * 16 * 2 - 2 * 32
+    demo.plane.hybrid_shearwarp.flip_cutting_plane = True
+    np.testing.assert_allclose(_export().scene.cutting_planes[0].normal, (-1.0, 0.0, 0.0), atol=1e-7)
+    bpy.ops.hybrid_shearwarp.render_image()
+
+
+def test_volume_honours_grid_and_object_transforms_and_axis_order(empty_blender, blender_scene, tmp_path):
+    values = np.zeros((5, 4, 3), np.float32)
+    values[1:4, 1:3, 1:2] = 1.0
+    values[3, 2, 1] = 7.0  # one distinct voxel: x = 3, y = 2, z = 1
+    vdb = blender_scene.openvdb_module()
+    grid = vdb.FloatGrid()
+    grid.copyFromArray(values, ijk=(10, -4, 2))
+    grid.name = "density"
+    grid_matrix = np.array([[0.0, -0.2, 0.0, 1.0], [0.1, 0.0, 0.0, 2.0], [0.0, 0.0, 0.3, -1.0], [0, 0, 0, 1]])
+    grid.transform = vdb.createLinearTransform(grid_matrix.T.tolist())
+    path = str(tmp_path / "rotated.vdb")
+    vdb.write(path, grids=[grid])
+    del grid
+    obj = _volume_object("Rotated", path)
+    obj.matrix_world = Matrix.Translation((0.5, 0, 0)) @ Matrix.Rotation(0.3, 4, "Z") @ Matrix.Scale(2.0, 4)
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    volume = volumes.dense_grid_of(obj.evaluated_get(depsgraph), False, "density", obj.name)[1].volume(
+        np.array(obj.matrix_world))
+    assert volume.shape == (3, 2, 1)  # the active voxels only
+    k, j, i = np.argwhere(volume.data == 7.0)[0]
+    # Blender's own grid transform, independently: index (13, -2, 3) of the file's grid.
+    blender_grid = obj.evaluated_get(depsgraph).data.grids["density"]
+    expected = np.array(obj.matrix_world) @ np.array(blender_grid.matrix_object) @ (13, -2, 3, 1.0)
+    np.testing.assert_allclose(volume.index_to_world @ (i, j, k, 1.0), expected, atol=1e-6)
+
+
+def test_vdb_sequence_follows_the_frame_and_grids_are_cached(empty_blender, blender_scene, tmp_path):
+    for frame, level in ((1, 0.25), (2, 0.75)):
+        values = np.zeros((6, 6, 6), np.float32)
+        values[1:5, 1:5, 1:5] = level
+        blender_scene.write_vdb(str(tmp_path / f"smoke_{frame:04d}.vdb"), values)
+    obj = _volume_object("Smoke", str(tmp_path / "smoke_0001.vdb"))
+    obj.data.is_sequence, obj.data.frame_duration, obj.data.frame_start = True, 2, 1
+    _add_camera()
+    volumes.grid_cache.clear()
+    scene = bpy.context.scene
+    maxima = []
+    for frame in (1, 2, 1, 2):
+        scene.frame_set(frame)
+        maxima.append(_export().scene.volume.data.max())
+    assert maxima == [0.25, 0.75, 0.25, 0.75]
+    assert (volumes.grid_cache.misses, volumes.grid_cache.hits) == (2, 2)
+
+
+def test_grids_made_by_geometry_nodes_are_exported(empty_blender, blender_scene, tmp_path):
+    demo = blender_scene.build_demo_scene(str(tmp_path))
+    bpy.data.objects.remove(demo.volume)
+    import bmesh  # exists only once bpy is imported
+
+    cube_mesh = bpy.data.meshes.new("Cube")
+    bm = bmesh.new()
+    bmesh.ops.create_cube(bm, size=1.0)
+    bm.to_mesh(cube_mesh)
+    bm.free()
+    cube = bpy.data.objects.new("Fog", cube_mesh)
+    demo.scene.collection.objects.link(cube)
+    tree = bpy.data.node_groups.new("Mesh to Volume", "GeometryNodeTree")
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    to_volume = tree.nodes.new("GeometryNodeMeshToVolume")
+    to_volume.inputs["Density"].default_value = 2.0
+    tree.links.new(tree.nodes.new("NodeGroupInput").outputs[0], to_volume.inputs["Mesh"])
+    tree.links.new(to_volume.outputs[0], tree.nodes.new("NodeGroupOutput").inputs[0])
+    cube.modifiers.new("To Volume", "NODES").node_group = tree
+    exported = _export()
+    assert exported.volume_object == "Fog"
+    assert exported.scene.volume.data.max() == pytest.approx(2.0)
+    assert exported.scene.transfer == hsw.TransferFunction.fit(*exported.scene.volume.value_range())
+    bpy.ops.hybrid_shearwarp.render_image()
+
+
+def test_several_volumes_render_the_first_by_name_and_report_the_others(demo, blender_scene):
+    _volume_object("Another", demo.vdb_path)
+    _volume_object("Zebra", demo.vdb_path)
+    exported = _export()
+    assert exported.volume_object == "Another"
+    assert exported.warnings == ["only one volume is rendered: 'Another'; skipped 'Blob', 'Zebra'"]
+    bpy.ops.render.render()  # a warning, not an error
+
+
+def test_default_transfer_fits_any_value_range(empty_blender, blender_scene, tmp_path):
+    demo = blender_scene.build_demo_scene(str(tmp_path))
+    blender_scene.write_vdb(demo.vdb_path, 1000.0 + 2000.0 * blender_scene.blob_density())
+    bpy.data.objects.remove(demo.plane)
+    bpy.data.objects.remove(demo.sphere)
+    exported = _export()
+    low, high = exported.scene.volume.value_range()
+    assert exported.scene.transfer == hsw.TransferFunction.fit(low, high) and high > 2900
+    bpy.ops.hybrid_shearwarp.render_image()
+    from addon_helpers import image_pixels
+
+    assert image_pixels()[24, 32, 3] > 0.5
+
+
+def test_transfer_settings(demo):
+    settings = demo.volume.hybrid_shearwarp.volume
+    settings.transfer_preset = "CT_BONE"
+    assert _export().scene.transfer == hsw.TransferFunction.ct_bone()
+    settings.transfer_preset, settings.window_width, settings.window_level = "WINDOW_LEVEL", 0.5, 0.5
+    settings.opacity_scale = 0.5
+    assert _export().scene.transfer.points == ((0.25, 0, 0, 0, 0), (0.75, 1, 1, 1, 0.25))
+    settings.use_gradient_opacity, settings.gradient_low, settings.gradient_high = True, 0.01, 0.1
+    gradient = _export().scene.transfer.gradient_opacity
+    np.testing.assert_allclose(gradient, ((0.01, 0.0), (0.1, 1.0)), rtol=1e-6)
+    settings.shading = False
+    assert _export().scene.shading is False
+
+    settings.opacity_scale, settings.use_gradient_opacity, settings.transfer_preset = 1.0, False, "FIT"
+    bpy.context.view_layer.objects.active = demo.volume
+    assert bpy.ops.hybrid_shearwarp.transfer_points_from_preset() == {"FINISHED"}
+    assert settings.transfer_preset == "CUSTOM"
+    exported = _export()
+    fitted = hsw.TransferFunction.fit(*exported.scene.volume.value_range())
+    np.testing.assert_allclose(exported.scene.transfer.points, fitted.points, rtol=1e-6)  # float32 settings
+    bpy.ops.hybrid_shearwarp.transfer_point_add()
+    assert len(settings.points) == 5
+    bpy.ops.hybrid_shearwarp.transfer_point_remove()
+    settings.points.clear()
+    with pytest.raises(RuntimeError, match="'Blob': the Custom Points transfer function has no points"):
+        bpy.ops.hybrid_shearwarp.render_image()
+
+
+def test_render_settings_reach_the_renderer(demo):
+    settings = demo.scene.hybrid_shearwarp
+    settings.max_ray_opacity, settings.zlist_opacity_threshold, settings.threads = 0.9, 0.8, 1
+    settings.auto_sampling_rate, settings.sampling_rate = False, 1.0
+    assert _export().settings == pytest.approx(
+        {"threads": 1, "max_ray_opacity": 0.9, "zlist_opacity_threshold": 0.8, "sampling_rate": 1.0})

@@ -1,0 +1,198 @@
+"""The render engine and the render-image operator on the demo scene, with the real headless ``bpy``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import bpy
+import hybrid_shearwarp as hsw
+import numpy as np
+import pytest
+from addon_helpers import file_pixels, image_pixels, render_still
+from hybrid_shearwarp.blender.export import export_scene
+
+
+def _pixel(demo, blender_scene, point):
+    return blender_scene.pixel_of(demo.scene, demo.camera, point)
+
+
+def test_engine_renders_sphere_over_translucent_plane_and_volume(demo, blender_scene, tmp_path):
+    saved = render_still(demo.scene, tmp_path / "still.exr")
+    image = image_pixels()
+    assert image.shape == (48, 64, 4)
+
+    x, y = _pixel(demo, blender_scene, blender_scene.SPHERE_CENTRE)
+    red, green, blue, alpha = image[y, x]
+    assert alpha == pytest.approx(1.0, abs=1e-3)
+    assert red > 0.3 and red > 4 * green and red > 4 * blue  # the opaque red sphere hides what is behind
+
+    # Beyond the blob's footprint only the plane covers the pixel: blue-tinted, as translucent as its alpha.
+    x, y = _pixel(demo, blender_scene, (1.6, 0.0, 1.5))
+    red, green, blue, alpha = image[y, x]
+    assert alpha == pytest.approx(blender_scene.PLANE_ALPHA, abs=0.02)
+    assert blue > 2 * red and blue > green > 0
+
+    # The volume adds opacity to the plane where both cover the pixel.
+    x, y = _pixel(demo, blender_scene, (-0.4, 0.0, -0.3))
+    assert image[y, x, 3] > blender_scene.PLANE_ALPHA + 0.2
+
+    # The saved EXR is the same linear image, oriented the same way (the result buffer is bottom-up).
+    np.testing.assert_allclose(file_pixels(saved), image, atol=1e-3)
+
+
+def test_image_datablock_equals_native_render_of_exported_scene(demo):
+    bpy.ops.render.render()
+    exported = export_scene(bpy.context.evaluated_depsgraph_get())
+    expected = exported.composite(hsw.render(exported.scene, exported.camera, **exported.settings))
+    np.testing.assert_array_equal(image_pixels(), expected)
+    image = bpy.data.images["Hybrid Shear-Warp"]
+    assert image.alpha_mode == "PREMUL" and image.use_fake_user and image.is_float
+
+
+def test_render_image_operator_matches_engine_without_render_pipeline(demo):
+    bpy.ops.render.render()
+    from_engine = image_pixels()
+    bpy.data.images.remove(bpy.data.images["Hybrid Shear-Warp"])
+    assert bpy.ops.hybrid_shearwarp.render_image() == {"FINISHED"}
+    np.testing.assert_array_equal(image_pixels(), from_engine)
+
+
+def test_image_name_setting_renames_the_datablock(demo):
+    demo.scene.hybrid_shearwarp.image_name = "My Render"
+    bpy.ops.hybrid_shearwarp.render_image()
+    assert "My Render" in bpy.data.images and "Hybrid Shear-Warp" not in bpy.data.images
+
+
+def test_image_loaded_from_a_file_is_never_overwritten(demo, tmp_path):
+    path = render_still(demo.scene, tmp_path / "first.exr")
+    bpy.data.images.remove(bpy.data.images["Hybrid Shear-Warp"])
+    user_image = bpy.data.images.load(str(path))
+    user_image.name = "Hybrid Shear-Warp"
+    with pytest.raises(RuntimeError, match="is not the add-on's to overwrite"):
+        bpy.ops.hybrid_shearwarp.render_image()
+
+
+def test_animation_of_three_frames_writes_three_files(demo, tmp_path):
+    scene = demo.scene
+    scene.frame_start, scene.frame_end = 1, 3
+    sphere = demo.sphere
+    for frame, x in ((1, -0.5), (3, 0.5)):
+        sphere.location.x = x
+        sphere.keyframe_insert("location", frame=frame)
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.filepath = str(tmp_path / "frame_")
+    bpy.ops.render.render(animation=True)
+    written = sorted(p.name for p in tmp_path.glob("frame_*.png"))
+    assert written == ["frame_0001.png", "frame_0002.png", "frame_0003.png"]
+    first, last = (file_pixels(tmp_path / name) for name in (written[0], written[-1]))
+    assert np.abs(first - last).max() > 0.1  # the sphere moved
+
+
+def test_world_colour_is_the_background_unless_film_is_transparent(demo):
+    world = bpy.data.worlds.new("World")
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.2, 0.4, 0.1, 1.0)
+    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.5
+    demo.scene.world = world
+    demo.scene.render.film_transparent = False
+    bpy.ops.hybrid_shearwarp.render_image()
+    corner = image_pixels()[0, 0]
+    np.testing.assert_allclose(corner, (0.1, 0.2, 0.05, 1.0), atol=1e-6)
+    assert np.all(image_pixels()[..., 3] == 1.0)
+
+
+@pytest.mark.parametrize("crop", [True, False])
+def test_render_border_renders_the_same_pixels_as_the_full_frame(demo, tmp_path, crop):
+    render = demo.scene.render
+    bpy.ops.hybrid_shearwarp.render_image()
+    full = image_pixels()
+    render.use_border, render.use_crop_to_border = True, crop
+    render.border_min_x, render.border_max_x, render.border_min_y, render.border_max_y = 0.25, 0.8, 0.1, 0.6
+    saved = render_still(demo.scene, tmp_path / "border.exr")
+    # Blender truncates the border to whole pixels: x 16..51, y (from the bottom) 4..28 -> rows 20..43.
+    columns, rows = slice(16, 51), slice(48 - 28, 48 - 4)
+    image = image_pixels()
+    if crop:
+        assert image.shape == (24, 35, 4)
+        region = image
+    else:
+        assert image.shape == (48, 64, 4)
+        region = image[rows, columns]
+        outside = image.copy()
+        outside[rows, columns] = 0
+        assert not outside.any()
+    np.testing.assert_allclose(file_pixels(saved), image, atol=1e-3)
+    # Same rays; only the shear-warp intermediate image's resampling may differ slightly.
+    assert np.abs(region - full[rows, columns]).mean() < 0.01
+
+
+def test_exported_camera_projects_like_blender(demo, blender_scene):
+    """Sensor fit, shift, pixel aspect and resolution percentage, against bpy_extras' own projection."""
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+
+    scene, camera = demo.scene, demo.camera
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 90, 120, 50
+    scene.render.pixel_aspect_x = 1.5
+    camera.data.sensor_fit, camera.data.shift_x, camera.data.shift_y = "VERTICAL", 0.1, -0.05
+    for camera_type in ("PERSP", "ORTHO"):
+        camera.data.type = camera_type
+        exported = export_scene(bpy.context.evaluated_depsgraph_get())
+        assert (exported.camera.width, exported.camera.height) == (45, 60)
+        for point in ((0.3, -0.2, 0.4), blender_scene.SPHERE_CENTRE, (-1.0, 0.5, -0.5)):
+            clip = exported.camera.projection @ exported.camera.world_to_camera @ np.array((*point, 1.0))
+            ndc = clip[:2] / clip[3]
+            expected = np.array(world_to_camera_view(scene, camera, Vector(point))[:2]) * 2 - 1
+            np.testing.assert_allclose(ndc, expected, atol=1e-5)
+
+
+def test_file_saved_to_disk_and_reopened_renders_the_same(demo, tmp_path):
+    bpy.ops.hybrid_shearwarp.render_image()
+    before = image_pixels()
+    path = tmp_path / "saved.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), relative_remap=True)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    bpy.ops.hybrid_shearwarp.render_image()
+    np.testing.assert_array_equal(image_pixels(), before)
+
+
+def test_linked_library_with_relative_vdb_path_renders(demo, blender_scene, tmp_path):
+    """Objects linked from a library whose VDB path is relative to the library, not to the open file."""
+    bpy.ops.hybrid_shearwarp.render_image()
+    before = image_pixels()
+    library_folder, main_folder = tmp_path / "library", tmp_path / "shots" / "deep"
+    library_folder.mkdir()
+    main_folder.mkdir(parents=True)
+    vdb = library_folder / "blob.vdb"
+    Path(demo.vdb_path).rename(vdb)
+    demo.volume.data.filepath = str(vdb)
+    library = library_folder / "assets.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(library), relative_remap=True)
+    assert bpy.data.volumes["Blob"].filepath == "//blob.vdb"
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.wm.save_as_mainfile(filepath=str(main_folder / "shot.blend"))
+    names = ["Blob", "Plane", "Sphere", "Sun", "Camera"]
+    with bpy.data.libraries.load(str(library), link=True, relative=True) as (_, target):
+        target.objects = names
+    scene = bpy.context.scene
+    for obj in target.objects:
+        assert obj.library is not None
+        scene.collection.objects.link(obj)
+    scene.camera = bpy.data.objects["Camera"]
+    scene.render.engine = "HYBRID_SHEARWARP"
+    scene.render.resolution_x, scene.render.resolution_y = 64, 48
+    scene.render.film_transparent = True
+    bpy.ops.hybrid_shearwarp.render_image()
+    np.testing.assert_array_equal(image_pixels(), before)
+
+
+def test_the_add_on_touches_only_its_settings_and_image(demo):
+    collections = ("objects", "meshes", "materials", "volumes", "lights", "cameras", "worlds", "node_groups")
+    before = {name: sorted(getattr(bpy.data, name).keys()) for name in collections}
+    images_before = set(bpy.data.images.keys())
+    bpy.ops.render.render()
+    bpy.ops.hybrid_shearwarp.render_image()
+    assert {name: sorted(getattr(bpy.data, name).keys()) for name in collections} == before
+    # 'Render Result' is Blender's own, made by every render whatever the engine.
+    assert set(bpy.data.images.keys()) - images_before == {"Hybrid Shear-Warp", "Render Result"}
