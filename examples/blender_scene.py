@@ -149,6 +149,7 @@ def build_demo_scene(folder: str, width: int = 64, height: int = 48,
     _look_at(camera, (0.0, 0.0, 0.0))
     scene.collection.objects.link(camera)
     scene.camera = camera
+    bpy.context.view_layer.update()  # world matrices, for pixel_of before any render
     return DemoScene(scene, volume, plane, sphere, sun, camera, vdb_path)
 
 

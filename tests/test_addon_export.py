@@ -161,13 +161,17 @@ def test_lights(demo):
     assert lamp.intensity == pytest.approx(1000.0 / (4 * math.pi * offset @ offset))
 
 
-def test_without_lights_a_headlight_shines_from_the_camera(demo):
+def test_without_lights_the_renderer_lights_from_the_camera(demo, blender_scene):
+    from addon_helpers import image_pixels
+
     bpy.data.objects.remove(demo.sun)
-    (light,) = _export().scene.lights
-    np.testing.assert_allclose(light.to_light, np.array(demo.camera.matrix_world.col[2][:3]), atol=1e-9)
+    assert _export().scene.lights == ()
+    bpy.ops.hybrid_shearwarp.render_image()
+    x, y = blender_scene.pixel_of(demo.scene, demo.camera, blender_scene.SPHERE_CENTRE)
+    assert image_pixels()[y, x, 0] > 0.5  # the sphere faces the camera: lit, not black
 
 
-def test_cutting_plane_objects_cut_and_are_not_drawn(demo):
+def test_cutting_plane_objects_cut_and_are_not_drawn(demo, blender_scene):
     demo.plane.hybrid_shearwarp.is_cutting_plane = True
     demo.plane.rotation_euler = (0.0, math.radians(90), 0.0)  # normal along +x
     exported = _export()
@@ -176,7 +180,24 @@ def test_cutting_plane_objects_cut_and_are_not_drawn(demo):
     assert _triangle_count(exported) == 32 * 16 * 2 - 2 * 32
     demo.plane.hybrid_shearwarp.flip_cutting_plane = True
     np.testing.assert_allclose(_export().scene.cutting_planes[0].normal, (-1.0, 0.0, 0.0), atol=1e-7)
+
+    from addon_helpers import image_pixels
+
+    demo.plane.hide_render = True  # the uncut volume, without the plane
     bpy.ops.hybrid_shearwarp.render_image()
+    uncut = image_pixels()
+    demo.plane.hide_render = False
+    bpy.ops.hybrid_shearwarp.render_image()
+    cut = image_pixels()
+    # The flipped cut removes x < 0; x > 0 is kept (right of the sphere, which hides the volume behind).
+    for point, removed in (((-0.5, 0.0, 0.0), True), ((0.75, 0.0, 0.1), False)):
+        x, y = blender_scene.pixel_of(demo.scene, demo.camera, point)
+        window = (slice(y - 1, y + 2), slice(x - 1, x + 2))
+        assert uncut[window][..., 3].min() > 0.2
+        if removed:
+            assert cut[window][..., 3].max() < 0.01
+        else:
+            np.testing.assert_allclose(cut[window], uncut[window], atol=0.05)
 
 
 def test_volume_honours_grid_and_object_transforms_and_axis_order(empty_blender, blender_scene, tmp_path):

@@ -11,8 +11,8 @@ What is exported:
 - lights as directional lights. A Sun shines from its +Z axis with intensity = Strength (irradiance, W/m^2).
   Point, Spot and Area lights are approximated by a directional light from the light's position towards the
   centre of the scene's bounding box, with the irradiance they give there: Power / (4 pi d^2) for point and
-  spot lights, Power / (pi d^2) for area lights (on their axis). Without any light a headlight shines from the
-  camera, so a scene never renders unlit;
+  spot lights, Power / (pi d^2) for area lights (on their axis). Without any light the renderer lights the
+  scene from the camera;
 - the scene camera through ``calc_matrix_camera`` (sensor fit, shift, ortho scale, resolution percentage,
   pixel aspect) cropped to the render border;
 - the world colour as an opaque background, unless Film > Transparent.
@@ -36,8 +36,6 @@ from .materials import world_color
 from .meshes import MeshCollector, TriangleMesh, triangulate
 from .transfer import transfer_from_settings
 from .volumes import dense_grid_of
-
-HEADLIGHT_INTENSITY = 1.0
 
 
 @dataclass(frozen=True)
@@ -161,9 +159,6 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
     volume, transfer, shading = _export_volume(depsgraph, hidden, volume_names, exported)
     bounds = _scene_bounds(collector, volume)
     directional = [light.directional(bounds) for light in lights if light.energy > 0]
-    if not directional:
-        to_camera = np.linalg.inv(camera.world_to_camera)[:3, 2]
-        directional = [Light(to_camera, intensity=HEADLIGHT_INTENSITY)]
     exported.scene = Scene(volume=volume, transfer=transfer, meshes=collector.meshes(), lights=directional,
                            cutting_planes=list(planes.values()), shading=shading)
     if volume is None and collector.is_empty:

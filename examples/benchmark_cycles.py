@@ -1,0 +1,92 @@
+"""The demo scene (VDB blob, translucent plane, opaque sphere, sun) through the Hybrid Shear-Warp engine and
+through Cycles (32 samples, CPU), end to end through ``bpy.ops.render.render(write_still=True)``.
+
+    python examples/benchmark_cycles.py [--sizes 256 512] [--repeats 5] [--cycles-repeats 1]
+
+For our engine the time is split into export (depsgraph -> arrays), render (the native renderer) and
+write-back (render result + image datablock); the rest of the end-to-end time is Blender's render pipeline
+(render depsgraph evaluation, which loads the VDB, colour management and saving the PNG). Each engine renders
+once to warm up (first-use costs: kernel loading, the grid cache) before timing; times are medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="hybrid_shearwarp_benchmark_"))
+
+import bpy  # noqa: E402  (after BLENDER_USER_RESOURCES: never touch a real Blender profile)
+import hybrid_shearwarp  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import blender_scene  # noqa: E402
+
+CYCLES_SAMPLES = 32
+
+
+def _render_seconds(repeats: int) -> list[float]:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        bpy.ops.render.render(write_still=True)
+        times.append(time.perf_counter() - start)
+    return times
+
+
+def benchmark(size: int, repeats: int, cycles_repeats: int, folder: str) -> dict[str, float]:
+    from hybrid_shearwarp.blender.pipeline import last_timings
+
+    demo = blender_scene.build_demo_scene(folder, width=size, height=size)
+    scene = demo.scene
+    scene.render.filepath = os.path.join(folder, f"hybrid_{size}.png")
+    _render_seconds(1)
+    stages: dict[str, list[float]] = {"export": [], "render": [], "write_back": []}
+    ours = []
+    for _ in range(repeats):
+        ours += _render_seconds(1)
+        for stage, values in stages.items():
+            values.append(last_timings[stage])
+
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = CYCLES_SAMPLES
+    scene.render.filepath = os.path.join(folder, f"cycles_{size}.png")
+    _render_seconds(1)
+    cycles = _render_seconds(cycles_repeats)
+
+    result = {"size": size, "ours": statistics.median(ours), "cycles": statistics.median(cycles),
+              "cycles_denoising": scene.cycles.use_denoising}
+    result.update({stage: statistics.median(values) for stage, values in stages.items()})
+    result["blender_pipeline"] = result["ours"] - sum(result[stage] for stage in stages)
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
+    parser.add_argument("--repeats", type=int, default=5, help="timed renders with our engine per size")
+    parser.add_argument("--cycles-repeats", type=int, default=1, help="timed Cycles renders per size")
+    args = parser.parse_args()
+    hybrid_shearwarp.register()
+    print(f"Cycles: {CYCLES_SAMPLES} samples, CPU, {os.cpu_count()} logical cores; times in ms (medians)")
+    print(f"{'size':>9} {'cycles':>9} {'ours':>8} {'speed-up':>8} | {'export':>7} {'render':>7} "
+          f"{'write':>6} {'blender':>8}")
+    with tempfile.TemporaryDirectory(prefix="hybrid_shearwarp_benchmark_") as folder:
+        for size in args.sizes:
+            r = benchmark(size, args.repeats, args.cycles_repeats, folder)
+            print(f"{size:>4}x{size:<4} {r['cycles'] * 1e3:>9.0f} {r['ours'] * 1e3:>8.1f} "
+                  f"{r['cycles'] / r['ours']:>7.0f}x | {r['export'] * 1e3:>7.1f} {r['render'] * 1e3:>7.1f} "
+                  f"{r['write_back'] * 1e3:>6.1f} {r['blender_pipeline'] * 1e3:>8.1f}"
+                  f"{'' if not r['cycles_denoising'] else '   (Cycles denoising on)'}")
+    hybrid_shearwarp.unregister()
+
+
+if __name__ == "__main__":
+    main()
