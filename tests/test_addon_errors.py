@@ -32,6 +32,13 @@ def test_volume_file_missing(demo, tmp_path):
     _both_fail(tmp_path, r"Volume object 'Blob': cannot load '.*missing\.vdb': .*not found")
 
 
+def _new_vdb(demo, tmp_path) -> str:
+    """A fresh file for the demo volume: Blender keeps the grid list of a file it has loaded."""
+    path = str(tmp_path / "replaced.vdb")
+    demo.volume.data.filepath = path
+    return path
+
+
 def _write_vector_grid(blender_scene, path: str) -> None:
     vdb = blender_scene.openvdb_module()
     grid = vdb.Vec3SGrid()
@@ -42,7 +49,7 @@ def _write_vector_grid(blender_scene, path: str) -> None:
 
 
 def test_volume_with_only_a_vector_grid(demo, blender_scene, tmp_path):
-    _write_vector_grid(blender_scene, demo.vdb_path)
+    _write_vector_grid(blender_scene, _new_vdb(demo, tmp_path))
     _both_fail(tmp_path, r"'Blob' has no scalar grid to render \(grids: velocity \(vector_float\)\)")
     demo.volume.hybrid_shearwarp.volume.grid_name = "velocity"
     _both_fail(tmp_path, "Volume object 'Blob': grid 'velocity' holds vector_float values; only scalar grids")
@@ -58,7 +65,7 @@ def test_volume_filled_with_nan(demo, blender_scene, tmp_path):
     grid = vdb.FloatGrid()
     grid.name = "density"
     grid.fill((0, 0, 0), (5, 4, 3), float("nan"), active=True)  # copyFromArray would drop NaN voxels
-    vdb.write(demo.vdb_path, grids=[grid])
+    vdb.write(_new_vdb(demo, tmp_path), grids=[grid])
     del grid
     _both_fail(tmp_path, "Volume object 'Blob': grid 'density' contains NaN or infinite values")
 
@@ -77,7 +84,7 @@ def test_empty_render_border(demo, tmp_path):
 
 
 def test_empty_grid_renders_the_rest_with_a_warning(demo, blender_scene, tmp_path):
-    blender_scene.write_vdb(demo.vdb_path, np.zeros((4, 4, 4), np.float32))
+    blender_scene.write_vdb(_new_vdb(demo, tmp_path), np.zeros((4, 4, 4), np.float32))
     assert bpy.ops.hybrid_shearwarp.render_image() == {"FINISHED"}
     render_still(demo.scene, tmp_path / "still.exr")
     assert (tmp_path / "still.exr").exists()

@@ -282,7 +282,8 @@ def test_several_volumes_render_the_first_by_name_and_report_the_others(demo, bl
 
 def test_default_transfer_fits_any_value_range(empty_blender, blender_scene, tmp_path):
     demo = blender_scene.build_demo_scene(str(tmp_path))
-    blender_scene.write_vdb(demo.vdb_path, 1000.0 + 2000.0 * blender_scene.blob_density())
+    demo.volume.data.filepath = str(tmp_path / "offset.vdb")
+    blender_scene.write_vdb(demo.volume.data.filepath, 1000.0 + 2000.0 * blender_scene.blob_density())
     bpy.data.objects.remove(demo.plane)
     bpy.data.objects.remove(demo.sphere)
     exported = _export()
