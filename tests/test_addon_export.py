@@ -329,3 +329,6 @@ def test_render_settings_reach_the_renderer(demo):
     settings.auto_sampling_rate, settings.sampling_rate = False, 1.0
     assert _export().settings == pytest.approx(
         {"threads": 1, "max_ray_opacity": 0.9, "zlist_opacity_threshold": 0.8, "sampling_rate": 1.0})
+    settings.threads = 0
+    demo.scene.render.threads_mode, demo.scene.render.threads = "FIXED", 3
+    assert _export().settings["threads"] == 3

@@ -196,3 +196,21 @@ def test_the_add_on_touches_only_its_settings_and_image(demo):
     assert {name: sorted(getattr(bpy.data, name).keys()) for name in collections} == before
     # 'Render Result' is Blender's own, made by every render whatever the engine.
     assert set(bpy.data.images.keys()) - images_before == {"Hybrid Shear-Warp", "Render Result"}
+
+
+def test_renders_from_a_job_thread_write_the_image_on_the_main_thread(demo):
+    """F12 in the UI renders in a job thread, where bpy.data must not be touched: the write waits for a
+    main-thread timer (which only Blender's event loop runs, so the test calls it)."""
+    import threading
+
+    from hybrid_shearwarp.blender import image
+
+    pixels = np.random.default_rng(1).random((6, 5, 4), dtype=np.float32)
+    worker = threading.Thread(target=image.write_image_from_any_thread, args=("From Thread", pixels))
+    worker.start()
+    worker.join()
+    assert "From Thread" not in bpy.data.images
+    assert bpy.app.timers.is_registered(image._write_pending)
+    bpy.app.timers.unregister(image._write_pending)
+    image._write_pending()
+    np.testing.assert_array_equal(image_pixels("From Thread"), pixels)

@@ -26,6 +26,10 @@ class HybridShearWarpRenderEngine(bpy.types.RenderEngine):
     bl_idname = ENGINE_ID
     bl_label = "Hybrid Shear-Warp"
     bl_use_preview = False
+    # The export reads Cycles/EEVEE shader nodes (Principled BSDF...): keep them in the node editor, and let
+    # Material Preview shading use EEVEE.
+    bl_use_shading_nodes_custom = False
+    bl_use_eevee_viewport = True
 
     def render(self, depsgraph: Any) -> None:
         try:

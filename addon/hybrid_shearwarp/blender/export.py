@@ -178,11 +178,9 @@ def _export_camera(depsgraph: Any, camera: Any, layout: FrameLayout) -> Camera:
 
 def _render_settings(scene: Any) -> dict[str, Any]:
     settings = scene.hybrid_shearwarp
-    threads = settings.threads
-    if threads == 0 and scene.render.threads_mode == "FIXED":
-        threads = scene.render.threads
     return {
-        "threads": threads,
+        # Blender's thread count honours its Auto/Fixed setting and the command line's --threads.
+        "threads": settings.threads or scene.render.threads,
         "max_ray_opacity": settings.max_ray_opacity,
         "zlist_opacity_threshold": settings.zlist_opacity_threshold,
         "sampling_rate": None if settings.auto_sampling_rate else settings.sampling_rate,

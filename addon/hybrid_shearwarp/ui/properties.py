@@ -115,7 +115,7 @@ class HybridShearWarpSceneSettings(bpy.types.PropertyGroup):
     )
     threads: IntProperty(
         name="Threads", min=0, max=1024, default=0,
-        description="Worker threads; 0 follows Blender's render threads setting (all cores by default)",
+        description="Worker threads; 0 follows Blender's render threads (Performance > Threads)",
     )
 
 
