@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -21,8 +22,13 @@ last_timings: dict[str, float] = {}
 @dataclass
 class RenderedFrame:
     exported: ExportedScene
-    region: np.ndarray  # the rendered region over the background: premultiplied RGBA, row 0 = top
+    image: np.ndarray  # the renderer's image of the rendered region: premultiplied RGBA, row 0 = top
     timings: dict[str, float] = field(default_factory=dict)
+
+    @cached_property
+    def region(self) -> np.ndarray:
+        """The rendered region over the background (computed by the write-back, which it is part of)."""
+        return self.exported.composite(self.image)
 
     @property
     def output_image(self) -> np.ndarray:
@@ -50,9 +56,8 @@ def render_depsgraph(
         raise SceneError(f"the renderer rejected the scene: {exc}") from None
     rendered_at = time.perf_counter()
     progress(0.9)
-    region = exported.composite(image)
     timings = {"export": exported_at - start, "render": rendered_at - exported_at}
-    return RenderedFrame(exported, region, timings)
+    return RenderedFrame(exported, image, timings)
 
 
 def record_timings(frame: RenderedFrame, write_back_seconds: float) -> str:
