@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -149,21 +149,22 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
         elif role == "VOLUME":
             volume_names.append(owner.name)
 
-    exported = ExportedScene(
-        scene=Scene(),
+    warnings: list[str] = []
+    volume = _export_volume(depsgraph, hidden, volume_names, warnings)
+    bounds = _scene_bounds(collector, volume.volume)
+    directional = [light.directional(bounds) for light in lights if light.energy > 0]
+    if volume.volume is None and collector.is_empty:
+        warnings.append(f"Scene '{scene.name}': nothing to render (no visible meshes or volumes)")
+    return ExportedScene(
+        scene=Scene(volume=volume.volume, transfer=volume.transfer, meshes=collector.meshes(),
+                    lights=directional, cutting_planes=list(planes.values()), shading=volume.shading),
         camera=camera,
         settings=_render_settings(scene),
         layout=layout,
         background=None if render.film_transparent else world_color(scene.world),
+        volume_object=volume.object_name,
+        warnings=warnings,
     )
-    volume, transfer, shading = _export_volume(depsgraph, hidden, volume_names, exported)
-    bounds = _scene_bounds(collector, volume)
-    directional = [light.directional(bounds) for light in lights if light.energy > 0]
-    exported.scene = Scene(volume=volume, transfer=transfer, meshes=collector.meshes(), lights=directional,
-                           cutting_planes=list(planes.values()), shading=shading)
-    if volume is None and collector.is_empty:
-        exported.warnings.append(f"Scene '{scene.name}': nothing to render (no visible meshes or volumes)")
-    return exported
 
 
 def _export_camera(depsgraph: Any, camera: Any, layout: FrameLayout) -> Camera:
@@ -220,37 +221,43 @@ def _visible_instances(depsgraph: Any, hidden: Callable[[Any], bool]) -> Iterato
             yield instance
 
 
+class _ExportedVolume(NamedTuple):
+    object_name: str | None = None
+    volume: Volume | None = None
+    transfer: TransferFunction | None = None
+    shading: bool = True
+
+
 def _export_volume(depsgraph: Any, hidden: Callable[[Any], bool], names: list[str],
-                   exported: ExportedScene) -> tuple[Volume | None, TransferFunction | None, bool]:
-    """Read the first volume by name. Instances do not outlive the iteration that produced them, so the chosen
-    one is found again by its rank among the volume instances."""
+                   warnings: list[str]) -> _ExportedVolume:
+    """Read the first volume by name. Instances do not outlive the iteration that produced them, so the
+    chosen one is found again by its rank among the volume instances."""
     if not names:
-        return None, None, True
+        return _ExportedVolume()
     name = min(names)
     if len(names) > 1:
         skipped = ", ".join(f"'{n}'" for n in sorted(names)[1:])
-        exported.warnings.append(f"only one volume is rendered: '{name}'; skipped {skipped}")
+        warnings.append(f"only one volume is rendered: '{name}'; skipped {skipped}")
     rank = names.index(name)
     volume_instances = (i for i in _visible_instances(depsgraph, hidden) if _role(i.object) == "VOLUME")
     for index, instance in enumerate(volume_instances):
         if index == rank:
-            return _read_volume(name, instance, exported)
+            return _read_volume(name, instance, warnings)
     raise AssertionError("the depsgraph changed between two iterations")
 
 
-def _read_volume(name: str, instance: Any,
-                 exported: ExportedScene) -> tuple[Volume | None, TransferFunction | None, bool]:
+def _read_volume(name: str, instance: Any, warnings: list[str]) -> _ExportedVolume:
     settings = instance.object.original.hybrid_shearwarp.volume
     grid_name, dense = dense_grid_of(instance.object, instance.is_instance, settings.grid_name, name)
     if dense is None:
-        exported.warnings.append(f"Volume object '{name}': grid '{grid_name}' is empty; rendered without it")
-        return None, None, True
-    exported.volume_object = name
+        warnings.append(f"Volume object '{name}': grid '{grid_name}' is empty; rendered without it")
+        return _ExportedVolume()
     try:
         volume = dense.volume(np.array(instance.matrix_world))
     except ValueError as exc:
         raise SceneError(f"Volume object '{name}': {exc}") from None
-    return volume, transfer_from_settings(settings, dense.value_range, name), settings.shading
+    return _ExportedVolume(name, volume, transfer_from_settings(settings, dense.value_range, name),
+                           settings.shading)
 
 
 def _cutting_plane(name: str, settings: Any, matrix_world: np.ndarray) -> CuttingPlane:
