@@ -242,6 +242,9 @@ def test_vdb_sequence_follows_the_frame_and_grids_are_cached(empty_blender, blen
         maxima.append(_export().scene.volume.data.max())
     assert maxima == [0.25, 0.75, 0.25, 0.75]
     assert (volumes.grid_cache.misses, volumes.grid_cache.hits) == (2, 2)
+    scene.frame_set(5)  # past the sequence, which by default shows nothing there
+    exported = _export()
+    assert exported.scene.volume is None and "absent at this frame" in exported.warnings[0]
 
 
 def test_grids_made_by_geometry_nodes_are_exported(empty_blender, blender_scene, tmp_path):

@@ -250,7 +250,8 @@ def _read_volume(name: str, instance: Any, warnings: list[str]) -> _ExportedVolu
     settings = instance.object.original.hybrid_shearwarp.volume
     grid_name, dense = dense_grid_of(instance.object, instance.is_instance, settings.grid_name, name)
     if dense is None:
-        warnings.append(f"Volume object '{name}': grid '{grid_name}' is empty; rendered without it")
+        warnings.append(f"Volume object '{name}': grid '{grid_name}' is empty or absent at this frame;"
+                        " rendered without it")
         return _ExportedVolume()
     try:
         volume = dense.volume(np.array(instance.matrix_world))

@@ -193,8 +193,9 @@ def _translation(offset: np.ndarray) -> np.ndarray:
 def dense_grid_of(obj: Any, is_instance: bool, requested_grid: str,
                   object_name: str) -> tuple[str, DenseGrid | None]:
     """The grid to render of an evaluated Volume object (or a volume instance from geometry nodes), as
-    ``(grid name, dense grid or None when empty)``. Grids of unmodified Volume objects come from their file
-    (cached); evaluated grids of modified or generated volumes are saved to a temporary file first."""
+    ``(grid name, dense grid or None when empty)``; None as well for a volume without grids, such as a VDB
+    sequence outside its frame range. Grids of unmodified Volume objects come from their file (cached);
+    evaluated grids of modified or generated volumes are saved to a temporary file first."""
     volume = obj.data
     grids = volume.grids
     if not grids.is_loaded:
@@ -204,6 +205,8 @@ def dense_grid_of(obj: Any, is_instance: bool, requested_grid: str,
         shown = file_path or grids.frame_filepath or "its grids"
         reason = grids.error_message or "file not found"
         raise SceneError(f"Volume object '{object_name}': cannot load '{shown}': {reason}")
+    if not len(grids):
+        return requested_grid, None
     name = choose_grid([(g.name, g.data_type) for g in grids], requested_grid, object_name)
     if file_path is None:
         return name, _read_evaluated_grids(grids, name, object_name)
