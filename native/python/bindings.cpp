@@ -58,17 +58,17 @@ std::shared_ptr<VolumeGrid> make_grid(const py::array& data, const py::array& ma
     if (!(data.flags() & py::array::c_style)) throw std::invalid_argument("volume data must be C-contiguous");
     VoxelType type;
     auto dt = data.dtype();
-    if (data.ndim() == 4 && data.shape(3) == 4 && dt.is(py::dtype::of<float>()))
+    if (data.ndim() == 4 && data.shape(3) == 4 && dt.equal(py::dtype::of<float>()))
         type = VoxelType::RGBA32F;
     else if (data.ndim() != 3)
         throw std::invalid_argument("volume data must be (nz, ny, nx) scalars or (nz, ny, nx, 4) float32 RGBA");
-    else if (dt.is(py::dtype::of<std::uint8_t>()))
+    else if (dt.equal(py::dtype::of<std::uint8_t>()))
         type = VoxelType::U8;
-    else if (dt.is(py::dtype::of<std::uint16_t>()))
+    else if (dt.equal(py::dtype::of<std::uint16_t>()))
         type = VoxelType::U16;
-    else if (dt.is(py::dtype::of<std::int16_t>()))
+    else if (dt.equal(py::dtype::of<std::int16_t>()))
         type = VoxelType::I16;
-    else if (dt.is(py::dtype::of<float>()))
+    else if (dt.equal(py::dtype::of<float>()))
         type = VoxelType::F32;
     else
         throw std::invalid_argument("volume dtype must be uint8, uint16, int16 or float32");
@@ -106,7 +106,8 @@ PYBIND11_MODULE(_core, m) {
         .def_readwrite("max_ray_opacity", &RenderSettings::max_ray_opacity)
         .def_readwrite("zlist_opacity_threshold", &RenderSettings::zlist_opacity_threshold)
         .def_readwrite("sampling_rate", &RenderSettings::sampling_rate)
-        .def_readwrite("min_voxel_opacity", &RenderSettings::min_voxel_opacity);
+        .def_readwrite("min_voxel_opacity", &RenderSettings::min_voxel_opacity)
+        .def_readwrite("depth_samples", &RenderSettings::depth_samples);
 
     py::class_<SceneData>(m, "SceneData")
         .def(py::init<>())

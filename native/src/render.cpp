@@ -1,5 +1,6 @@
 #include "hsw/render.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <memory>
@@ -53,6 +54,8 @@ void validate(const SceneData& scene, const RenderSettings& settings) {
     check_unit_interval(settings.min_voxel_opacity, "min_voxel_opacity", true);
     if (!std::isfinite(settings.sampling_rate) || settings.sampling_rate < 0 || settings.sampling_rate > 64)
         throw std::invalid_argument("sampling_rate must be in (0, 64], or 0 to match the output resolution");
+    if (settings.depth_samples < 0 || settings.depth_samples > 16)
+        throw std::invalid_argument("depth_samples must be in 1..16 (0: automatic)");
     if (settings.threads < 0 || settings.threads > 1024) throw std::invalid_argument("threads must be in 0..1024");
     if (scene.width < 1 || scene.height < 1 || double(scene.width) * scene.height > 64.0 * 1024 * 1024 ||
         scene.width > 16384 || scene.height > 16384)
@@ -100,6 +103,15 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     stats["sampling_rate_j"] = f.scale_j;
     stats["threads"] = threads;
 
+    int samples = settings.depth_samples;
+    if (samples == 0 && scene.volume) {
+        // World length of the ray between two slices, along the central view direction.
+        double slice_length = f.length_per_k(f.eye + f.world_to_perm.vector(prep.view.forward));
+        samples = settings.sampling_rate > 0 ? 1
+                                             : std::clamp(int(std::ceil(slice_length / prep.unit_length - 1e-3)), 1, 8);
+    }
+    samples = std::max(samples, 1);
+    stats["depth_samples"] = samples;
     std::shared_ptr<const RleVolume> rle;
     std::vector<Float4> shaded;
     if (scene.volume && f.width > 0) {
@@ -107,7 +119,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
         rle = classified_rle(*scene.volume, prep.transfer, f.axis, threads, &classify_seconds);
         stats["classify_seconds"] = classify_seconds;
         auto t = Clock::now();
-        shaded = shade_voxels(*rle, f, prep.volume_shader, prep.view, prep.unit_length, threads);
+        shaded = shade_voxels(*rle, f, prep.volume_shader, prep.view, threads);
         stats["shade_seconds"] = seconds_since(t);
         stats["stored_voxels"] = double(rle->voxels.size());
     }
@@ -139,6 +151,8 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     in.zlists = zlists.get();
     in.clip = &clip;
     in.max_ray_opacity = static_cast<float>(settings.max_ray_opacity);
+    in.depth_samples = samples;
+    in.unit_length = prep.unit_length;
     std::vector<Float4> intermediate = composite(in, threads);
     stats["composite_seconds"] = seconds_since(t);
     t = Clock::now();

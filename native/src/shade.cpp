@@ -52,9 +52,8 @@ Float4 shade_voxel(const ClassifiedVoxel& v, const Shader& shader, const CameraV
 }
 
 std::vector<Float4> shade_voxels(const RleVolume& rle, const Factorization& f, const Shader& shader,
-                                 const CameraView& view, double unit_length, int threads) {
+                                 const CameraView& view, int threads) {
     std::vector<Float4> out(rle.voxels.size());
-    const double ortho_ratio = f.length_per_k({0, 0, 0}) / unit_length;
     parallel_for(rle.nk, threads, [&](std::size_t k, int) {
         for (std::size_t j = 0; j < rle.nj; ++j) {
             std::size_t row = rle.row(j, k), voxel = rle.row_voxel_begin[row];
@@ -62,11 +61,7 @@ std::vector<Float4> shade_voxels(const RleVolume& rle, const Factorization& f, c
                 const RleSpan span = rle.spans[s];
                 for (std::uint32_t t = 0; t < span.length; ++t, ++voxel) {
                     Vec3 p{double(span.start + t), double(j), double(k)};
-                    Float4 c = shade_voxel(rle.voxels[voxel], shader, view, f.perm_to_world.point(p));
-                    double ratio = f.perspective ? f.length_per_k(p) / unit_length : ortho_ratio;
-                    float a = c[3];
-                    float corrected = a >= 1.0f ? 1.0f : static_cast<float>(-std::expm1(ratio * std::log1p(-double(a))));
-                    out[voxel] = c * splat(corrected / a);
+                    out[voxel] = shade_voxel(rle.voxels[voxel], shader, view, f.perm_to_world.point(p));
                 }
             }
         }

@@ -16,6 +16,7 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "zlist_opacity_threshold": 0.99,
     "sampling_rate": None,
     "min_voxel_opacity": 0.0,
+    "depth_samples": None,
 }
 
 
@@ -35,6 +36,13 @@ def _settings(kwargs: dict[str, Any]) -> _core.RenderSettings:
         if not (low < value <= high) and not (name == "min_voxel_opacity" and value == 0.0):
             raise ValueError(f"{name} must be in ({low}, {high}], got {values[name]!r}")
         setattr(s, name, value)
+    samples = values["depth_samples"]
+    if samples is None:
+        s.depth_samples = 0
+    elif isinstance(samples, (int, np.integer)) and not isinstance(samples, bool) and 1 <= samples <= 16:
+        s.depth_samples = int(samples)
+    else:
+        raise ValueError(f"depth_samples must be None (automatic) or an integer in 1..16, got {samples!r}")
     rate = values["sampling_rate"]
     if rate is None:
         s.sampling_rate = 0.0
@@ -85,8 +93,9 @@ def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None,
     """Render with hybrid shear-warp. Returns ``(height, width, 4)`` float32 premultiplied linear RGBA, row 0 top.
 
     Settings: ``threads`` (0 = all cores), ``max_ray_opacity``, ``zlist_opacity_threshold``, ``sampling_rate``
-    (None = match the output resolution, 1.0 = classic shear-warp), ``min_voxel_opacity`` (voxels at or below it
-    are skipped as transparent). Pass a dict as ``stats`` to receive timings and zlist node counts.
+    (None = match the output resolution, 1.0 = classic shear-warp), ``depth_samples`` (samples per slice spacing
+    along the ray; None = 2 with automatic sampling_rate, 1 = classic shear-warp otherwise),
+    ``min_voxel_opacity`` (voxels at or below it are skipped as transparent). Pass a dict as ``stats`` to receive timings and zlist node counts.
     """
     native_settings = _settings(settings)
     image, info = _core.render(_native_scene(scene, camera), native_settings)

@@ -1,7 +1,10 @@
 #pragma once
 // Compositing in sheared object space: slices front to back, each resampled bilinearly into the intermediate
 // image, skipping transparent voxel runs and opaque pixels; samples that contain zlist fragments (or a
-// clipping boundary) are split there, each piece's opacity corrected with 1 - (1 - a) ** (t_n / t_o).
+// clipping boundary) are split there. Every sample's opacity is corrected for the world length it stands for,
+// 1 - (1 - a) ** (t / unit_length) (per pixel in perspective), and so is each split piece.
+// With depth_samples > 1, samples between two slices interpolate the two slices' bilinear samples (kept per
+// pixel from the previous slice), which is trilinear sampling at a finer step along the ray.
 #include <vector>
 
 #include "hsw/clip.h"
@@ -13,10 +16,14 @@ namespace hsw {
 struct CompositeInput {
     const Factorization* factor = nullptr;
     const RleVolume* rle = nullptr;             // null: no volume
-    const std::vector<Float4>* shaded = nullptr;  // per stored voxel, premultiplied and corrected
+    const std::vector<Float4>* shaded = nullptr;  // per stored voxel, premultiplied, opacity per unit length
     const ZlistBuffer* zlists = nullptr;        // null: no fragments
     const KeyIntervals* clip = nullptr;         // null or empty: nothing clipped
     float max_ray_opacity = 1.0f;
+    // Samples per slice spacing: 1 is classic shear-warp; more adds samples between consecutive slices,
+    // linearly interpolated along the ray.
+    int depth_samples = 1;
+    double unit_length = 1;  // world length the voxel opacities refer to
 };
 
 // Returns the intermediate image (premultiplied RGBA, factor->width x factor->height).

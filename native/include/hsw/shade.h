@@ -27,11 +27,10 @@ Shader make_shader(const SceneData& scene, bool enabled, Vec3 camera_forward);
 
 namespace hsw {
 
-// Per render: lights every stored voxel of `rle` and corrects its opacity for the world length its sample
-// stands for along the ray (1 - (1 - a) ** (t / unit_length), per voxel's ray in perspective); returns
-// premultiplied RGBA in the order of rle.voxels.
+// Per render: lights every stored voxel of `rle` (premultiplied RGBA in the order of rle.voxels; opacity per
+// unit length, corrected per sample by the compositor).
 std::vector<Float4> shade_voxels(const RleVolume& rle, const Factorization& f, const Shader& shader,
-                                 const CameraView& view, double unit_length, int threads);
+                                 const CameraView& view, int threads);
 
 // Premultiplied, lit, uncorrected RGBA of one classified voxel at world position p.
 Float4 shade_voxel(const ClassifiedVoxel& v, const Shader& shader, const CameraView& view, Vec3 p);

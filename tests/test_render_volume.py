@@ -1,0 +1,149 @@
+"""Volume rendering: hybrid shear-warp against the brute-force reference ray caster, and invariants."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from render_support import brainsmall_volume, orbit_camera, psnr, view_directions
+
+import hybrid_shearwarp as hsw
+from hybrid_shearwarp.core.phantom import head_phantom
+
+VIEWS = 52  # per data set and projection
+
+
+def _centre(volume: hsw.Volume) -> np.ndarray:
+    nx, ny, nz = volume.shape
+    return (volume.index_to_world @ np.array([(nx - 1) / 2, (ny - 1) / 2, (nz - 1) / 2, 1.0]))[:3]
+
+
+def _compare(volume, transfer, perspective, size, seed, lights=(hsw.Light((0.3, 0.3, 1.0)),)):
+    nx, ny, nz = volume.shape
+    extent = float(np.linalg.norm(volume.spacing * np.array([nx, ny, nz])))
+    centre = _centre(volume)
+    scene = hsw.Scene(volume=volume, transfer=transfer, lights=lights)
+    values = []
+    for d in view_directions(seed, VIEWS):
+        camera = orbit_camera(centre, 2.2 * extent, d, perspective, size, 1.05 * extent)
+        image = hsw.render(scene, camera, max_ray_opacity=1.0)
+        reference = hsw.render_reference(scene, camera)
+        values.append(psnr(image, reference))
+    return np.array(values)
+
+
+# Measured on 2026-12-13 (96x96 phantom, 256x256 brainsmall, i.e. about one output pixel per voxel or finer; at
+# coarser outputs both renderers alias, differently): the minimum and mean PSNR in dB over the views are recorded
+# next to each case; the bound is the issue's 35 dB.
+@pytest.mark.parametrize(
+    "perspective, measured",
+    [(False, "min 36.2, mean 40.4"), (True, "min 38.6, mean 42.6")],
+)
+def test_phantom_matches_reference(perspective, measured):
+    volume = head_phantom((48, 52, 40), spacing=(4.0, 3.6, 4.5))
+    values = _compare(volume, hsw.TransferFunction.ct_skin(0.4), perspective, 96, seed=7)
+    print(f"phantom perspective={perspective}: min {values.min():.1f} mean {values.mean():.1f} ({measured})")
+    assert values.min() >= 35.0, values
+
+
+@pytest.mark.parametrize(
+    "perspective, measured",
+    [(False, "min 37.8, mean 40.6"), (True, "min 38.5, mean 42.9")],
+)
+def test_brainsmall_matches_reference(perspective, measured):
+    volume = brainsmall_volume()
+    values = _compare(volume, hsw.TransferFunction.volpack_brain(), perspective, 256, seed=11)
+    print(f"brainsmall perspective={perspective}: min {values.min():.1f} mean {values.mean():.1f} ({measured})")
+    assert values.min() >= 35.0, values
+
+
+def test_anisotropic_rotated_ct_matches_reference():
+    # CT-like spacing 0.5 x 0.5 x 2.5 with a rotation and translation: the same model in any affine frame.
+    # With slices 5x thicker than the in-plane spacing, shear-warp samples each slice at its own point of the ray
+    # rather than trilinearly between slices, which costs accuracy for views down the thick axis: measured
+    # 36.8 dB (orthographic) and 34.1 dB (perspective) for the top view, 41-50 dB for the others; bound 33 dB.
+    data = head_phantom((60, 60, 16), spacing=(1, 1, 1)).data
+    angle = np.radians(25)
+    rot = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
+    matrix = np.eye(4)
+    matrix[:3, :3] = rot @ np.diag([0.5, 0.5, 2.5])
+    matrix[:3, 3] = (10.0, -4.0, 7.0)
+    volume = hsw.Volume(data, matrix)
+    scene = hsw.Scene(volume=volume, transfer=hsw.TransferFunction.ct_skin(0.5), lights=[hsw.Light((1, 0.2, 1))])
+    centre = _centre(volume)
+    for d in ((0.3, -1, 0.4), (1, 0.1, -0.2), (0.1, 0.2, 1)):
+        for perspective in (False, True):
+            camera = orbit_camera(centre, 90.0, d, perspective, 128, 50.0)
+            value = psnr(hsw.render(scene, camera, max_ray_opacity=1.0), hsw.render_reference(scene, camera))
+            assert value >= 33.0, (d, perspective, value)
+
+
+def test_threads_do_not_change_the_image():
+    volume = head_phantom((40, 44, 36))
+    scene = hsw.Scene(volume=volume, transfer=hsw.TransferFunction.ct_bone())
+    for perspective in (False, True):
+        camera = orbit_camera(_centre(volume), 400.0, (0.4, -1.0, 0.5), perspective, 120, 220.0)
+        one = hsw.render(scene, camera, threads=1)
+        for threads in (0, 2, 3):
+            assert np.array_equal(one, hsw.render(scene, camera, threads=threads))
+
+
+def _classify_numpy(data: np.ndarray, transfer: hsw.TransferFunction) -> np.ndarray:
+    points = np.array(transfer.points)
+    rgba = np.stack([np.interp(data, points[:, 0], points[:, c]) for c in range(1, 5)], axis=-1)
+    return rgba.astype(np.float32)
+
+
+def test_rgba_volume_equals_scalar_with_transfer_function():
+    scalar = head_phantom((40, 40, 32), spacing=(3, 3, 3))
+    transfer = hsw.TransferFunction.ct_skin(0.5)
+    rgba = hsw.Volume(_classify_numpy(scalar.data.astype(np.float32), transfer), scalar.index_to_world)
+    camera = orbit_camera(_centre(scalar), 400.0, (1.0, -0.6, 0.3), True, 96, 150.0)
+    for shading in (False, True):
+        a = hsw.render(hsw.Scene(volume=scalar, transfer=transfer, shading=shading), camera)
+        b = hsw.render(hsw.Scene(volume=rgba, shading=shading), camera)
+        if not shading:
+            np.testing.assert_allclose(a, b, atol=2e-6)
+        else:
+            # Normals differ by construction (value gradient vs alpha gradient) where the ramp clamps.
+            assert psnr(a, b) > 30.0
+
+
+def test_emission_absorption_is_independent_of_lights():
+    volume = head_phantom((32, 32, 28))
+    camera = orbit_camera(_centre(volume), 400.0, (0.2, -1.0, 0.1), False, 64, 220.0)
+    images = [hsw.render(hsw.Scene(volume=volume, shading=False, lights=[hsw.Light(d)]), camera)
+              for d in ((1, 0, 0), (0, 0, 1))]
+    assert images[0].max() > 0.1
+    assert np.array_equal(images[0], images[1])
+
+
+def test_early_ray_termination_changes_little_and_opaque_pixels_stay_opaque():
+    volume = head_phantom((48, 48, 40))
+    scene = hsw.Scene(volume=volume, transfer=hsw.TransferFunction.ct_bone())
+    camera = orbit_camera(_centre(volume), 450.0, (0.5, -1.0, 0.2), False, 96, 230.0)
+    exact = hsw.render(scene, camera, max_ray_opacity=1.0)
+    early = hsw.render(scene, camera, max_ray_opacity=0.95)
+    assert exact[..., 3].max() > 0.95
+    assert np.abs(exact - early).max() < 0.06  # what is skipped is at most 5 % of the light, times colour <= 1.2
+
+
+def test_camera_inside_or_behind_volume_renders_what_is_in_front():
+    volume = head_phantom((40, 40, 36), spacing=(5, 5, 5))
+    scene = hsw.Scene(volume=volume, transfer=hsw.TransferFunction.ct_skin(0.2))
+    inside = hsw.Camera.look_at((0, 0, 0), (0, 1, 0), width=64, height=64, fov_degrees=70, near=1.0)
+    image = hsw.render(scene, inside, max_ray_opacity=1.0)
+    assert np.isfinite(image).all() and image[..., 3].max() > 0.05
+    assert psnr(image, hsw.render_reference(scene, inside)) > 30.0
+    behind = hsw.Camera.look_at((0, 600, 0), (0, 900, 0), width=32, height=32, fov_degrees=40)
+    assert np.count_nonzero(hsw.render(scene, behind)) == 0
+
+
+def test_sampling_rate_one_is_classic_shear_warp():
+    volume = head_phantom((40, 44, 36))
+    scene = hsw.Scene(volume=volume)
+    camera = orbit_camera(_centre(volume), 400.0, (0.3, -1.0, 0.2), False, 200, 220.0)
+    stats: dict = {}
+    hsw.render(scene, camera, sampling_rate=1.0, stats=stats)
+    assert stats["sampling_rate_i"] == 1.0 and stats["intermediate_width"] < 80
+    hsw.render(scene, camera, stats=stats)
+    assert stats["sampling_rate_i"] > 1.5  # matches the 200-pixel output, not the 40-voxel volume
