@@ -55,6 +55,8 @@ def test_render_image_operator_matches_engine_without_render_pipeline(demo):
     bpy.data.images.remove(bpy.data.images["Hybrid Shear-Warp"])
     assert bpy.ops.hybrid_shearwarp.render_image() == {"FINISHED"}
     np.testing.assert_array_equal(image_pixels(), from_engine)
+    bpy.ops.hybrid_shearwarp.render_image()
+    assert [i.name for i in bpy.data.images if i.name.startswith("Hybrid")] == ["Hybrid Shear-Warp"]
 
 
 def test_image_name_setting_renames_the_datablock(demo):
