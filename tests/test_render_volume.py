@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
+import hybrid_shearwarp as hsw
 import numpy as np
 import pytest
-from render_support import brainsmall_volume, orbit_camera, psnr, view_directions
-
-import hybrid_shearwarp as hsw
 from hybrid_shearwarp.core.phantom import head_phantom
+from render_support import brainsmall_volume, orbit_camera, psnr, view_directions
 
 VIEWS = 52  # per data set and projection
 
@@ -17,11 +16,11 @@ def _centre(volume: hsw.Volume) -> np.ndarray:
     return (volume.index_to_world @ np.array([(nx - 1) / 2, (ny - 1) / 2, (nz - 1) / 2, 1.0]))[:3]
 
 
-def _compare(volume, transfer, perspective, size, seed, lights=(hsw.Light((0.3, 0.3, 1.0)),)):
+def _compare(volume, transfer, perspective, size, seed):
     nx, ny, nz = volume.shape
     extent = float(np.linalg.norm(volume.spacing * np.array([nx, ny, nz])))
     centre = _centre(volume)
-    scene = hsw.Scene(volume=volume, transfer=transfer, lights=lights)
+    scene = hsw.Scene(volume=volume, transfer=transfer, lights=[hsw.Light((0.3, 0.3, 1.0))])
     values = []
     for d in view_directions(seed, VIEWS):
         camera = orbit_camera(centre, 2.2 * extent, d, perspective, size, 1.05 * extent)

@@ -136,6 +136,8 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
         ZlistCounts counts = zlists->counts();
         stats["zlist_nodes"] = double(zlists->live_nodes());
         stats["zlist_peak_nodes"] = double(zlists->peak_nodes());
+        stats["zlist_covered_pixels"] = double(zlists->covered_pixels());
+        stats["zlist_longest_list"] = double(zlists->longest_list());
         stats["zlist_inserted"] = double(counts.inserted);
         stats["zlist_rejected"] = double(counts.rejected);
         stats["zlist_freed"] = double(counts.freed);

@@ -1,5 +1,7 @@
 #include "hsw/zlist.h"
 
+#include <algorithm>
+
 namespace hsw {
 
 ZNode* ZNodeArena::allocate() {
@@ -77,6 +79,22 @@ std::size_t ZlistBuffer::live_nodes() const {
     std::size_t n = 0;
     for (const auto& a : arenas_) n += a.live();
     return n;
+}
+
+std::size_t ZlistBuffer::covered_pixels() const {
+    std::size_t n = 0;
+    for (const ZNode* head : heads_) n += head != nullptr;
+    return n;
+}
+
+std::size_t ZlistBuffer::longest_list() const {
+    std::size_t longest = 0;
+    for (const ZNode* node : heads_) {
+        std::size_t length = 0;
+        for (; node; node = node->next) ++length;
+        longest = std::max(longest, length);
+    }
+    return longest;
 }
 
 std::size_t ZlistBuffer::peak_nodes() const {

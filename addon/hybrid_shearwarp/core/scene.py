@@ -293,7 +293,7 @@ class Mesh:
                 f"Mesh {self.name!r}: colors must be (M={len(t)}, 4) per triangle or (N={len(v)}, 4) per vertex,"
                 f" got {c.shape}"
             )
-        if not np.isfinite(c).all() or c.min() < 0 or c[:, 3].max(initial=0) > 1:
+        if not np.isfinite(c).all() or c.min(initial=0) < 0 or c[:, 3].max(initial=0) > 1:
             raise ValueError(f"Mesh {self.name!r}: colors must be finite, >= 0, with alpha in [0, 1]")
         per_vertex = c.shape[0] == len(v) and not (c.shape[0] == len(t) and len(t) != len(v))
         n = None

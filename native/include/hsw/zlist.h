@@ -57,6 +57,9 @@ public:
     bool empty() const { return heads_.empty(); }
 
     std::size_t live_nodes() const;
+    // Pixels holding at least one fragment, and the longest list.
+    std::size_t covered_pixels() const;
+    std::size_t longest_list() const;
     std::size_t peak_nodes() const;
     ZlistCounts counts() const;
 

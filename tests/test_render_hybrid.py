@@ -1,0 +1,235 @@
+"""Hybrid rendering: props in the zlist-buffer composited inside the volume, against the reference ray caster."""
+
+from __future__ import annotations
+
+import hybrid_shearwarp as hsw
+import numpy as np
+import pytest
+from hybrid_shearwarp.core import shapes
+from hybrid_shearwarp.core.phantom import head_phantom
+from render_support import brainsmall_volume, orbit_camera, psnr, view_directions
+
+EXACT = {"max_ray_opacity": 1.0, "zlist_opacity_threshold": 1.0}
+
+
+def _box_centre_size(volume: hsw.Volume) -> tuple[np.ndarray, np.ndarray]:
+    nx, ny, nz = volume.shape
+    lo = (volume.index_to_world @ np.array([0, 0, 0, 1.0]))[:3]
+    hi = (volume.index_to_world @ np.array([nx - 1, ny - 1, nz - 1, 1.0]))[:3]
+    return (lo + hi) / 2, np.abs(hi - lo)
+
+
+def figure4_props(volume: hsw.Volume) -> list[hsw.Mesh]:
+    """The paper's Fig. 4 (two perpendicular translucent planes and an opaque sphere inside the head), plus a
+    translucent box sticking out of the volume."""
+    c, size = _box_centre_size(volume)
+    r = 0.5 * size
+    return [
+        shapes.quad(c, (0.8 * r[0], 0, 0), (0, 0, 0.8 * r[2]), (0.2, 0.5, 1.0, 0.4), name="plane xz"),
+        shapes.quad(c, (0, 0.8 * r[1], 0), (0, 0, 0.8 * r[2]), (1.0, 0.6, 0.2, 0.4), name="plane yz"),
+        shapes.uv_sphere(c + 0.3 * r * (1, -1, 0.5), 0.25 * r.min(), (0.9, 0.1, 0.1, 1.0), segments=16, rings=8),
+        shapes.box(c + r * (0.5, 0.3, -0.4), c + r * (1.4, 0.9, 0.1), (0.2, 1.0, 0.3, 0.3), name="box"),
+    ]
+
+
+def _compare(volume, transfer, perspective, size, seed, views=52):
+    c, box = _box_centre_size(volume)
+    extent = 1.3 * float(np.linalg.norm(box))  # room for the box that sticks out
+    scene = hsw.Scene(volume=volume, transfer=transfer, meshes=figure4_props(volume),
+                      lights=[hsw.Light((0.3, 0.3, 1.0))])
+    values = []
+    for d in view_directions(seed, views):
+        camera = orbit_camera(c, 2.0 * extent, d, perspective, size, extent)
+        values.append(psnr(hsw.render(scene, camera, **EXACT), hsw.render_reference(scene, camera)))
+    return np.array(values)
+
+
+# Measured on 2026-12-13, PSNR in dB over the views (min, mean); the issue's bound is 33 dB. Prop edges dominate
+# the error: the reference point-samples each pixel, shear-warp resamples the intermediate image bilinearly.
+@pytest.mark.parametrize("perspective, measured", [(False, "min 36.2, mean 39.0"), (True, "min 36.4, mean 40.2")])
+def test_phantom_figure4_matches_reference(perspective, measured):
+    volume = head_phantom((48, 52, 40), spacing=(4.0, 3.6, 4.5))
+    values = _compare(volume, hsw.TransferFunction.ct_skin(0.4), perspective, 128, seed=3)
+    print(f"phantom fig4 perspective={perspective}: min {values.min():.1f} mean {values.mean():.1f} ({measured})")
+    assert values.min() >= 33.0, values
+
+
+@pytest.mark.parametrize("perspective, measured", [(False, "min 34.6, mean 38.1"), (True, "min 37.2, mean 40.4")])
+def test_brainsmall_figure4_matches_reference(perspective, measured):
+    volume = brainsmall_volume()
+    values = _compare(volume, hsw.TransferFunction.volpack_brain(), perspective, 256, seed=5)
+    print(f"brainsmall fig4 perspective={perspective}: min {values.min():.1f} mean {values.mean():.1f} ({measured})")
+    assert values.min() >= 33.0, values
+
+
+def _small_scene(**kwargs) -> tuple[hsw.Scene, hsw.Camera]:
+    volume = head_phantom((40, 40, 32), spacing=(4, 4, 4.5))
+    scene = hsw.Scene(volume=volume, transfer=hsw.TransferFunction.ct_skin(0.4), meshes=figure4_props(volume),
+                      lights=[hsw.Light((0.5, -1, 0.7))], **kwargs)
+    c, _ = _box_centre_size(volume)
+    return scene, orbit_camera(c, 500.0, (0.6, -1.0, 0.45), True, 120, 260.0)
+
+
+def test_mesh_and_triangle_order_change_nothing():
+    scene, camera = _small_scene()
+    expected = hsw.render(scene, camera)
+    rng = np.random.default_rng(0)
+    shuffled = []
+    for mesh in reversed(scene.meshes):
+        order = rng.permutation(len(mesh.triangles))
+        tris = np.roll(mesh.triangles[order], 1, axis=1)  # also rotate each triangle's corners
+        colors = mesh.colors[order] if not mesh.per_vertex_colors else mesh.colors
+        shuffled.append(hsw.Mesh(mesh.vertices, tris, colors, normals=mesh.normals, lit=mesh.lit))
+    scene2 = hsw.Scene(volume=scene.volume, transfer=scene.transfer, meshes=shuffled, lights=scene.lights)
+    assert np.array_equal(expected, hsw.render(scene2, camera))
+
+
+def test_threads_change_nothing_with_props():
+    scene, camera = _small_scene(cutting_planes=[hsw.CuttingPlane((0, 0, 0), (0.3, -1, 0.2), show=True)])
+    one = hsw.render(scene, camera, threads=1)
+    for threads in (0, 2, 5):
+        assert np.array_equal(one, hsw.render(scene, camera, threads=threads))
+
+
+def test_translucent_polygons_alone_match_sorted_reference():
+    rng = np.random.default_rng(4)
+    quads = []
+    for n in range(12):
+        centre = rng.uniform(-1, 1, 3)
+        u, v = rng.normal(size=3), rng.normal(size=3)
+        quads.append(shapes.quad(centre, 2 * u / np.linalg.norm(u), 2 * v / np.linalg.norm(v),
+                                 (*rng.uniform(0, 1, 3), rng.uniform(0.2, 0.7)), lit=False, name=f"q{n}"))
+    scene = hsw.Scene(meshes=quads)
+    for perspective in (False, True):
+        camera = orbit_camera(np.zeros(3), 8.0, (0.3, -1.0, 0.4), perspective, 96, 6.0)
+        image, reference = hsw.render(scene, camera), hsw.render_reference(scene, camera)
+        # Away from polygon edges (where the reference's 5x5 neighbourhood is constant: the bilinear warp reaches
+        # about one intermediate pixel) the image is the per-pixel sorted composite, up to float rounding.
+        pad = np.pad(reference, ((2, 2), (2, 2), (0, 0)), mode="edge")
+        neighbours = np.stack([pad[dy:dy + 96, dx:dx + 96] for dy in range(5) for dx in range(5)])
+        interior = np.all(np.abs(neighbours - reference) < 1e-7, axis=(0, 3))
+        covered = interior & (reference[..., 3] > 0)
+        assert covered.mean() > 0.05 and reference[covered][:, 3].max() > 0.9
+        np.testing.assert_allclose(image[interior], reference[interior], atol=1e-5)
+
+
+@pytest.mark.parametrize("perspective", [False, True])
+def test_closed_translucent_sphere_gives_two_fragments_per_pixel(perspective):
+    sphere = shapes.uv_sphere((0.1, -0.2, 0.3), 1.0, (0.3, 0.8, 1.0, 0.4), segments=40, rings=20)
+    cube = shapes.box((-3, -3, -1), (-1.5, -1.0, 0.5), (1.0, 0.8, 0.3, 0.3))
+    for mesh in (sphere, cube):
+        for d in ((0.3, -1.0, 0.4), (1, 0, 0), (0.1, 0.2, 1.0)):
+            camera = orbit_camera(np.zeros(3), 12.0, d, perspective, 160, 8.0)
+            stats: dict = {}
+            hsw.render(hsw.Scene(meshes=[mesh]), camera, stats=stats, **EXACT)
+            assert stats["zlist_covered_pixels"] > 500
+            assert stats["zlist_longest_list"] == 2
+            assert stats["zlist_nodes"] == 2 * stats["zlist_covered_pixels"]
+
+
+def test_opacity_threshold_bounds_node_counts():
+    layers = [shapes.quad((0, 0, z), (2, 0, 0), (0, 2, 0), (0.5, 0.5, 0.5, 0.5), lit=False)
+              for z in np.linspace(-1, 1, 2000)]
+    camera = orbit_camera(np.zeros(3), 10.0, (0.0, 0.2, 1.0), False, 64, 3.0)
+    stats: dict = {}
+    hsw.render(hsw.Scene(meshes=[shapes.merge(layers)]), camera, stats=stats, zlist_opacity_threshold=0.99)
+    # 1 - 0.5 ** 7 >= 0.99: seven layers complete the threshold, the rest are rejected or freed.
+    assert stats["zlist_longest_list"] == 7
+    assert stats["zlist_nodes"] == 7 * stats["zlist_covered_pixels"]
+    opaque = [shapes.quad((0, 0, z), (2, 0, 0), (0, 2, 0), (0.9, 0.2, 0.1, 1.0), lit=False)
+              for z in np.linspace(-1, 1, 3000)]
+    hsw.render(hsw.Scene(meshes=[shapes.merge(opaque)]), camera, stats=stats)
+    assert stats["zlist_longest_list"] == 1
+    assert stats["zlist_peak_nodes"] <= 2 * stats["zlist_covered_pixels"]
+
+
+def test_props_outside_the_volume_render_in_order():
+    volume = head_phantom((32, 32, 28), spacing=(4, 4, 4))
+    c, size = _box_centre_size(volume)
+    far = shapes.uv_sphere(c + (90, 400, 40), 60, (0.2, 0.9, 0.2, 1.0))  # far behind, as large as the head
+    near = shapes.quad(c + (0, -150, 0), (150, 0, 0), (0, 0, 150), (1, 1, 1, 0.3), lit=False)  # in front
+    scene = hsw.Scene(volume=volume, transfer=hsw.TransferFunction.ct_skin(0.4), meshes=[far, near])
+    # Measured PSNR 32.1 dB (orthographic) and 33.5 dB (perspective): the long edges of the quad dominate.
+    for perspective in (False, True):
+        camera = orbit_camera(c, 900.0, (0, -1, 0.05), perspective, 128, 420.0)
+        image, reference = hsw.render(scene, camera, **EXACT), hsw.render_reference(scene, camera)
+        assert psnr(image, reference) > 31.0
+        # Where the far sphere shows around the head (seen through the near quad), away from its rim, it shows
+        # in both.
+        green = reference[..., 1] > reference[..., 0] + 0.1
+        for axis in (0, 1):
+            green &= np.roll(green, 1, axis) & np.roll(green, -1, axis)
+        assert green.sum() > 8
+        np.testing.assert_allclose(image[green].mean(axis=0), reference[green].mean(axis=0), atol=0.03)
+
+
+def test_meshes_without_volume_and_empty_scene():
+    camera = orbit_camera(np.zeros(3), 6.0, (0.2, -1.0, 0.3), True, 64, 3.0)
+    image = hsw.render(hsw.Scene(meshes=[shapes.uv_sphere((0, 0, 0), 1.0, (1, 0, 0, 1))]), camera)
+    assert image[32, 32, 3] == pytest.approx(1.0)
+    assert not np.any(hsw.render(hsw.Scene(), camera))
+
+
+def test_props_stay_sharp_when_a_small_volume_is_magnified():
+    volume = hsw.Volume(np.full((8, 8, 8), 100, np.uint8), np.diag([1.0, 1, 1, 1]))
+    quad = shapes.quad((3.5, 3.5, 3.5), (1.37, 0, 0), (0, 0, 5), (1, 1, 1, 1), lit=False)
+    scene = hsw.Scene(volume=volume, transfer=hsw.TransferFunction([(0, 1, 1, 1, 0.02)]), meshes=[quad])
+    camera = orbit_camera(np.array([3.5, 3.5, 3.5]), 30.0, (0, -1, 0), False, 512, 8.0)  # 64 pixels per voxel
+    row = hsw.render(scene, camera)[256, :, :3].mean(axis=1)
+    # The quad spans x in [2.13, 4.87]: pixels 256 -+ 87.7. Between the faint volume beside it and the quad,
+    # only the two edge pixels may be partly covered.
+    volume_level, quad_level = row[256 - 120], row[256]
+    assert quad_level > volume_level + 0.5
+    edge_pixels = np.count_nonzero((row > volume_level + 0.02) & (row < quad_level - 0.02))
+    assert edge_pixels <= 4
+
+
+def test_cutting_plane_removes_the_outer_side():
+    volume = head_phantom((40, 40, 32), spacing=(4, 4, 4.5))
+    c, _ = _box_centre_size(volume)
+    transfer = hsw.TransferFunction.ct_skin(0.5)
+    camera = orbit_camera(c, 600.0, (0.0, -1.0, 0.2), False, 96, 240.0)
+    whole = hsw.render(hsw.Scene(volume=volume, transfer=transfer), camera)
+    planes = [hsw.CuttingPlane(c, (0, 0, 1)), hsw.CuttingPlane(c + (20, 0, 0), (1, 0, 0))]
+    for cut_planes in (planes[:1], planes):
+        scene = hsw.Scene(volume=volume, transfer=transfer, cutting_planes=cut_planes)
+        image = hsw.render(scene, camera, **EXACT)
+        assert psnr(image, hsw.render_reference(scene, camera)) > 33.0
+        top = image[:30, :, 3]  # above the plane z = centre: removed
+        assert top.max() < 1e-6 and whole[:30, :, 3].max() > 0.5
+    # A faint volume, so that the plane shows from both sides (from the kept side the volume is in front of it).
+    faint = hsw.TransferFunction([(-500, 1, 0.8, 0.7, 0.0), (0, 1, 0.8, 0.7, 0.01)])
+    shown = hsw.Scene(volume=volume, transfer=faint, cutting_planes=[
+        hsw.CuttingPlane(c, (0, -1, 0), show=True, outer_color=(1, 0, 0, 1), inner_color=(0, 0, 1, 1))])
+    front = hsw.render(shown, camera)[48, 48]  # the camera is on the outer (-y) side
+    behind = hsw.render(shown, orbit_camera(c, 600.0, (0.0, 1.0, 0.2), False, 96, 240.0))[48, 48]
+    assert front[0] > 0.9 and front[2] < 0.1 and behind[2] > 0.5 and behind[0] < 0.5 * behind[2]
+
+
+def test_bad_meshes_are_rejected_or_handled():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+    with pytest.raises(ValueError, match="NaN"):
+        hsw.Mesh(np.where(np.eye(3, dtype=bool), np.nan, v), [[0, 1, 2]], [(1, 1, 1, 1)])
+    with pytest.raises(ValueError, match="indices"):
+        hsw.Mesh(v, [[0, 1, 3]], [(1, 1, 1, 1)])
+    with pytest.raises(ValueError, match="colors"):
+        hsw.Mesh(v, [[0, 1, 2]], np.ones((2, 4)))
+    with pytest.raises(ValueError, match="alpha"):
+        hsw.Mesh(v, [[0, 1, 2]], [(1, 1, 1, 2)])
+    camera = orbit_camera(np.zeros(3), 5.0, (0, 0, 1), True, 32, 2.0)
+    degenerate = hsw.Mesh([[0, 0, 0], [1, 1, 1], [2, 2, 2]], [[0, 1, 2], [0, 0, 0]], [(1, 0, 0, 1)] * 2)
+    empty = hsw.Mesh(np.zeros((0, 3)), np.zeros((0, 3), int), np.zeros((0, 4)))
+    assert not np.any(hsw.render(hsw.Scene(meshes=[degenerate, empty]), camera))
+
+
+def test_a_million_triangles_render():
+    rng = np.random.default_rng(1)
+    centres = rng.uniform(-1, 1, (1_000_000, 3)).astype(np.float32)
+    vertices = np.repeat(centres, 3, axis=0) + rng.normal(0, 0.01, (3_000_000, 3)).astype(np.float32)
+    colors = np.array([(0.8, 0.8, 1.0, 0.1)]).repeat(1_000_000, 0)
+    mesh = hsw.Mesh(vertices, np.arange(3_000_000).reshape(-1, 3), colors)
+    camera = orbit_camera(np.zeros(3), 6.0, (0.2, -1.0, 0.3), True, 96, 3.0)
+    stats: dict = {}
+    image = hsw.render(hsw.Scene(meshes=[mesh]), camera, stats=stats)
+    assert np.isfinite(image).all() and image[..., 3].max() > 0.5
+    assert stats["zlist_nodes"] <= stats["zlist_inserted"]
