@@ -55,6 +55,8 @@ def render_depsgraph(
     except ValueError as exc:
         raise SceneError(f"the renderer rejected the scene: {exc}") from None
     rendered_at = time.perf_counter()
+    if cancelled():  # the native render itself cannot be interrupted; its result is dropped
+        return None
     progress(0.9)
     timings = {"export": exported_at - start, "render": rendered_at - exported_at}
     return RenderedFrame(exported, image, timings)
