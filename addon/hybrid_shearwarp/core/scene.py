@@ -189,7 +189,10 @@ class TransferFunction:
     @classmethod
     def mr(cls, low: float = 0.0, high: float = 1.0, opacity: float = 0.5) -> TransferFunction:
         """A ramp over ``[low, high]`` (e.g. the data's value range) for MR or any unit-less scalar volume."""
-        span = high - low if high > low else 1.0
+        low, high = float(low), float(high)
+        if not high > low:  # a constant volume: any ramp that makes its value visible
+            low, high = low - 1.0, low + 0.5
+        span = high - low
         return cls(
             [(low, 0.0, 0.0, 0.0, 0.0), (low + 0.1 * span, 0.8, 0.6, 0.5, 0.0),
              (low + 0.3 * span, 0.95, 0.8, 0.7, opacity), (high, 1.0, 1.0, 1.0, opacity)]
@@ -341,20 +344,28 @@ class CuttingPlane:
             object.__setattr__(self, name, c)
 
 
+MAX_IMAGE_SIDE = 16384
+MAX_IMAGE_PIXELS = 64 * 1024 * 1024
+
+
+def _image_size(width: object, height: object) -> tuple[int, int]:
+    try:
+        w, h = int(width), int(height)  # type: ignore[call-overload]
+    except (TypeError, ValueError):
+        raise ValueError(f"Camera width and height must be integers, got {width!r}, {height!r}") from None
+    if not (1 <= w <= MAX_IMAGE_SIDE and 1 <= h <= MAX_IMAGE_SIDE) or w * h > MAX_IMAGE_PIXELS:
+        raise ValueError(f"Camera image size must be 1..{MAX_IMAGE_SIDE} pixels per side and at most"
+                         f" {MAX_IMAGE_PIXELS // (1024 * 1024)} Mpixels, got {w}x{h}")
+    return w, h
+
+
 class Camera:
     """World-to-camera matrix (camera looks down -Z, +Y up) and an OpenGL clip matrix, as Blender gives them."""
 
-    MAX_PIXELS = 16384 * 16384
-
     def __init__(self, world_to_camera: object, projection: object, width: int, height: int) -> None:
+        self.width, self.height = _image_size(width, height)
         self.world_to_camera = _matrix4(world_to_camera, "Camera.world_to_camera")
         self.projection = _matrix4(projection, "Camera.projection")
-        try:
-            self.width, self.height = int(width), int(height)
-        except (TypeError, ValueError):
-            raise ValueError(f"Camera width and height must be integers, got {width!r}, {height!r}") from None
-        if self.width < 1 or self.height < 1 or self.width > 16384 or self.height > 16384:
-            raise ValueError(f"Camera image size must be 1..16384 pixels per side, got {self.width}x{self.height}")
         if abs(np.linalg.det(self.world_to_camera[:3, :3])) < 1e-12:
             raise ValueError("Camera.world_to_camera is singular")
         if abs(np.linalg.det(self.projection)) < 1e-300:
@@ -380,6 +391,7 @@ class Camera:
     ) -> Camera:
         """A convenience camera: perspective with a horizontal ``fov_degrees``, or orthographic when
         ``ortho_scale`` (the width of the view in world units, as Blender's) is given."""
+        width, height = _image_size(width, height)
         e, t = _vector3(eye, "eye"), _vector3(target, "target")
         u = _vector3(up, "up", unit=True)
         forward = t - e
