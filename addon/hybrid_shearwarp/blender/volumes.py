@@ -157,20 +157,9 @@ def _dense(vdb: ModuleType, grid: Any, what: str) -> DenseGrid | None:
     if not np.isfinite(data).all():
         raise SceneError(f"{what} contains NaN or infinite values")
     data.flags.writeable = False
+    # A constant grid's range is a point; TransferFunction.fit widens it into a visible ramp.
     return DenseGrid(data, _index_to_object(grid.transform) @ _translation(low),
-                     _value_range(data, float(grid.background)))
-
-
-def _value_range(data: np.ndarray, background: float) -> tuple[float, float]:
-    """The values' (min, max) to fit a transfer function to. Constant active voxels span up from the
-    background (as a constant-density box of smoke does from empty space), or up to their value when that is
-    the background as well, so that a fitted ramp never collapses to a point."""
-    low, high = float(data.min()), float(data.max())
-    if high > low:
-        return low, high
-    if background != low:
-        return min(background, low), max(background, low)
-    return low - 1.0, low
+                     (float(data.min()), float(data.max())))
 
 
 def _index_to_object(transform: Any) -> np.ndarray:
