@@ -22,6 +22,7 @@ from pathlib import Path
 os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="hybrid_shearwarp_benchmark_"))
 
 import bpy  # noqa: E402  (after BLENDER_USER_RESOURCES: never touch a real Blender profile)
+
 import hybrid_shearwarp  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -321,8 +321,9 @@ class OurResult:
 
 def import_ours() -> tuple[Any, str]:
     try:
-        import hybrid_shearwarp as hsw
         import hybrid_shearwarp._core  # noqa: F401
+
+        import hybrid_shearwarp as hsw
     except ImportError as exc:
         return None, (f"our renderer is NOT AVAILABLE: importing hybrid_shearwarp._core failed ({exc}); "
                       f"install it with `pip install --no-build-isolation -e {PROJECT}`")

@@ -12,8 +12,9 @@ import argparse
 import time
 from pathlib import Path
 
-import hybrid_shearwarp as hsw
 import numpy as np
+
+import hybrid_shearwarp as hsw
 from hybrid_shearwarp.core import shapes
 from hybrid_shearwarp.core.imageio import save_image
 from hybrid_shearwarp.core.phantom import head_phantom

@@ -13,6 +13,7 @@ from types import ModuleType
 from typing import Any
 
 import pytest
+
 from examples_loader import load_example
 
 BLENDER_USER_FOLDER = tempfile.mkdtemp(prefix="hybrid_shearwarp_blender_user_")

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import hybrid_shearwarp as hsw
 import numpy as np
 import pytest
+
+import hybrid_shearwarp as hsw
 
 BRAINSMALL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "brainsmall.den"
 BRAINSMALL_SHAPE = (84, 128, 128)  # (nz, ny, nx)

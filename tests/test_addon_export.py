@@ -5,12 +5,13 @@ from __future__ import annotations
 import math
 
 import bpy
-import hybrid_shearwarp as hsw
 import numpy as np
 import pytest
+from mathutils import Matrix
+
+import hybrid_shearwarp as hsw
 from hybrid_shearwarp.blender import volumes
 from hybrid_shearwarp.blender.export import export_scene
-from mathutils import Matrix
 
 
 def _export():

@@ -4,8 +4,9 @@ registered."""
 from __future__ import annotations
 
 import bpy
-import hybrid_shearwarp
 import pytest
+
+import hybrid_shearwarp
 from hybrid_shearwarp.blender import registration
 
 ENGINE = "HYBRID_SHEARWARP"

@@ -5,9 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import bpy
-import hybrid_shearwarp as hsw
 import numpy as np
 import pytest
+
+import hybrid_shearwarp as hsw
 from addon_helpers import file_pixels, image_pixels, render_still
 from hybrid_shearwarp.blender.export import export_scene
 

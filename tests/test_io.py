@@ -12,6 +12,7 @@ import nibabel as nib
 import nrrd
 import numpy as np
 import pytest
+
 from hybrid_shearwarp.core.io import (
     VolumeReadError,
     detect_format,

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-import hybrid_shearwarp as hsw
 import numpy as np
 import pytest
+
+import hybrid_shearwarp as hsw
 from hybrid_shearwarp.core import shapes
 from hybrid_shearwarp.core.phantom import head_phantom
 from render_support import brainsmall_volume, orbit_camera, psnr, view_directions

@@ -83,10 +83,11 @@ std::shared_ptr<VolumeGrid> make_grid(const py::array& data, const py::array& ma
     return std::make_shared<VolumeGrid>(data.data(), type, dims, to_mat4(matrix, "index_to_world"), owner);
 }
 
+// Hands the image's buffer to numpy without copying it.
 py::array_t<float> to_numpy(Image&& image) {
-    py::array_t<float> a({image.height, image.width, 4});
-    std::memcpy(a.mutable_data(), image.rgba.data(), image.rgba.size() * sizeof(float));
-    return a;
+    auto* pixels = new std::vector<float>(std::move(image.rgba));
+    py::capsule owner(pixels, [](void* p) { delete static_cast<std::vector<float>*>(p); });
+    return py::array_t<float>({image.height, image.width, 4}, pixels->data(), owner);
 }
 
 }  // namespace

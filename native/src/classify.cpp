@@ -10,6 +10,7 @@
 
 #include "hsw/parallel.h"
 #include "hsw/rle.h"
+#include "hsw/shade.h"
 
 namespace hsw {
 
@@ -191,10 +192,7 @@ ClassifiedVoxel classify_voxel(const VolumeGrid& grid, const TransferFunction& t
         auto c = transfer.evaluate(grid.value(idx));
         out.r = c[0], out.g = c[1], out.b = c[2];
     }
-    Vec3 n = normalized(grid.normal_matrix().vector(g));
-    out.nx = static_cast<std::int16_t>(std::lround(n.x * 32767.0));
-    out.ny = static_cast<std::int16_t>(std::lround(n.y * 32767.0));
-    out.nz = static_cast<std::int16_t>(std::lround(n.z * 32767.0));
+    out.normal = encode_normal(normalized(grid.normal_matrix().vector(g)));
     return out;
 }
 

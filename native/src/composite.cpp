@@ -120,9 +120,11 @@ private:
         Float4* buf = s.rows[slot].data();
         std::memset(static_cast<void*>(buf), 0, sizeof(Float4) * s.rows[slot].size());
         std::size_t voxel = rle.row_voxel_begin[row];
+        const VoxelShading& shading = *in_.shading;
         for (std::size_t n = rle.row_span_begin[row]; n < rle.row_span_begin[row + 1]; ++n) {
             const RleSpan span = rle.spans[n];
-            std::memcpy(static_cast<void*>(buf + 1 + span.start), &(*in_.shaded)[voxel], sizeof(Float4) * span.length);
+            Float4* out = buf + 1 + span.start;
+            for (std::uint32_t t = 0; t < span.length; ++t) out[t] = shading.shade(rle.voxels[voxel + t]);
             voxel += span.length;
         }
         s.tag[slot] = row;

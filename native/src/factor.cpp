@@ -113,15 +113,6 @@ double Factorization::length_per_k(Vec3 p) const {
     return length(perm_to_world.vector(d * (1.0 / std::fabs(d.z))));
 }
 
-bool Factorization::output_to_intermediate(double px, double py, double& x, double& y) const {
-    if (perspective && warp_valid(px, py) <= 0) return false;
-    double w = warp_w(px, py);
-    if (std::fabs(w) < 1e-300) return false;
-    x = scale_i * (warp_i(px, py) / w) - origin_x;
-    y = scale_j * (warp_j(px, py) / w) - origin_y;
-    return std::isfinite(x) && std::isfinite(y);
-}
-
 Factorization factorize(const SceneData& scene, const CameraView& view, const RenderSettings& settings) {
     Factorization f;
     f.perspective = view.perspective;

@@ -7,6 +7,7 @@
 #include "hsw/parallel.h"
 #include "hsw/raster.h"
 #include "hsw/render.h"
+#include "hsw/shade.h"
 #include "hsw/zlist.h"
 
 namespace hsw {
@@ -105,6 +106,7 @@ DenseVolume dense_volume(const VolumeGrid& grid, const PreparedScene& prep, int 
     dv.dims = grid.dims();
     auto classes = classify_volume(grid, prep.transfer, threads);
     dv.rgba.assign(grid.voxel_count(), Float4{0, 0, 0, 0});
+    const VoxelShading shading(prep.volume_shader, prep.view.forward * -1.0, threads);
     parallel_for(dv.dims[2], threads, [&](std::size_t k, int) {
         for (std::size_t j = 0; j < dv.dims[1]; ++j)
             for (std::size_t i = 0; i < dv.dims[0]; ++i) {
@@ -112,8 +114,7 @@ DenseVolume dense_volume(const VolumeGrid& grid, const PreparedScene& prep, int 
                 float a = classes->alpha[idx];
                 if (a <= 0) continue;
                 ClassifiedVoxel v = classify_voxel(grid, prep.transfer, i, j, k, a);
-                dv.rgba[idx] = shade_voxel(v, prep.volume_shader, prep.view,
-                                           grid.index_to_world().point({double(i), double(j), double(k)}));
+                dv.rgba[idx] = shading.shade(v);
             }
     });
     return dv;

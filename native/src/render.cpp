@@ -113,13 +113,13 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     samples = std::max(samples, 1);
     stats["depth_samples"] = samples;
     std::shared_ptr<const RleVolume> rle;
-    std::vector<Float4> shaded;
+    std::unique_ptr<VoxelShading> shading;
     if (scene.volume && f.width > 0) {
         double classify_seconds = 0;
         rle = classified_rle(*scene.volume, prep.transfer, f.axis, threads, &classify_seconds);
         stats["classify_seconds"] = classify_seconds;
         auto t = Clock::now();
-        shaded = shade_voxels(*rle, f, prep.volume_shader, prep.view, threads);
+        shading = std::make_unique<VoxelShading>(prep.volume_shader, prep.view.forward * -1.0, threads);
         stats["shade_seconds"] = seconds_since(t);
         stats["stored_voxels"] = double(rle->voxels.size());
     }
@@ -149,7 +149,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     CompositeInput in;
     in.factor = &f;
     in.rle = rle.get();
-    in.shaded = &shaded;
+    in.shading = shading.get();
     in.zlists = zlists.get();
     in.clip = &clip;
     in.max_ray_opacity = static_cast<float>(settings.max_ray_opacity);

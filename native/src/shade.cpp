@@ -1,5 +1,7 @@
 #include "hsw/shade.h"
 
+#include "hsw/parallel.h"
+
 #include <cmath>
 
 namespace hsw {
@@ -39,34 +41,45 @@ Shader make_shader(const SceneData& scene, bool enabled, Vec3 camera_forward) {
 
 }  // namespace hsw
 
-#include "hsw/parallel.h"
-
 namespace hsw {
 
-Float4 shade_voxel(const ClassifiedVoxel& v, const Shader& shader, const CameraView& view, Vec3 p) {
-    const float c[3] = {v.r, v.g, v.b};
-    float lit[3];
-    Vec3 n{v.nx / 32767.0, v.ny / 32767.0, v.nz / 32767.0};
-    shader.shade(c, n, view.to_eye(p), lit);
-    return Float4{lit[0] * v.a, lit[1] * v.a, lit[2] * v.a, v.a};
+std::uint32_t encode_normal(Vec3 n) {
+    double l1 = std::fabs(n.x) + std::fabs(n.y) + std::fabs(n.z);
+    if (!(l1 > 1e-12)) return kNoNormal;
+    double u = n.x / l1, v = n.y / l1;
+    if (n.z < 0) {
+        double fu = (1 - std::fabs(v)) * (u >= 0 ? 1 : -1), fv = (1 - std::fabs(u)) * (v >= 0 ? 1 : -1);
+        u = fu, v = fv;
+    }
+    const double top = kNormalGrid - 1;
+    auto cell = [&](double t) { return static_cast<std::uint32_t>(std::lround((t * 0.5 + 0.5) * top)); };
+    return cell(v) * kNormalGrid + cell(u);
 }
 
-std::vector<Float4> shade_voxels(const RleVolume& rle, const Factorization& f, const Shader& shader,
-                                 const CameraView& view, int threads) {
-    std::vector<Float4> out(rle.voxels.size());
-    parallel_for(rle.nk, threads, [&](std::size_t k, int) {
-        for (std::size_t j = 0; j < rle.nj; ++j) {
-            std::size_t row = rle.row(j, k), voxel = rle.row_voxel_begin[row];
-            for (std::size_t s = rle.row_span_begin[row]; s < rle.row_span_begin[row + 1]; ++s) {
-                const RleSpan span = rle.spans[s];
-                for (std::uint32_t t = 0; t < span.length; ++t, ++voxel) {
-                    Vec3 p{double(span.start + t), double(j), double(k)};
-                    out[voxel] = shade_voxel(rle.voxels[voxel], shader, view, f.perm_to_world.point(p));
-                }
-            }
-        }
+Vec3 decode_normal(std::uint32_t code) {
+    if (code >= kNoNormal) return {0, 0, 0};
+    const double top = kNormalGrid - 1;
+    double u = (code % kNormalGrid) / top * 2 - 1, v = (code / kNormalGrid) / top * 2 - 1;
+    Vec3 n{u, v, 1 - std::fabs(u) - std::fabs(v)};
+    if (n.z < 0) {
+        double fu = (1 - std::fabs(v)) * (u >= 0 ? 1 : -1), fv = (1 - std::fabs(u)) * (v >= 0 ? 1 : -1);
+        n.x = fu, n.y = fv;
+    }
+    return normalized(n);
+}
+
+VoxelShading::VoxelShading(const Shader& shader, Vec3 to_eye, int threads)
+    : gain(kNoNormal + 1), highlight(kNoNormal + 1) {
+    const float white[3] = {1, 1, 1}, black[3] = {0, 0, 0};
+    parallel_for(kNoNormal + 1, threads, [&](std::size_t index, int) {
+        const auto code = static_cast<std::uint32_t>(index);
+        // shade() is affine in the colour: its value for black is the highlight, for white gain + highlight.
+        float lit_white[3], lit_black[3];
+        Vec3 n = decode_normal(code);
+        shader.shade(white, n, to_eye, lit_white);
+        shader.shade(black, n, to_eye, lit_black);
+        for (int ch = 0; ch < 3; ++ch) gain[code][ch] = lit_white[ch] - lit_black[ch], highlight[code][ch] = lit_black[ch];
     });
-    return out;
 }
 
 }  // namespace hsw

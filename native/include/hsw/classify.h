@@ -25,11 +25,11 @@ struct TransferFunction {
     double gradient_factor(double magnitude) const;
 };
 
-// One classified, non-transparent voxel: straight colour, opacity per unit length, unit world normal * 32767
-// (zero where the gradient vanishes).
+// One classified, non-transparent voxel: straight colour, opacity per unit length and its world-space normal
+// as an octahedral code (see shade.h; kNoNormal where the gradient vanishes).
 struct ClassifiedVoxel {
     float r, g, b, a;
-    std::int16_t nx, ny, nz, unused;
+    std::uint32_t normal;
 };
 
 struct RleVolume;  // rle.h

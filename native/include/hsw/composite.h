@@ -9,6 +9,7 @@
 
 #include "hsw/clip.h"
 #include "hsw/rle.h"
+#include "hsw/shade.h"
 #include "hsw/zlist.h"
 
 namespace hsw {
@@ -16,7 +17,7 @@ namespace hsw {
 struct CompositeInput {
     const Factorization* factor = nullptr;
     const RleVolume* rle = nullptr;             // null: no volume
-    const std::vector<Float4>* shaded = nullptr;  // per stored voxel, premultiplied, opacity per unit length
+    const VoxelShading* shading = nullptr;      // lights the stored voxels as rows are decoded
     const ZlistBuffer* zlists = nullptr;        // null: no fragments
     const KeyIntervals* clip = nullptr;         // null or empty: nothing clipped
     float max_ray_opacity = 1.0f;

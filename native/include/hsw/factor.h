@@ -69,8 +69,6 @@ struct Factorization {
     void to_intermediate(Vec3 p, double& x, double& y, double& w) const;
     // World length of the ray per unit of k through permuted point p.
     double length_per_k(Vec3 p) const;
-    // Intermediate (x, y) seen through output pixel (px, py); false where the ray misses the base plane.
-    bool output_to_intermediate(double px, double py, double& x, double& y) const;
 };
 
 // Chooses the principal axis, the base plane and the intermediate image covering what the camera sees of

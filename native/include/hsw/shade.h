@@ -1,6 +1,8 @@
 #pragma once
 // Lighting shared by the volume (gradient normals, per voxel) and lit meshes (per fragment), and by both
 // renderers: two-sided Blinn-Phong with directional lights.
+#include <array>
+#include <cstdint>
 #include <vector>
 
 #include "hsw/scene.h"
@@ -27,12 +29,24 @@ Shader make_shader(const SceneData& scene, bool enabled, Vec3 camera_forward);
 
 namespace hsw {
 
-// Per render: lights every stored voxel of `rle` (premultiplied RGBA in the order of rle.voxels; opacity per
-// unit length, corrected per sample by the compositor).
-std::vector<Float4> shade_voxels(const RleVolume& rle, const Factorization& f, const Shader& shader,
-                                 const CameraView& view, int threads);
+// Octahedral normal codes on a kNormalGrid x kNormalGrid grid (about 1.3 degrees apart), plus one code for
+// "no orientation". Voxels are lit through per-render tables indexed by code, as VolPack does.
+constexpr std::uint32_t kNormalGrid = 96;
+constexpr std::uint32_t kNoNormal = kNormalGrid * kNormalGrid;
+std::uint32_t encode_normal(Vec3 unit_normal);
+Vec3 decode_normal(std::uint32_t code);
 
-// Premultiplied, lit, uncorrected RGBA of one classified voxel at world position p.
-Float4 shade_voxel(const ClassifiedVoxel& v, const Shader& shader, const CameraView& view, Vec3 p);
+// Per render: for every normal code, the factors that light a straight colour c into c * gain + highlight.
+// The view direction for highlights is the camera's (constant for orthographic cameras; for perspective the
+// central one, as for a distant viewer).
+struct VoxelShading {
+    std::vector<std::array<float, 3>> gain, highlight;
+    VoxelShading(const Shader& shader, Vec3 to_eye, int threads);
+    Float4 shade(const ClassifiedVoxel& v) const {
+        const auto& g = gain[v.normal];
+        const auto& h = highlight[v.normal];
+        return Float4{(v.r * g[0] + h[0]) * v.a, (v.g * g[1] + h[1]) * v.a, (v.b * g[2] + h[2]) * v.a, v.a};
+    }
+};
 
 }  // namespace hsw
