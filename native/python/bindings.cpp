@@ -44,6 +44,15 @@ std::vector<T> to_vector(const py::array& value, std::size_t columns, const char
     return std::vector<T>(a.data(), a.data() + a.size());
 }
 
+// Rows of N doubles, e.g. transfer-function points.
+template <std::size_t N>
+std::vector<std::array<double, N>> to_rows(const py::array& value, const char* name) {
+    auto flat = to_vector<double>(value, N, name);
+    std::vector<std::array<double, N>> rows(flat.size() / N);
+    std::memcpy(rows.data(), flat.data(), flat.size() * sizeof(double));
+    return rows;
+}
+
 Vec3 to_vec3(const py::sequence& s, const char* name) {
     if (py::len(s) != 3) throw std::invalid_argument(std::string(name) + " must have 3 components");
     return {s[0].cast<double>(), s[1].cast<double>(), s[2].cast<double>()};
@@ -117,18 +126,10 @@ PYBIND11_MODULE(_core, m) {
             [](SceneData& s, std::shared_ptr<VolumeGrid> g) { s.volume = std::move(g); })
         .def_property(
             "transfer_points", [](const SceneData& s) { return s.transfer.points; },
-            [](SceneData& s, const py::array& a) {
-                auto v = to_vector<double>(a, 5, "transfer points");
-                s.transfer.points.resize(v.size() / 5);
-                std::memcpy(s.transfer.points.data(), v.data(), v.size() * sizeof(double));
-            })
+            [](SceneData& s, const py::array& a) { s.transfer.points = to_rows<5>(a, "transfer points"); })
         .def_property(
             "gradient_points", [](const SceneData& s) { return s.transfer.gradient; },
-            [](SceneData& s, const py::array& a) {
-                auto v = to_vector<double>(a, 2, "gradient opacity points");
-                s.transfer.gradient.resize(v.size() / 2);
-                std::memcpy(s.transfer.gradient.data(), v.data(), v.size() * sizeof(double));
-            })
+            [](SceneData& s, const py::array& a) { s.transfer.gradient = to_rows<2>(a, "gradient opacity points"); })
         .def_readwrite("unit_length", &SceneData::unit_length)
         .def_readwrite("shading", &SceneData::shading)
         .def_readwrite("width", &SceneData::width)
