@@ -11,11 +11,15 @@ endif()
 find_package(Threads REQUIRED)
 
 add_library(hsw_core STATIC
-  src/volume.cpp src/classify.cpp src/rle.cpp src/shade.cpp src/factor.cpp src/zlist.cpp src/raster.cpp
+  src/parallel.cpp src/volume.cpp src/classify.cpp src/rle.cpp src/shade.cpp src/factor.cpp src/zlist.cpp src/raster.cpp
   src/clip.cpp src/composite.cpp src/warp.cpp src/render.cpp src/reference.cpp)
 target_include_directories(hsw_core PUBLIC include)
 target_link_libraries(hsw_core PUBLIC Threads::Threads)
 target_compile_options(hsw_core PRIVATE -Wall -Wextra $<$<CONFIG:Release>:-O3>)
+# x86-64-v2 (SSE4.2) is what Blender 4.2+ itself requires on x86: rounding instructions for the inner loops.
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
+  target_compile_options(hsw_core PRIVATE -march=x86-64-v2)
+endif()
 
 # The Python module (built by scikit-build-core; skipped for a plain C++ build without Python).
 if(SKBUILD OR HSW_BUILD_PYTHON)

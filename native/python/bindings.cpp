@@ -94,9 +94,9 @@ std::shared_ptr<VolumeGrid> make_grid(const py::array& data, const py::array& ma
 
 // Hands the image's buffer to numpy without copying it.
 py::array_t<float> to_numpy(Image&& image) {
-    auto* pixels = new std::vector<float>(std::move(image.rgba));
-    py::capsule owner(pixels, [](void* p) { delete static_cast<std::vector<float>*>(p); });
-    return py::array_t<float>({image.height, image.width, 4}, pixels->data(), owner);
+    float* pixels = image.rgba.release();
+    py::capsule owner(pixels, [](void* p) { delete[] static_cast<float*>(p); });
+    return py::array_t<float>({image.height, image.width, 4}, pixels, owner);
 }
 
 }  // namespace

@@ -125,7 +125,7 @@ double TransferFunction::gradient_factor(double magnitude) const {
 }
 
 std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, const TransferFunction& transfer,
-                                                     int threads) {
+                                                     Workers& workers) {
     if (!grid.is_rgba()) transfer.validate();
     const std::size_t n = grid.voxel_count();
     require_memory(4.0 * static_cast<double>(n), "classification");
@@ -148,7 +148,7 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
             for (std::size_t v = 0; v < size; ++v)
                 table[v] = transfer.evaluate(static_cast<double>(v) - table_offset)[3];
         }
-        parallel_for(dims[2], threads, [&](std::size_t k, int) {
+        workers.parallel_for(dims[2], [&](std::size_t k, int) {
             std::size_t count = 0;
             for (std::size_t j = 0; j < dims[1]; ++j)
                 for (std::size_t i = 0; i < dims[0]; ++i) {
@@ -197,15 +197,15 @@ ClassifiedVoxel classify_voxel(const VolumeGrid& grid, const TransferFunction& t
 }
 
 std::shared_ptr<const RleVolume> classified_rle(const VolumeGrid& grid, const TransferFunction& transfer, int axis,
-                                                int threads, double* seconds_spent) {
+                                                Workers& workers, double* seconds_spent) {
     auto start = std::chrono::steady_clock::now();
     std::lock_guard<std::mutex> lock(grid.cache_mutex());
     auto& cache = grid.cache();
     if (!cache || !(cache->transfer == transfer)) {
         cache.reset();  // free the old classification before building the new one
-        cache = classify_volume(grid, transfer, threads);
+        cache = classify_volume(grid, transfer, workers);
     }
-    if (!cache->rle[axis]) cache->rle[axis] = std::make_shared<const RleVolume>(build_rle(grid, *cache, axis, threads));
+    if (!cache->rle[axis]) cache->rle[axis] = std::make_shared<const RleVolume>(build_rle(grid, *cache, axis, workers));
     if (seconds_spent)
         *seconds_spent = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     return cache->rle[axis];

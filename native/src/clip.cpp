@@ -31,7 +31,7 @@ ClipPlane to_permuted(const ClipPlane& world, const Factorization& f) {
     return {n, world.offset - dot(world.normal, t)};
 }
 
-KeyIntervals clip_intervals(const std::vector<ClipPlane>& world_planes, const Factorization& f, int threads) {
+KeyIntervals clip_intervals(const std::vector<ClipPlane>& world_planes, const Factorization& f, Workers& workers) {
     KeyIntervals out;
     if (world_planes.empty() || f.width == 0) return out;
     std::vector<ClipPlane> planes;
@@ -40,7 +40,7 @@ KeyIntervals clip_intervals(const std::vector<ClipPlane>& world_planes, const Fa
     out.lo.resize(pixels);
     out.hi.resize(pixels);
     constexpr float inf = std::numeric_limits<float>::infinity();
-    parallel_for(static_cast<std::size_t>(f.height), threads, [&](std::size_t y, int) {
+    workers.parallel_for(static_cast<std::size_t>(f.height), [&](std::size_t y, int) {
         for (int x = 0; x < f.width; ++x) {
             double lo = -inf, hi = inf;
             Vec3 p0 = f.ray_point(x, double(y), 0.0), p1 = f.ray_point(x, double(y), 1.0);

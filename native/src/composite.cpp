@@ -1,10 +1,12 @@
 #include "hsw/composite.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <limits>
+#include <memory>
 
 #include "hsw/parallel.h"
 
@@ -70,6 +72,31 @@ inline Float4 corrected(Float4 sample, float e) {
     return sample * splat(fast_opacity(sample[3], e) / sample[3]);
 }
 
+// The factor (1 - (1 - a) ** e) / a that corrects a premultiplied sample of opacity a, tabulated for one e
+// (orthographic cameras have one per render); high opacities, where the curve is steep for e < 1, are
+// computed exactly.
+class OpacityTable {
+public:
+    explicit OpacityTable(float e) : e_(e) {
+        for (int n = 0; n <= kSize; ++n) {
+            float a = float(n) / kSize;
+            factor_[n] = n == 0 ? e : fast_opacity(a, e) / a;
+        }
+    }
+    float factor(float a) const {
+        if (e_ == 1.0f) return 1.0f;
+        if (a > 0.99f) return fast_opacity(a, e_) / a;
+        const float x = a * kSize;
+        const int n = static_cast<int>(x);
+        return factor_[n] + (x - float(n)) * (factor_[n + 1] - factor_[n]);
+    }
+
+private:
+    static constexpr int kSize = 1024;
+    float e_;
+    std::array<float, kSize + 1> factor_;
+};
+
 // Composites the part [a, b] of a sample that stands for `step` keys (`e` unit lengths), clipped to [lo, hi].
 inline void volume_piece(Float4& acc, Float4 sample, float a, float b, float lo, float hi, float step, float e) {
     float length = (std::min(b, hi) - std::max(a, lo)) / step;
@@ -86,6 +113,7 @@ struct Interval {
 struct Scratch {
     std::vector<Float4> rows[2], zero;
     long long tag[2] = {-1, -1};
+    std::size_t written[2][2] = {{0, 0}, {0, 0}};  // [begin, end) of each row buffer that holds voxels
     std::vector<Interval> a, b, merged, other;
 };
 
@@ -94,6 +122,7 @@ public:
     Compositor(const CompositeInput& in, PixelState& st) : in_(in), f_(*in.factor), st_(st) {
         if (in.clip && !in.clip->empty()) clip_ = in.clip;
         exponent_ = static_cast<float>(f_.length_per_k({0, 0, 0}) / (in.unit_length * in.depth_samples));
+        table_ = std::make_unique<OpacityTable>(exponent_);
     }
 
     void block(int y_begin, int y_end, Scratch& s) {
@@ -112,20 +141,33 @@ private:
     PixelState& st_;
     const KeyIntervals* clip_ = nullptr;
     float exponent_ = 1;  // orthographic: unit lengths one sample stands for
+    std::unique_ptr<OpacityTable> table_;
 
     const Float4* decode(long long row, Scratch& s, int slot) {
         const RleVolume& rle = *in_.rle;
         if (row < 0) return s.zero.data();
         if (s.tag[slot] == row) return s.rows[slot].data();
         Float4* buf = s.rows[slot].data();
-        std::memset(static_cast<void*>(buf), 0, sizeof(Float4) * s.rows[slot].size());
+        // Only what the previous row wrote needs clearing; spans and the gaps between them are then written.
+        std::size_t* written = s.written[slot];
+        std::memset(static_cast<void*>(buf + written[0]), 0, sizeof(Float4) * (written[1] - written[0]));
+        const std::size_t first = rle.row_span_begin[row], last = rle.row_span_begin[row + 1];
+        written[0] = written[1] = 0;
+        if (first < last) {
+            written[0] = 1 + rle.spans[first].start;
+            written[1] = 1 + rle.spans[last - 1].start + rle.spans[last - 1].length;
+        }
         std::size_t voxel = rle.row_voxel_begin[row];
         const VoxelShading& shading = *in_.shading;
-        for (std::size_t n = rle.row_span_begin[row]; n < rle.row_span_begin[row + 1]; ++n) {
+        for (std::size_t n = first; n < last; ++n) {
             const RleSpan span = rle.spans[n];
             Float4* out = buf + 1 + span.start;
             for (std::uint32_t t = 0; t < span.length; ++t) out[t] = shading.shade(rle.voxels[voxel + t]);
             voxel += span.length;
+            if (n + 1 < last) {  // the gap up to the next span
+                Float4* gap_end = buf + 1 + rle.spans[n + 1].start;
+                std::fill(out + span.length, gap_end, Float4{0, 0, 0, 0});
+            }
         }
         s.tag[slot] = row;
         return buf;
@@ -136,6 +178,7 @@ private:
         if (r0 >= 0 && s.tag[1] == r0 && s.tag[0] != r0) {
             std::swap(s.rows[0], s.rows[1]);
             std::swap(s.tag[0], s.tag[1]);
+            std::swap(s.written[0], s.written[1]);
         }
         p0 = decode(r0, s, 0);
         p1 = decode(r1, s, 1);
@@ -270,7 +313,8 @@ private:
     template <bool Split>
     void composite_sample(Float4& acc, Float4 sample, float centre, float step, float lo, float hi, std::size_t p,
                           float max_opacity) {
-        const float e = st_.exponent.empty() ? exponent_ : st_.exponent[p];
+        const bool per_pixel = !st_.exponent.empty();
+        const float e = per_pixel ? st_.exponent[p] : exponent_;
         if (!(sample[3] > 0)) return;
         const float a = std::max(centre - 0.5f * step, lo), b = std::min(centre + 0.5f * step, hi);
         if (!(b > a)) return;
@@ -278,12 +322,12 @@ private:
         if constexpr (Split) {
             const bool fragment_inside = !st_.next_key.empty() && st_.next_key[p] < b;
             if (full && !fragment_inside && !clip_)
-                composite_over(acc, corrected(sample, e));
+                composite_over(acc, per_pixel ? corrected(sample, e) : sample * splat(table_->factor(sample[3])));
             else
                 split_sample(acc, sample, a, b, step, e, p, max_opacity);
         } else {
             if (full)
-                composite_over(acc, corrected(sample, e));
+                composite_over(acc, per_pixel ? corrected(sample, e) : sample * splat(table_->factor(sample[3])));
             else
                 volume_piece(acc, sample, a, b, -kInf, kInf, step, e);
         }
@@ -322,7 +366,7 @@ private:
 
 }  // namespace
 
-std::vector<Float4> composite(const CompositeInput& in, int threads) {
+std::vector<Float4> composite(const CompositeInput& in, Workers& workers) {
     const Factorization& f = *in.factor;
     PixelState st;
     st.width = f.width;
@@ -337,7 +381,7 @@ std::vector<Float4> composite(const CompositeInput& in, int threads) {
     if (in.rle && f.perspective) {
         st.exponent.resize(pixels);
         const double per_sample = 1.0 / (in.unit_length * in.depth_samples);
-        parallel_for(static_cast<std::size_t>(f.height), threads, [&](std::size_t y, int) {
+        workers.parallel_for(static_cast<std::size_t>(f.height), [&](std::size_t y, int) {
             for (int x = 0; x < f.width; ++x)
                 st.exponent[y * f.width + x] =
                     static_cast<float>(f.length_per_k(f.ray_point(x, double(y), f.k_ref)) * per_sample);
@@ -357,14 +401,14 @@ std::vector<Float4> composite(const CompositeInput& in, int threads) {
     }
     Compositor compositor(in, st);
     const std::size_t ni = in.rle ? in.rle->ni : 0;
-    std::vector<Scratch> scratch(static_cast<std::size_t>(resolve_threads(threads)));
+    std::vector<Scratch> scratch(static_cast<std::size_t>(workers.size()));
     for (Scratch& s : scratch) {
         s.rows[0].assign(ni + 2, Float4{0, 0, 0, 0});
         s.rows[1].assign(ni + 2, Float4{0, 0, 0, 0});
         s.zero.assign(ni + 2, Float4{0, 0, 0, 0});
     }
     const std::size_t blocks = (static_cast<std::size_t>(f.height) + kBlockRows - 1) / kBlockRows;
-    parallel_for(blocks, threads, [&](std::size_t b, int worker) {
+    workers.parallel_for(blocks, [&](std::size_t b, int worker) {
         int y0 = static_cast<int>(b) * kBlockRows;
         compositor.block(y0, std::min(f.height, y0 + kBlockRows), scratch[static_cast<std::size_t>(worker)]);
     });

@@ -176,7 +176,7 @@ ZNode shade_fragment(const Shader& shader, bool lit, const float rgba[4], Vec3 n
     return node;
 }
 
-std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, int threads) {
+std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& workers) {
     const Factorization& f = *in.factor;
     const int bands = zlists.band_count(), band_rows = zlists.band_rows();
     if (bands == 0) return 0;
@@ -189,11 +189,10 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, int threads) {
         for (std::size_t t = 0; t < meshes[m].triangle_count(); ++t)
             refs.push_back({static_cast<std::uint32_t>(m), static_cast<std::uint32_t>(t)});
     band_range.assign(refs.size(), {0, -1});
-    const int workers = resolve_threads(threads);
-    std::vector<Setup> setups(static_cast<std::size_t>(workers));
-    std::vector<std::vector<ScreenVertex>> polys(static_cast<std::size_t>(workers));
+    std::vector<Setup> setups(static_cast<std::size_t>(workers.size()));
+    std::vector<std::vector<ScreenVertex>> polys(static_cast<std::size_t>(workers.size()));
     const std::size_t chunk = 4096;
-    parallel_for((refs.size() + chunk - 1) / chunk, workers, [&](std::size_t c, int worker) {
+    workers.parallel_for((refs.size() + chunk - 1) / chunk, [&](std::size_t c, int worker) {
         for (std::size_t r = c * chunk; r < std::min(refs.size(), (c + 1) * chunk); ++r) {
             auto& poly = polys[static_cast<std::size_t>(worker)];
             if (!setup_polygon(in, meshes[refs[r].mesh], refs[r].triangle, setups[static_cast<std::size_t>(worker)], poly))
@@ -218,7 +217,7 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, int threads) {
             bucket[fill[static_cast<std::size_t>(b)]++] = static_cast<std::uint32_t>(r);
     }
 
-    parallel_for(static_cast<std::size_t>(bands), workers, [&](std::size_t band, int worker) {
+    workers.parallel_for(static_cast<std::size_t>(bands), [&](std::size_t band, int worker) {
         int row_begin = static_cast<int>(band) * band_rows;
         int row_end = std::min(f.height, row_begin + band_rows);
         auto& poly = polys[static_cast<std::size_t>(worker)];

@@ -101,13 +101,13 @@ struct DenseVolume {
     }
 };
 
-DenseVolume dense_volume(const VolumeGrid& grid, const PreparedScene& prep, int threads) {
+DenseVolume dense_volume(const VolumeGrid& grid, const PreparedScene& prep, Workers& workers) {
     DenseVolume dv;
     dv.dims = grid.dims();
-    auto classes = classify_volume(grid, prep.transfer, threads);
+    auto classes = classify_volume(grid, prep.transfer, workers);
     dv.rgba.assign(grid.voxel_count(), Float4{0, 0, 0, 0});
-    const VoxelShading shading(prep.volume_shader, prep.view.forward * -1.0, threads);
-    parallel_for(dv.dims[2], threads, [&](std::size_t k, int) {
+    const VoxelShading shading(prep.volume_shader, prep.view.forward * -1.0, workers);
+    workers.parallel_for(dv.dims[2], [&](std::size_t k, int) {
         for (std::size_t j = 0; j < dv.dims[1]; ++j)
             for (std::size_t i = 0; i < dv.dims[0]; ++i) {
                 std::size_t idx = grid.linear_index(i, j, k);
@@ -124,18 +124,16 @@ DenseVolume dense_volume(const VolumeGrid& grid, const PreparedScene& prep, int 
 
 Image render_reference(const SceneData& scene, const RenderSettings& settings, double step) {
     PreparedScene prep = prepare(scene, settings);
-    const int threads = resolve_threads(settings.threads);
+    Workers workers(resolve_threads(settings.threads));
     const CameraView& view = prep.view;
     DenseVolume dense;
     if (scene.volume) {
-        dense = dense_volume(*scene.volume, prep, threads);
+        dense = dense_volume(*scene.volume, prep, workers);
         if (!(step > 0)) step = scene.volume->min_spacing() / 4;
     }
     const float max_opacity = static_cast<float>(settings.max_ray_opacity);
-    Image out;
-    out.width = scene.width, out.height = scene.height;
-    out.rgba.assign(static_cast<std::size_t>(out.width) * out.height * 4, 0.0f);
-    parallel_for(static_cast<std::size_t>(out.height), threads, [&](std::size_t py, int) {
+    Image out(scene.width, scene.height);
+    workers.parallel_for(static_cast<std::size_t>(out.height), [&](std::size_t py, int) {
         std::vector<Hit> hits;
         for (int px = 0; px < out.width; ++px) {
             Vec3 near = view.unproject_near(view.ndc_x(px), view.ndc_y(double(py)));
@@ -210,7 +208,7 @@ Image render_reference(const SceneData& scene, const RenderSettings& settings, d
             }
             t = std::numeric_limits<double>::infinity();
             fragments_until(std::numeric_limits<double>::infinity(), t);
-            float* dst = &out.rgba[(py * out.width + px) * 4];
+            float* dst = out.row(static_cast<int>(py)) + 4 * px;
             for (int ch = 0; ch < 4; ++ch) dst[ch] = acc[ch];
         }
     });

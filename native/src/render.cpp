@@ -93,6 +93,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     const auto start = Clock::now();
     PreparedScene prep = prepare(scene, settings);
     const int threads = resolve_threads(settings.threads);
+    Workers workers(threads);
     SceneData content = scene;  // the factorisation covers the plane polygons too
     content.meshes = prep.meshes;
     const Factorization f = factorize(content, prep.view, settings);
@@ -116,10 +117,10 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     std::unique_ptr<VoxelShading> shading;
     if (scene.volume && f.width > 0) {
         double classify_seconds = 0;
-        rle = classified_rle(*scene.volume, prep.transfer, f.axis, threads, &classify_seconds);
+        rle = classified_rle(*scene.volume, prep.transfer, f.axis, workers, &classify_seconds);
         stats["classify_seconds"] = classify_seconds;
         auto t = Clock::now();
-        shading = std::make_unique<VoxelShading>(prep.volume_shader, prep.view.forward * -1.0, threads);
+        shading = std::make_unique<VoxelShading>(prep.volume_shader, prep.view.forward * -1.0, workers);
         stats["shade_seconds"] = seconds_since(t);
         stats["stored_voxels"] = double(rle->voxels.size());
     }
@@ -132,7 +133,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
         RasterInput in{&prep.meshes, &f, &prep.view, &prep.mesh_shader, {}};
         in.clip_planes.push_back(to_permuted(prep.view.near_plane, f));
         if (f.perspective) in.clip_planes.push_back({{0, 0, -f.sign}, -f.sign * f.eye.z - 1e-6});
-        stats["triangles_drawn"] = double(rasterize(in, *zlists, threads));
+        stats["triangles_drawn"] = double(rasterize(in, *zlists, workers));
         ZlistCounts counts = zlists->counts();
         stats["zlist_nodes"] = double(zlists->live_nodes());
         stats["zlist_peak_nodes"] = double(zlists->peak_nodes());
@@ -145,7 +146,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     }
 
     auto t = Clock::now();
-    KeyIntervals clip = rle ? clip_intervals(prep.volume_clip, f, threads) : KeyIntervals{};
+    KeyIntervals clip = rle ? clip_intervals(prep.volume_clip, f, workers) : KeyIntervals{};
     CompositeInput in;
     in.factor = &f;
     in.rle = rle.get();
@@ -155,10 +156,10 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     in.max_ray_opacity = static_cast<float>(settings.max_ray_opacity);
     in.depth_samples = samples;
     in.unit_length = prep.unit_length;
-    std::vector<Float4> intermediate = composite(in, threads);
+    std::vector<Float4> intermediate = composite(in, workers);
     stats["composite_seconds"] = seconds_since(t);
     t = Clock::now();
-    Image image = warp(f, intermediate, scene.width, scene.height, threads);
+    Image image = warp(f, intermediate, scene.width, scene.height, workers);
     stats["warp_seconds"] = seconds_since(t);
     stats["total_seconds"] = seconds_since(start);
     return image;

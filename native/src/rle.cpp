@@ -4,7 +4,7 @@
 
 namespace hsw {
 
-RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, int axis, int threads) {
+RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, int axis, Workers& workers) {
     const auto& dims = grid.dims();
     const int ai = permuted_axis(axis, 0), aj = permuted_axis(axis, 1);
     RleVolume rle;
@@ -18,7 +18,7 @@ RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, 
         std::vector<std::uint32_t> spans_per_row, voxels_per_row;
     };
     std::vector<SliceRuns> slices(rle.nk);
-    parallel_for(rle.nk, threads, [&](std::size_t k, int) {
+    workers.parallel_for(rle.nk, [&](std::size_t k, int) {
         SliceRuns& out = slices[k];
         out.spans_per_row.assign(rle.nj, 0);
         out.voxels_per_row.assign(rle.nj, 0);

@@ -68,18 +68,19 @@ Vec3 decode_normal(std::uint32_t code) {
     return normalized(n);
 }
 
-VoxelShading::VoxelShading(const Shader& shader, Vec3 to_eye, int threads)
-    : gain(kNoNormal + 1), highlight(kNoNormal + 1) {
+VoxelShading::VoxelShading(const Shader& shader, Vec3 to_eye, Workers& workers)
+    : table(kNoNormal + 1) {
     const float white[3] = {1, 1, 1}, black[3] = {0, 0, 0};
-    parallel_for(kNoNormal + 1, threads, [&](std::size_t index, int) {
+    workers.parallel_for(kNoNormal + 1, [&](std::size_t index, int) {
         const auto code = static_cast<std::uint32_t>(index);
         // shade() is affine in the colour: its value for black is the highlight, for white gain + highlight.
         float lit_white[3], lit_black[3];
         Vec3 n = decode_normal(code);
         shader.shade(white, n, to_eye, lit_white);
         shader.shade(black, n, to_eye, lit_black);
-        for (int ch = 0; ch < 3; ++ch) gain[code][ch] = lit_white[ch] - lit_black[ch], highlight[code][ch] = lit_black[ch];
-    });
+        table[code].gain = Float4{lit_white[0] - lit_black[0], lit_white[1] - lit_black[1], lit_white[2] - lit_black[2], 1};
+        table[code].highlight = Float4{lit_black[0], lit_black[1], lit_black[2], 0};
+    }, 256);
 }
 
 }  // namespace hsw

@@ -1,5 +1,6 @@
 #include "hsw/warp.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 
@@ -7,29 +8,79 @@
 
 namespace hsw {
 
-Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int width, int height, int threads) {
-    Image out;
-    out.width = width, out.height = height;
-    out.rgba.assign(static_cast<std::size_t>(width) * height * 4, 0.0f);
-    if (f.width == 0 || f.height == 0) return out;
+Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int width, int height, Workers& workers) {
+    Image out(width, height);
+    auto clear = [&] { std::memset(out.rgba.get(), 0, sizeof(float) * 4 * static_cast<std::size_t>(width) * height); };
+    if (f.width == 0 || f.height == 0) {
+        clear();
+        return out;
+    }
     const long long W = f.width, H = f.height;
     const Float4* image = intermediate.data();
+    // Bounding box of the pixels that hold anything (alpha > 0: nothing is composited without opacity); output
+    // pixels that map outside it stay zero.
+    std::vector<long long> row_lo(static_cast<std::size_t>(H), W), row_hi(static_cast<std::size_t>(H), -1);
+    workers.parallel_for(
+        static_cast<std::size_t>(H),
+        [&](std::size_t y, int) {
+        const Float4* row = image + y * W;
+        long long x = 0;
+        while (x < W && !(row[x][3] > 0)) ++x;
+        if (x == W) return;
+        long long last = W - 1;
+        while (!(row[last][3] > 0)) --last;
+        row_lo[y] = x, row_hi[y] = last;
+        },
+        16);
+    long long bx0 = W, bx1 = -1, by0 = H, by1 = -1;
+    for (long long y = 0; y < H; ++y)
+        if (row_hi[static_cast<std::size_t>(y)] >= 0) {
+            bx0 = std::min(bx0, row_lo[static_cast<std::size_t>(y)]), bx1 = std::max(bx1, row_hi[static_cast<std::size_t>(y)]);
+            by0 = std::min(by0, y), by1 = y;
+        }
+    if (bx1 < 0) {
+        clear();
+        return out;
+    }
+    // Bilinear lookups reach one pixel beyond: the open box (lo - 1, hi + 1) in intermediate coordinates.
+    const float lo_x = float(bx0 - 1), hi_x = float(bx1 + 1), lo_y = float(by0 - 1), hi_y = float(by1 + 1);
     auto texel = [&](long long x, long long y) {
         if (x < 0 || y < 0 || x >= W || y >= H) return Float4{0, 0, 0, 0};
         return image[y * W + x];
     };
-    parallel_for(static_cast<std::size_t>(height), threads, [&](std::size_t row_index, int) {
+    workers.parallel_for(
+        static_cast<std::size_t>(height),
+        [&](std::size_t row_index, int) {
         const double py = double(row_index);
-        float* row = &out.rgba[row_index * static_cast<std::size_t>(width) * 4];
+        float* row = out.row(static_cast<int>(row_index));
+        std::memset(row, 0, sizeof(float) * 4 * static_cast<std::size_t>(width));
         // The map is a ratio of affine functions of the pixel: step them along the row (the denominator is
         // constant for orthographic cameras).
         double ni = f.warp_i(0, py), nj = f.warp_j(0, py), nw = f.warp_w(0, py), nv = f.warp_valid(0, py);
         const double di = f.warp_i.cx, dj = f.warp_j.cx, dw = f.warp_w.cx, dv = f.warp_valid.cx;
-        const float fw = static_cast<float>(W), fh = static_cast<float>(H);
         // Orthographic: x and y are affine in px, so step them directly.
-        const double x_start = f.scale_i * ni / nw - f.origin_x, y_start = f.scale_j * nj / nw - f.origin_y;
-        const double x_step = f.scale_i * di / nw, y_step = f.scale_j * dj / nw;
-        for (int px = 0; px < width; ++px, ni += di, nj += dj, nw += dw, nv += dv) {
+        const float x_start = static_cast<float>(f.scale_i * ni / nw - f.origin_x);
+        const float y_start = static_cast<float>(f.scale_j * nj / nw - f.origin_y);
+        const float x_step = static_cast<float>(f.scale_i * di / nw), y_step = static_cast<float>(f.scale_j * dj / nw);
+        int px_begin = 0, px_end = width;
+        if (!f.perspective) {
+            // Pixels of this row whose lookup lands inside the box: an interval of px per axis.
+            double first = 0, last = width - 1;
+            auto clip = [&](double start, double step, double lo, double hi) {
+                if (step == 0) {
+                    if (!(start > lo && start < hi)) last = -1;
+                    return;
+                }
+                double a = (lo - start) / step, b = (hi - start) / step;
+                first = std::max(first, std::floor(std::min(a, b))), last = std::min(last, std::ceil(std::max(a, b)));
+            };
+            clip(x_start, x_step, lo_x, hi_x);
+            clip(y_start, y_step, lo_y, hi_y);
+            if (last < first) return;
+            px_begin = static_cast<int>(first), px_end = static_cast<int>(last) + 1;
+        }
+        ni += di * px_begin, nj += dj * px_begin, nw += dw * px_begin, nv += dv * px_begin;
+        for (int px = px_begin; px < px_end; ++px, ni += di, nj += dj, nw += dw, nv += dv) {
             float x, y;
             if (f.perspective) {
                 if (nv <= 0 || std::fabs(nw) < 1e-300) continue;
@@ -37,9 +88,9 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
                 x = static_cast<float>(f.scale_i * (ni * inv) - f.origin_x);
                 y = static_cast<float>(f.scale_j * (nj * inv) - f.origin_y);
             } else {
-                x = static_cast<float>(x_start + x_step * px), y = static_cast<float>(y_start + y_step * px);
+                x = x_start + x_step * float(px), y = y_start + y_step * float(px);
             }
-            if (!(x > -1.0f && y > -1.0f && x < fw && y < fh)) continue;
+            if (!(x > lo_x && y > lo_y && x < hi_x && y < hi_y)) continue;
             const float xf = std::floor(x), yf = std::floor(y);
             const long long x0 = static_cast<long long>(xf), y0 = static_cast<long long>(yf);
             const Float4 fx = splat(x - xf), fy = splat(y - yf);
@@ -54,7 +105,8 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
             const Float4 v = top + fy * (bottom - top);
             std::memcpy(row + 4 * px, &v, sizeof v);
         }
-    });
+        },
+        8);
     return out;
 }
 

@@ -7,6 +7,7 @@
 #include <memory>
 #include <vector>
 
+#include "hsw/parallel.h"
 #include "hsw/volume.h"
 
 namespace hsw {
@@ -42,9 +43,9 @@ struct ClassificationCache {
     std::array<std::shared_ptr<const RleVolume>, 3> rle;
 };
 
-// Classifies every voxel of `grid` (threads as given). Throws std::invalid_argument when it would not fit.
+// Classifies every voxel of `grid`. Throws std::invalid_argument when it would not fit.
 std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, const TransferFunction& transfer,
-                                                     int threads);
+                                                     Workers& workers);
 
 // Full classification of one voxel (colour, alpha, normal) given its precomputed alpha.
 ClassifiedVoxel classify_voxel(const VolumeGrid& grid, const TransferFunction& transfer, std::size_t i,
@@ -52,7 +53,7 @@ ClassifiedVoxel classify_voxel(const VolumeGrid& grid, const TransferFunction& t
 
 // The cached run-length volume for `axis` under `transfer`, building what is missing (thread safe).
 std::shared_ptr<const RleVolume> classified_rle(const VolumeGrid& grid, const TransferFunction& transfer, int axis,
-                                                int threads, double* seconds_spent);
+                                                Workers& workers, double* seconds_spent);
 
 // Bytes of physical memory, for refusing work that cannot fit.
 std::size_t physical_memory_bytes();

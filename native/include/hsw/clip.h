@@ -3,6 +3,7 @@
 // of keys along its ray where the volume is kept; and the visible cutting planes as two-sided polygons.
 #include <vector>
 
+#include "hsw/parallel.h"
 #include "hsw/factor.h"
 
 namespace hsw {
@@ -18,7 +19,7 @@ struct KeyIntervals {
     std::vector<float> lo, hi;
     bool empty() const { return lo.empty(); }
 };
-KeyIntervals clip_intervals(const std::vector<ClipPlane>& world_planes, const Factorization& f, int threads);
+KeyIntervals clip_intervals(const std::vector<ClipPlane>& world_planes, const Factorization& f, Workers& workers);
 
 // Section of each visible cutting plane with the volume box, coloured by the side the camera sees.
 std::vector<MeshData> cutting_plane_polygons(const SceneData& scene, const CameraView& view);

@@ -7,6 +7,7 @@
 // pixel from the previous slice), which is trilinear sampling at a finer step along the ray.
 #include <vector>
 
+#include "hsw/parallel.h"
 #include "hsw/clip.h"
 #include "hsw/rle.h"
 #include "hsw/shade.h"
@@ -28,6 +29,6 @@ struct CompositeInput {
 };
 
 // Returns the intermediate image (premultiplied RGBA, factor->width x factor->height).
-std::vector<Float4> composite(const CompositeInput& in, int threads);
+std::vector<Float4> composite(const CompositeInput& in, Workers& workers);
 
 }  // namespace hsw

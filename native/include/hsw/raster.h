@@ -5,6 +5,7 @@
 // identically for shared edges, so closed meshes are watertight with no double hits.
 #include <vector>
 
+#include "hsw/parallel.h"
 #include "hsw/factor.h"
 #include "hsw/shade.h"
 #include "hsw/zlist.h"
@@ -20,7 +21,7 @@ struct RasterInput {
 };
 
 // Fills `zlists` (bands in parallel); returns the number of triangles that produced any fragment test.
-std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, int threads);
+std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& workers);
 
 // Shading of a fragment (or of a ray-triangle hit in the reference): lit straight colour and alpha.
 ZNode shade_fragment(const Shader& shader, bool lit, const float rgba[4], Vec3 normal, Vec3 position,

@@ -5,6 +5,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "hsw/parallel.h"
 #include "hsw/classify.h"
 
 namespace hsw {
@@ -27,6 +28,6 @@ struct RleVolume {
     std::size_t row(std::size_t j, std::size_t k) const { return k * nj + j; }
 };
 
-RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, int axis, int threads);
+RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, int axis, Workers& workers);
 
 }  // namespace hsw

@@ -70,7 +70,11 @@ using RenderStats = std::map<std::string, double>;
 
 struct Image {
     int width = 0, height = 0;
-    std::vector<float> rgba;  // row 0 = top, premultiplied
+    std::unique_ptr<float[]> rgba;  // width * height * 4, row 0 = top, premultiplied; every pixel is written
+
+    Image() = default;
+    Image(int w, int h) : width(w), height(h), rgba(new float[static_cast<std::size_t>(w) * h * 4]) {}
+    float* row(int y) { return rgba.get() + static_cast<std::size_t>(y) * width * 4; }
 };
 
 }  // namespace hsw

@@ -5,6 +5,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "hsw/parallel.h"
 #include "hsw/scene.h"
 
 namespace hsw {
@@ -29,9 +30,9 @@ Shader make_shader(const SceneData& scene, bool enabled, Vec3 camera_forward);
 
 namespace hsw {
 
-// Octahedral normal codes on a kNormalGrid x kNormalGrid grid (about 1.3 degrees apart), plus one code for
+// Octahedral normal codes on a kNormalGrid x kNormalGrid grid (about 2 degrees apart, like VolPack's 13-bit codes), plus one code for
 // "no orientation". Voxels are lit through per-render tables indexed by code, as VolPack does.
-constexpr std::uint32_t kNormalGrid = 96;
+constexpr std::uint32_t kNormalGrid = 64;
 constexpr std::uint32_t kNoNormal = kNormalGrid * kNormalGrid;
 std::uint32_t encode_normal(Vec3 unit_normal);
 Vec3 decode_normal(std::uint32_t code);
@@ -40,12 +41,14 @@ Vec3 decode_normal(std::uint32_t code);
 // The view direction for highlights is the camera's (constant for orthographic cameras; for perspective the
 // central one, as for a distant viewer).
 struct VoxelShading {
-    std::vector<std::array<float, 3>> gain, highlight;
-    VoxelShading(const Shader& shader, Vec3 to_eye, int threads);
+    struct Entry {
+        Float4 gain, highlight;  // rgb, unused fourth lane 1 and 0 (so alpha passes through)
+    };
+    std::vector<Entry> table;
+    VoxelShading(const Shader& shader, Vec3 to_eye, Workers& workers);
     Float4 shade(const ClassifiedVoxel& v) const {
-        const auto& g = gain[v.normal];
-        const auto& h = highlight[v.normal];
-        return Float4{(v.r * g[0] + h[0]) * v.a, (v.g * g[1] + h[1]) * v.a, (v.b * g[2] + h[2]) * v.a, v.a};
+        const Entry& e = table[v.normal];
+        return (Float4{v.r, v.g, v.b, 1.0f} * e.gain + e.highlight) * splat(v.a);
     }
 };
 

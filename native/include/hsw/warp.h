@@ -3,10 +3,11 @@
 // map with bilinear filtering (zero outside).
 #include <vector>
 
+#include "hsw/parallel.h"
 #include "hsw/factor.h"
 
 namespace hsw {
 
-Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int width, int height, int threads);
+Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int width, int height, Workers& workers);
 
 }  // namespace hsw
