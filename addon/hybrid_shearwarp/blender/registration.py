@@ -1,7 +1,9 @@
-"""``register()`` / ``unregister()``: classes, settings pointers, and the built-in panels the engine shares.
+"""``register()`` / ``unregister()``: classes, settings pointers, menu entries, and the built-in panels the
+engine shares.
 
-Unregistering removes everything registering added (classes, pointers, the engine in built-in panels'
-COMPAT_ENGINES, pending image writes, cached grids), so that register/unregister cycles leave no trace.
+Unregistering removes everything registering added (classes, pointers, menu entries, the engine in built-in
+panels' COMPAT_ENGINES, pending image writes, cached grids), so that register/unregister cycles leave no
+trace.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ def register() -> None:
         bpy.utils.register_class(cls)
     for owner, attribute, settings in properties.POINTERS:
         setattr(owner, attribute, bpy.props.PointerProperty(type=settings))
+    for menu, draw in panels.MENUS:
+        menu.append(draw)
     for panel in _panels_to_share():
         panel.COMPAT_ENGINES.add(ENGINE_ID)
         _shared_panels.append(panel)
@@ -48,6 +52,8 @@ def unregister() -> None:
     for panel in _shared_panels:
         panel.COMPAT_ENGINES.discard(ENGINE_ID)
     _shared_panels.clear()
+    for menu, draw in panels.MENUS:
+        menu.remove(draw)
     for owner, attribute, _ in properties.POINTERS:
         delattr(owner, attribute)
     for cls in reversed(CLASSES):

@@ -1,4 +1,5 @@
-"""Properties-editor panels: render settings (Render tab) and volume / cutting-plane settings (Object tab)."""
+"""Properties-editor panels: render settings (Render tab) and volume / cutting-plane settings (Object tab); the
+File > Import menu entry."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from typing import Any
 import bpy
 
 from ..blender.engine import ENGINE_ID
+from .operators import IMPORT_LABEL, HYBRID_SHEARWARP_OT_import_volume
 
 
 class _EnginePanel:
@@ -129,3 +131,11 @@ CLASSES = (
     OBJECT_PT_hybrid_shearwarp_transfer_points,
     OBJECT_PT_hybrid_shearwarp_cutting_plane,
 )
+
+
+def draw_import_menu(self: Any, context: Any) -> None:
+    self.layout.operator(HYBRID_SHEARWARP_OT_import_volume.bl_idname, text=IMPORT_LABEL)
+
+
+# (menu, draw function): the entries that registration appends to Blender's menus and removes.
+MENUS = ((bpy.types.TOPBAR_MT_file_import, draw_import_menu),)
