@@ -26,8 +26,10 @@ import bpy
 import numpy as np
 
 from ..core.io import DEFAULT_MAX_VOXELS, FORMATS, detect_format, read_volume_arrays, suggest_transfer
+from ..core.scene import TransferFunction
 from ..ui.properties import DEFAULT_GRID_NAME
 from .errors import SceneError
+from .transfer import _ABSOLUTE_PRESETS
 from .volumes import openvdb_module
 
 MILLIMETRES_TO_METRES = 0.001
@@ -117,11 +119,12 @@ def create_volume_object(
     *,
     directory: str | None = None,
     overwrite: bool = False,
-    transfer_preset: str | None = None,
+    transfer: str | TransferFunction | None = None,
 ) -> ImportedVolume:
     """Write ``data`` ((nz, ny, nx) scalars, ``data[k, j, i]`` at ``index_to_world @ (i, j, k, 1)`` in Blender
-    units) to ``<name>.vdb`` and link a new Volume object showing it into ``collection``. The transfer preset
-    defaults to the one ``suggest_transfer`` picks for the values (``SUGGESTED_PRESETS``)."""
+    units) to ``<name>.vdb`` and link a new Volume object showing it into ``collection``. ``transfer`` is a
+    preset of the add-on's settings or a ``TransferFunction`` (see ``set_transfer``); by default the preset
+    that ``suggest_transfer`` picks for the values (``SUGGESTED_PRESETS``)."""
     folder, warning = _output_folder(directory)
     vdb_path = write_vdb(data, index_to_world, folder / f"{name}.vdb", overwrite=overwrite)
     volume = bpy.data.volumes.new(name)
@@ -134,11 +137,31 @@ def create_volume_object(
     (collection or active_collection).objects.link(obj)
     settings = obj.hybrid_shearwarp.volume
     settings.grid_name = DEFAULT_GRID_NAME
-    settings.transfer_preset = transfer_preset or SUGGESTED_PRESETS[suggest_transfer(data)]
+    if isinstance(transfer, TransferFunction):
+        set_transfer(settings, transfer)
+    else:
+        settings.transfer_preset = transfer or SUGGESTED_PRESETS[suggest_transfer(data)]
     if collection is None or collection == active_collection:
         _make_active(obj)
     return ImportedVolume(obj, vdb_path, data.shape[::-1], settings.transfer_preset,
                           [warning] if warning else [])
+
+
+def set_transfer(settings: Any, transfer: TransferFunction) -> None:
+    """Volume settings that render as ``transfer``: its preset when it is one of the absolute presets (with its
+    default opacity), else Custom Points, which carry no gradient-opacity table or unit length."""
+    for name, preset in _ABSOLUTE_PRESETS.items():
+        if preset() == transfer:
+            settings.transfer_preset = name
+            return
+    if transfer.gradient_opacity is not None or transfer.unit_length is not None:
+        raise ValueError("only the add-on's presets carry a gradient-opacity table or a unit length; give the"
+                         " transfer function as points alone")
+    settings.points.clear()
+    for value, r, g, b, alpha in transfer.points:
+        point = settings.points.add()
+        point.value, point.color, point.alpha = value, (r, g, b), alpha
+    settings.transfer_preset = "CUSTOM"
 
 
 def write_vdb(data: np.ndarray, index_to_world: np.ndarray, path: Path, *, overwrite: bool = False) -> Path:
