@@ -13,9 +13,11 @@ import numpy as np
 import pytest
 from mathutils import Vector
 
+import hybrid_shearwarp as hsw
 from addon_helpers import file_pixels, render_still
 from hybrid_shearwarp.blender import importer
 from hybrid_shearwarp.blender.export import export_scene
+from hybrid_shearwarp.blender.transfer import transfer_from_settings
 from hybrid_shearwarp.core.io import read_volume_arrays
 from hybrid_shearwarp.core.phantom import head_phantom_array
 from hybrid_shearwarp.ui.panels import draw_import_menu
@@ -196,6 +198,22 @@ def test_imported_phantom_renders_visibly_through_the_engine(empty_blender, tmp_
     pixels = file_pixels(render_still(scene, tmp_path / "head.exr"))
     assert pixels[16, 16, 3] > 0.9 and pixels[0, 0, 3] == 0.0
     assert pixels[16, 16, :3].min() > 0.2  # lit bone
+
+
+def test_arrays_made_in_code_take_a_preset_or_custom_points(empty_blender, tmp_path):
+    data = np.arange(24, dtype=np.float32).reshape(2, 3, 4)
+    custom = hsw.TransferFunction([(0.0, 1.0, 0.5, 0.0, 0.0), (23.0, 0.2, 0.4, 1.0, 0.8)])
+    for transfer, preset in [(custom, "CUSTOM"), (hsw.TransferFunction.volpack_brain(), "VOLPACK_BRAIN"),
+                             ("MR", "MR"), (None, "FIT")]:
+        imported = importer.create_volume_object(data, np.eye(4), "made", directory=str(tmp_path),
+                                                 transfer=transfer)
+        assert imported.transfer_preset == preset
+    obj = bpy.data.objects["made"]
+    settings = obj.hybrid_shearwarp.volume
+    rendered = transfer_from_settings(settings, (0.0, 23.0), obj.name)
+    np.testing.assert_allclose(rendered.points, custom.points, rtol=1e-7)  # Blender keeps float32
+    with pytest.raises(ValueError, match="only the add-on's presets carry a gradient-opacity table"):
+        importer.set_transfer(settings, hsw.TransferFunction(custom.points, gradient_opacity=[(0, 0), (5, 1)]))
 
 
 def test_import_entry_in_the_file_import_menu(addon):
