@@ -73,7 +73,7 @@ def import_volume(
     overwrite: bool = False,
 ) -> ImportedVolume:
     """Read a volume file (or DICOM/slice folder) into a new Volume object linked into ``collection``
-    (default: the active collection) and made the active object.
+    (default: the active collection, where it becomes the selected and active object).
 
     ``file_format`` is a key of ``core.io.FORMATS`` (default: from the file). ``spacing`` (mm) applies to the
     formats that store none (image stacks, raw, .den) and is ignored for the others; ``raw_*`` give a raw
