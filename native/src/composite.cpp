@@ -110,11 +110,61 @@ struct Interval {
     int lo, hi;
 };
 
+// One voxel row as the compositor reads it. Early ray termination leaves most voxels of a row unseen, so
+// nothing is decoded up front: a cursor walks the row's runs as columns increase along a scanline, and each
+// voxel is lit on first use. Column c is voxel i = c - 1 (one column of padding on each side).
+class RowCache {
+public:
+    void resize(std::size_t columns) {
+        value_.assign(columns, Float4{0, 0, 0, 0});
+        stamp_.assign(columns, 0);
+    }
+    void load(const RleVolume& rle, std::size_t row, const VoxelShading& shading) {
+        const std::size_t first = rle.row_span_begin[row];
+        spans_ = rle.spans.data() + first;
+        span_count_ = rle.row_span_begin[row + 1] - first;
+        voxels_ = rle.voxels.data() + rle.row_voxel_begin[row];
+        shading_ = &shading;
+        ++now_;  // forget what was lit for the previous row
+        rewind();
+    }
+    // The voxels at columns c and c + 1 (a bilinear sample's two taps); c must not decrease between rewinds
+    // (one scanline reads left to right).
+    void rewind() { cursor_ = 0, cursor_voxel_ = 0; }
+    void taps(std::size_t c, Float4& left, Float4& right) {
+        const long long i = static_cast<long long>(c) - 1;
+        while (cursor_ < span_count_ && static_cast<long long>(spans_[cursor_].start + spans_[cursor_].length) <= i)
+            cursor_voxel_ += spans_[cursor_++].length;
+        left = right = Float4{0, 0, 0, 0};
+        if (cursor_ == span_count_) return;
+        // Runs are maximal, so voxel i + 1 is either in the run at the cursor or transparent.
+        const long long start = spans_[cursor_].start, end = start + spans_[cursor_].length;
+        if (i >= start) left = lit(c, static_cast<std::size_t>(i - start));
+        if (i + 1 >= start && i + 1 < end) right = lit(c + 1, static_cast<std::size_t>(i + 1 - start));
+    }
+
+private:
+    Float4 lit(std::size_t c, std::size_t index_in_run) {
+        if (stamp_[c] != now_) {
+            value_[c] = shading_->shade(voxels_[cursor_voxel_ + index_in_run]);
+            stamp_[c] = now_;
+        }
+        return value_[c];
+    }
+
+    std::vector<Float4> value_;
+    std::vector<std::uint32_t> stamp_;  // value_[c] is valid when stamp_[c] == now_
+    std::uint32_t now_ = 0;
+    const RleSpan* spans_ = nullptr;
+    std::size_t span_count_ = 0, cursor_ = 0, cursor_voxel_ = 0;
+    const ClassifiedVoxel* voxels_ = nullptr;
+    const VoxelShading* shading_ = nullptr;
+};
+
 struct Scratch {
-    std::vector<Float4> rows[2], zero;
+    RowCache rows[2], zero;
     long long tag[2] = {-1, -1};
-    std::size_t written[2][2] = {{0, 0}, {0, 0}};  // [begin, end) of each row buffer that holds voxels
-    std::vector<Interval> a, b, merged, other;
+    std::vector<Interval> a, merged, other;
 };
 
 class Compositor {
@@ -143,57 +193,37 @@ private:
     float exponent_ = 1;  // orthographic: unit lengths one sample stands for
     std::unique_ptr<OpacityTable> table_;
 
-    const Float4* decode(long long row, Scratch& s, int slot) {
-        const RleVolume& rle = *in_.rle;
-        if (row < 0) return s.zero.data();
-        if (s.tag[slot] == row) return s.rows[slot].data();
-        Float4* buf = s.rows[slot].data();
-        // Only what the previous row wrote needs clearing; spans and the gaps between them are then written.
-        std::size_t* written = s.written[slot];
-        std::memset(static_cast<void*>(buf + written[0]), 0, sizeof(Float4) * (written[1] - written[0]));
-        const std::size_t first = rle.row_span_begin[row], last = rle.row_span_begin[row + 1];
-        written[0] = written[1] = 0;
-        if (first < last) {
-            written[0] = 1 + rle.spans[first].start;
-            written[1] = 1 + rle.spans[last - 1].start + rle.spans[last - 1].length;
+    RowCache* decode(long long row, Scratch& s, int slot) {
+        if (row < 0) return &s.zero;
+        if (s.tag[slot] != row) {
+            s.rows[slot].load(*in_.rle, static_cast<std::size_t>(row), *in_.shading);
+            s.tag[slot] = row;
         }
-        std::size_t voxel = rle.row_voxel_begin[row];
-        const VoxelShading& shading = *in_.shading;
-        for (std::size_t n = first; n < last; ++n) {
-            const RleSpan span = rle.spans[n];
-            Float4* out = buf + 1 + span.start;
-            for (std::uint32_t t = 0; t < span.length; ++t) out[t] = shading.shade(rle.voxels[voxel + t]);
-            voxel += span.length;
-            if (n + 1 < last) {  // the gap up to the next span
-                Float4* gap_end = buf + 1 + rle.spans[n + 1].start;
-                std::fill(out + span.length, gap_end, Float4{0, 0, 0, 0});
-            }
-        }
-        s.tag[slot] = row;
-        return buf;
+        return &s.rows[slot];
     }
 
     // Rows j0 and j0 + 1, reusing what the previous scanline decoded.
-    void rows_for(long long r0, long long r1, Scratch& s, const Float4*& p0, const Float4*& p1) {
+    void rows_for(long long r0, long long r1, Scratch& s, RowCache*& p0, RowCache*& p1) {
         if (r0 >= 0 && s.tag[1] == r0 && s.tag[0] != r0) {
             std::swap(s.rows[0], s.rows[1]);
             std::swap(s.tag[0], s.tag[1]);
-            std::swap(s.written[0], s.written[1]);
         }
         p0 = decode(r0, s, 0);
         p1 = decode(r1, s, 1);
+        p0->rewind();
+        p1->rewind();
     }
 
-    void intervals(long long row, const SliceMap& m, std::vector<Interval>& out) const {
+    // Intermediate pixels of a scanline that rows r and r + 1 reach (r: the upper row; -1: none).
+    void reach_intervals(long long row, const SliceMap& m, std::vector<Interval>& out) const {
         out.clear();
         if (row < 0) return;
         const RleVolume& rle = *in_.rle;
-        for (std::size_t n = rle.row_span_begin[row]; n < rle.row_span_begin[row + 1]; ++n) {
-            const RleSpan span = rle.spans[n];
-            // Voxels [start, end) reach samples at i in (start - 1, end).
-            double lo = m.a_i * (double(span.start) - 1.0) + m.c_i, hi = m.a_i * double(span.start + span.length) + m.c_i;
-            int x0 = std::max(0, static_cast<int>(std::floor(lo)) + 1);
-            int x1 = std::min(f_.width - 1, static_cast<int>(std::ceil(hi)) - 1);
+        for (std::size_t n = rle.row_reach_begin[row]; n < rle.row_reach_begin[row + 1]; ++n) {
+            const RleReach r = rle.reach[n];
+            const double lo = m.a_i * double(r.lo) + m.c_i, hi = m.a_i * double(r.hi) + m.c_i;
+            const int x0 = std::max(0, static_cast<int>(std::floor(lo)) + 1);
+            const int x1 = std::min(f_.width - 1, static_cast<int>(std::ceil(hi)) - 1);
             if (x0 <= x1) out.push_back({x0, x1});
         }
     }
@@ -261,21 +291,30 @@ private:
                 long long r0 = -1, r1 = -1, q0 = -1, q1 = -1;
                 float wj = 0, unused;
                 const bool here = current && slice_rows(k, m, y, r0, r1, wj);
-                intervals(here ? r0 : -1, m, s.a);
-                intervals(here ? r1 : -1, m, s.b);
-                merge(s.a, s.b, s.merged);
+                reach_intervals(here ? r0 : -1, m, s.merged);
                 if (previous && slice_rows(order(n - 1), mp, y, q0, q1, unused)) {
-                    intervals(q0, mp, s.a);
-                    intervals(q1, mp, s.b);
-                    merge(s.a, s.b, s.other);
+                    reach_intervals(q0, mp, s.other);
                     s.a.swap(s.merged);
                     merge(s.a, s.other, s.merged);
                 }
-                if (s.merged.empty()) continue;
-                const Float4 *row0, *row1;
+                // Nothing to do where every pixel the voxels reach is already opaque (early ray termination):
+                // skip the decoding too.
+                bool open = false;
+                for (const Interval& iv : s.merged)
+                    if (st_.find(y, iv.lo) <= iv.hi) {
+                        open = true;
+                        break;
+                    }
+                if (!open) continue;
+                RowCache *row0, *row1;
                 rows_for(here ? r0 : -1, here ? r1 : -1, s, row0, row1);
                 const Float4 w0 = splat(1.0f - wj), w1 = splat(wj);
                 Float4* image_row = &st_.image[static_cast<std::size_t>(y) * W];
+                if (!Split && samples == 1 && st_.exponent.empty() && m.a_i == 1.0 && here &&
+                    key - 0.5f >= key_lo && key + 0.5f <= key_hi) {
+                    unit_scale_scanline(y, m, *row0, *row1, w0, w1, image_row, s.merged, max_opacity);
+                    continue;
+                }
                 for (const Interval& iv : s.merged) {
                     for (int x = st_.find(y, iv.lo); x <= iv.hi; x = st_.find(y, x + 1)) {
                         Float4 sample{0, 0, 0, 0};
@@ -285,7 +324,10 @@ private:
                             const float wi = static_cast<float>(fi - double(i0));
                             const Float4 u0 = splat(1.0f - wi), u1 = splat(wi);
                             const std::size_t c = static_cast<std::size_t>(i0 + 1);
-                            sample = w0 * (u0 * row0[c] + u1 * row0[c + 1]) + w1 * (u0 * row1[c] + u1 * row1[c + 1]);
+                            Float4 a0, a1, b0, b1;
+                            row0->taps(c, a0, a1);
+                            row1->taps(c, b0, b1);
+                            sample = w0 * (u0 * a0 + u1 * a1) + w1 * (u0 * b0 + u1 * b1);
                         }
                         const std::size_t p = static_cast<std::size_t>(y) * W + x;
                         Float4& acc = image_row[x];
@@ -305,6 +347,37 @@ private:
                         if (acc[3] >= max_opacity) st_.mark_opaque(y, x);
                     }
                 }
+            }
+        }
+    }
+
+    // The common case of classic shear-warp (one intermediate pixel per voxel, orthographic, a whole slice, no
+    // fragments or clipping): every pixel of the scanline has the same bilinear weights and the voxel under
+    // pixel x is x + offset.
+    void unit_scale_scanline(int y, const SliceMap& m, RowCache& row0, RowCache& row1, Float4 w0, Float4 w1,
+                             Float4* image_row, const std::vector<Interval>& intervals, float max_opacity) {
+        const double shift = std::floor(-m.c_i);
+        const long long offset = static_cast<long long>(shift);  // voxel i0 = x + offset
+        const float wi = static_cast<float>(-m.c_i - shift);
+        const Float4 u0 = splat(1.0f - wi), u1 = splat(wi);
+        // Samples lie in the box where 0 <= x + offset + wi <= ni - 1.
+        const long long ni = static_cast<long long>(in_.rle->ni);
+        const long long x_first = -offset, x_last = ni - 1 - offset - (wi > 0 ? 1 : 0);
+        const Float4 c00 = w0 * u0, c01 = w0 * u1, c10 = w1 * u0, c11 = w1 * u1;
+        const OpacityTable& table = *table_;
+        for (const Interval& iv : intervals) {
+            const int lo = static_cast<int>(std::max<long long>(iv.lo, x_first));
+            const int hi = static_cast<int>(std::min<long long>(iv.hi, x_last));
+            for (int x = st_.find(y, lo); x <= hi; x = st_.find(y, x + 1)) {
+                const std::size_t c = static_cast<std::size_t>(x + offset + 1);
+                Float4 a0, a1, b0, b1;
+                row0.taps(c, a0, a1);
+                row1.taps(c, b0, b1);
+                const Float4 sample = c00 * a0 + c01 * a1 + c10 * b0 + c11 * b1;
+                if (!(sample[3] > 0)) continue;
+                Float4& acc = image_row[x];
+                composite_over(acc, sample * splat(table.factor(sample[3])));
+                if (acc[3] >= max_opacity) st_.mark_opaque(y, x);
             }
         }
     }
@@ -402,11 +475,8 @@ std::vector<Float4> composite(const CompositeInput& in, Workers& workers) {
     Compositor compositor(in, st);
     const std::size_t ni = in.rle ? in.rle->ni : 0;
     std::vector<Scratch> scratch(static_cast<std::size_t>(workers.size()));
-    for (Scratch& s : scratch) {
-        s.rows[0].assign(ni + 2, Float4{0, 0, 0, 0});
-        s.rows[1].assign(ni + 2, Float4{0, 0, 0, 0});
-        s.zero.assign(ni + 2, Float4{0, 0, 0, 0});
-    }
+    for (Scratch& s : scratch)
+        for (RowCache* row : {&s.rows[0], &s.rows[1], &s.zero}) row->resize(ni + 2);
     const std::size_t blocks = (static_cast<std::size_t>(f.height) + kBlockRows - 1) / kBlockRows;
     workers.parallel_for(blocks, [&](std::size_t b, int worker) {
         int y0 = static_cast<int>(b) * kBlockRows;

@@ -1,8 +1,41 @@
 #include "hsw/rle.h"
 
+#include <algorithm>
+
 #include "hsw/parallel.h"
 
 namespace hsw {
+
+namespace {
+
+// Voxels [start, end) reach bilinear samples at i in (start - 1, end); the two rows' reaches, merged in order.
+void build_reach(RleVolume& rle) {
+    const std::size_t rows = rle.nk * rle.nj;
+    rle.row_reach_begin.assign(rows + 1, 0);
+    rle.reach.clear();
+    for (std::size_t k = 0; k < rle.nk; ++k)
+        for (std::size_t j = 0; j < rle.nj; ++j) {
+            const std::size_t row = rle.row(j, k);
+            rle.row_reach_begin[row] = rle.reach.size();
+            std::size_t a = rle.row_span_begin[row], a_end = rle.row_span_begin[row + 1];
+            std::size_t b = a_end, b_end = a_end;
+            if (j + 1 < rle.nj) b = rle.row_span_begin[row + 1], b_end = rle.row_span_begin[row + 2];
+            const std::size_t first = rle.reach.size();
+            while (a < a_end || b < b_end) {
+                const bool from_a = b == b_end || (a < a_end && rle.spans[a].start <= rle.spans[b].start);
+                const RleSpan span = rle.spans[from_a ? a++ : b++];
+                const RleReach next{static_cast<std::int32_t>(span.start) - 1,
+                                    static_cast<std::int32_t>(span.start + span.length)};
+                if (rle.reach.size() > first && next.lo <= rle.reach.back().hi)
+                    rle.reach.back().hi = std::max(rle.reach.back().hi, next.hi);
+                else
+                    rle.reach.push_back(next);
+            }
+        }
+    rle.row_reach_begin[rows] = rle.reach.size();
+}
+
+}  // namespace
 
 RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, int axis, Workers& workers) {
     const auto& dims = grid.dims();
@@ -65,6 +98,7 @@ RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, 
         rle.voxels.insert(rle.voxels.end(), s.voxels.begin(), s.voxels.end());
         s = SliceRuns{};
     }
+    build_reach(rle);
     return rle;
 }
 

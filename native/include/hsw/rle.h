@@ -14,6 +14,11 @@ struct RleSpan {
     std::uint32_t start, length;  // a run of non-transparent voxels along i
 };
 
+// Where a pair of adjacent rows can contribute: bilinear samples at i in the open interval (lo, hi).
+struct RleReach {
+    std::int32_t lo, hi;
+};
+
 // Axis permutation: permuted (i, j, k) are original axes ((c+1)%3, (c+2)%3, c), which keeps handedness.
 inline int permuted_axis(int principal, int which) { return (principal + 1 + which) % 3; }
 
@@ -24,6 +29,9 @@ struct RleVolume {
     std::vector<std::size_t> row_voxel_begin;  // nk * nj + 1 offsets into voxels
     std::vector<RleSpan> spans;
     std::vector<ClassifiedVoxel> voxels;
+    // For row j of slice k: the reach of rows j and j + 1 together, merged (view independent, so built once).
+    std::vector<std::size_t> row_reach_begin;  // nk * nj + 1 offsets into reach
+    std::vector<RleReach> reach;
 
     std::size_t row(std::size_t j, std::size_t k) const { return k * nj + j; }
 };
