@@ -15,7 +15,7 @@ namespace hsw {
 namespace {
 
 constexpr float kInf = std::numeric_limits<float>::infinity();
-constexpr int kBlockRows = 8;
+constexpr int kBlockRows = 4;
 
 struct PixelState {
     std::vector<Float4> image;
@@ -310,9 +310,9 @@ private:
                 rows_for(here ? r0 : -1, here ? r1 : -1, s, row0, row1);
                 const Float4 w0 = splat(1.0f - wj), w1 = splat(wj);
                 Float4* image_row = &st_.image[static_cast<std::size_t>(y) * W];
-                if (!Split && samples == 1 && st_.exponent.empty() && m.a_i == 1.0 && here &&
-                    key - 0.5f >= key_lo && key + 0.5f <= key_hi) {
-                    unit_scale_scanline(y, m, *row0, *row1, w0, w1, image_row, s.merged, max_opacity);
+                if (samples == 1 && st_.exponent.empty() && m.a_i == 1.0 && here && key - 0.5f >= key_lo &&
+                    key + 0.5f <= key_hi) {
+                    unit_scale_scanline<Split>(y, m, *row0, *row1, w0, w1, image_row, s.merged, key, max_opacity);
                     continue;
                 }
                 for (const Interval& iv : s.merged) {
@@ -351,11 +351,13 @@ private:
         }
     }
 
-    // The common case of classic shear-warp (one intermediate pixel per voxel, orthographic, a whole slice, no
-    // fragments or clipping): every pixel of the scanline has the same bilinear weights and the voxel under
-    // pixel x is x + offset.
+    // The common case of classic shear-warp (one intermediate pixel per voxel, orthographic, a whole slice):
+    // every pixel of the scanline has the same bilinear weights and the voxel under pixel x is x + offset.
+    template <bool Split>
     void unit_scale_scanline(int y, const SliceMap& m, RowCache& row0, RowCache& row1, Float4 w0, Float4 w1,
-                             Float4* image_row, const std::vector<Interval>& intervals, float max_opacity) {
+                             Float4* image_row, const std::vector<Interval>& intervals, float key, float max_opacity) {
+        const float s0 = key - 0.5f, s1 = key + 0.5f;
+        const std::size_t row_start = static_cast<std::size_t>(y) * f_.width;
         const double shift = std::floor(-m.c_i);
         const long long offset = static_cast<long long>(shift);  // voxel i0 = x + offset
         const float wi = static_cast<float>(-m.c_i - shift);
@@ -376,6 +378,17 @@ private:
                 const Float4 sample = c00 * a0 + c01 * a1 + c10 * b0 + c11 * b1;
                 if (!(sample[3] > 0)) continue;
                 Float4& acc = image_row[x];
+                if constexpr (Split) {
+                    // Pixels whose segment holds a fragment or a clipping boundary take the general path.
+                    const std::size_t p = row_start + static_cast<std::size_t>(x);
+                    const bool fragment = !st_.next_key.empty() && st_.next_key[p] < s1;
+                    const bool clipped = clip_ && (clip_->lo[p] > s0 || clip_->hi[p] < s1);
+                    if (fragment || clipped) {
+                        split_sample(acc, sample, s0, s1, 1.0f, exponent_, p, max_opacity);
+                        if (acc[3] >= max_opacity) st_.mark_opaque(y, x);
+                        continue;
+                    }
+                }
                 composite_over(acc, sample * splat(table.factor(sample[3])));
                 if (acc[3] >= max_opacity) st_.mark_opaque(y, x);
             }

@@ -26,7 +26,7 @@ struct Box2 {
 Vec4 column(const Mat4& m, int c) { return {m.m[0][c], m.m[1][c], m.m[2][c], m.m[3][c]}; }
 
 // The content to cover: volume box corners and mesh bounding-box corners, in world space.
-std::vector<Vec3> content_corners(const SceneData& scene) {
+std::vector<Vec3> content_corners(const SceneData& scene, const std::vector<const MeshData*>& meshes) {
     std::vector<Vec3> corners;
     auto add_box = [&](Vec3 lo, Vec3 hi, const Mat4& to_world) {
         for (int c = 0; c < 8; ++c)
@@ -36,7 +36,8 @@ std::vector<Vec3> content_corners(const SceneData& scene) {
         const auto& d = scene.volume->dims();
         add_box({0, 0, 0}, {double(d[0] - 1), double(d[1] - 1), double(d[2] - 1)}, scene.volume->index_to_world());
     }
-    for (const MeshData& mesh : scene.meshes) {
+    for (const MeshData* m : meshes) {
+        const MeshData& mesh = *m;
         if (!mesh.triangle_count()) continue;
         Vec3 lo{kInf, kInf, kInf}, hi{-kInf, -kInf, -kInf};
         for (std::size_t v = 0; v < mesh.vertex_count(); ++v) {
@@ -113,7 +114,8 @@ double Factorization::length_per_k(Vec3 p) const {
     return length(perm_to_world.vector(d * (1.0 / std::fabs(d.z))));
 }
 
-Factorization factorize(const SceneData& scene, const CameraView& view, const RenderSettings& settings) {
+Factorization factorize(const SceneData& scene, const std::vector<const MeshData*>& meshes, const CameraView& view,
+                        const RenderSettings& settings) {
     Factorization f;
     f.perspective = view.perspective;
     const Mat4 identity = Mat4::identity();
@@ -138,7 +140,7 @@ Factorization factorize(const SceneData& scene, const CameraView& view, const Re
     f.dir = f.dir * (1.0 / std::fabs(f.dir.z));
     f.eye = f.world_to_perm.point(view.eye);
 
-    std::vector<Vec3> corners = content_corners(scene);
+    std::vector<Vec3> corners = content_corners(scene, meshes);
     if (corners.empty()) return f;  // nothing to render: a 0x0 intermediate image
     Vec3 lo{kInf, kInf, kInf}, hi{-kInf, -kInf, -kInf};
     for (Vec3& c : corners) {

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <limits>
 
 #include "hsw/parallel.h"
 
@@ -106,6 +107,33 @@ bool setup_polygon(const RasterInput& in, const MeshData& mesh, std::size_t t, S
     return true;
 }
 
+// Rows of the intermediate image the triangle's clipped polygon spans; a cheap path for triangles that no clip
+// plane touches (the usual case), the full set-up otherwise.
+bool row_range(const RasterInput& in, const MeshData& mesh, std::size_t t, Setup& s, std::vector<ScreenVertex>& poly,
+               double& ymin, double& ymax) {
+    const Factorization& f = *in.factor;
+    const std::int32_t* idx = &mesh.triangles[3 * t];
+    Vec3 p[3];
+    bool inside = true;
+    for (int c = 0; c < 3; ++c) {
+        p[c] = f.world_to_perm.point(mesh.vertex(static_cast<std::size_t>(idx[c])));
+        for (const ClipPlane& plane : in.clip_planes) inside = inside && plane.signed_distance(p[c]) <= 0;
+    }
+    if (inside) {
+        ymin = std::numeric_limits<double>::infinity(), ymax = -ymin;
+        for (const Vec3& v : p) {
+            double x, y, w;
+            f.to_intermediate(v, x, y, w);
+            ymin = std::min(ymin, y), ymax = std::max(ymax, y);
+        }
+        return true;
+    }
+    if (!setup_polygon(in, mesh, t, s, poly)) return false;
+    ymin = poly[0].y, ymax = poly[0].y;
+    for (const auto& v : poly) ymin = std::min(ymin, v.y), ymax = std::max(ymax, v.y);
+    return true;
+}
+
 Plane2 plane_through(const ScreenVertex& a, const ScreenVertex& b, const ScreenVertex& c, double va, double vb,
                      double vc, double inv_det) {
     double d1x = b.x - a.x, d1y = b.y - a.y, d2x = c.x - a.x, d2y = c.y - a.y;
@@ -126,8 +154,9 @@ void rasterize_triangle(const RasterInput& in, bool lit, const ScreenVertex& a, 
     if (!(std::fabs(det) > 1e-300)) return;  // degenerate: covers no pixel centre
     double inv_det = 1.0 / det;
     Plane2 w = plane_through(a, b, c, a.w, b.w, c.w, inv_det);
+    const int used = !lit ? 5 : (in.view->perspective ? kAttrs : 8);
     std::array<Plane2, kAttrs> attr;
-    for (int q = 0; q < kAttrs; ++q) attr[q] = plane_through(a, b, c, a.attr_w[q], b.attr_w[q], c.attr_w[q], inv_det);
+    for (int q = 0; q < used; ++q) attr[q] = plane_through(a, b, c, a.attr_w[q], b.attr_w[q], c.attr_w[q], inv_det);
 
     double ymin = std::min({a.y, b.y, c.y}), ymax = std::max({a.y, b.y, c.y});
     int y0 = std::max(row_begin, static_cast<int>(std::ceil(ymin)));
@@ -146,19 +175,25 @@ void rasterize_triangle(const RasterInput& in, bool lit, const ScreenVertex& a, 
         double xl = std::min(xs[0], xs[1]), xr = std::max(xs[0], xs[1]);
         int x0 = std::max(0, static_cast<int>(std::ceil(xl)));
         int x1 = std::min(width, static_cast<int>(std::ceil(xr)));
-        for (int x = x0; x < x1; ++x) {
-            double dx = x - a.x, dy = y - a.y;
-            double ww = w.v0 + w.vx * dx + w.vy * dy;
-            if (!(ww > 0)) continue;
-            double inv = 1.0 / ww;
-            double val[kAttrs];
-            for (int q = 0; q < kAttrs; ++q) val[q] = (attr[q].v0 + attr[q].vx * dx + attr[q].vy * dy) * inv;
-            if (!(val[4] > 0)) continue;  // fully transparent fragment: nothing to composite
-            float rgba[4] = {static_cast<float>(val[1]), static_cast<float>(val[2]), static_cast<float>(val[3]),
-                             static_cast<float>(std::min(val[4], 1.0))};
-            ZNode node = shade_fragment(*in.shader, lit, rgba, normalized({val[5], val[6], val[7]}),
-                                        {val[8], val[9], val[10]}, *in.view, static_cast<float>(val[0]));
-            zlists.insert(x, y, node);
+        // Step the interpolants along the span: key and RGBA always, the normal when lit, the position when lit
+        // in perspective (where it sets the view direction).
+        const double dx0 = x0 - a.x, dy = y - a.y;
+        double ww = w.v0 + w.vx * dx0 + w.vy * dy;
+        double val[kAttrs] = {};
+        for (int q = 0; q < used; ++q) val[q] = attr[q].v0 + attr[q].vx * dx0 + attr[q].vy * dy;
+        for (int x = x0; x < x1; ++x, ww += w.vx) {
+            if (ww > 0) {
+                const double inv = 1.0 / ww;
+                if (val[4] * inv > 0) {  // a fully transparent fragment has nothing to composite
+                    float rgba[4] = {static_cast<float>(val[1] * inv), static_cast<float>(val[2] * inv),
+                                     static_cast<float>(val[3] * inv), static_cast<float>(std::min(val[4] * inv, 1.0))};
+                    Vec3 normal = lit ? normalized({val[5], val[6], val[7]}) : Vec3{};
+                    Vec3 position{val[8] * inv, val[9] * inv, val[10] * inv};
+                    zlists.insert(x, y, shade_fragment(*in.shader, lit, rgba, normal, position, *in.view,
+                                                       static_cast<float>(val[0] * inv)));
+                }
+            }
+            for (int q = 0; q < used; ++q) val[q] += attr[q].vx;
         }
     }
 }
@@ -186,7 +221,7 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& worke
     std::vector<TriangleRef> refs;
     std::vector<std::pair<int, int>> band_range;
     for (std::size_t m = 0; m < meshes.size(); ++m)
-        for (std::size_t t = 0; t < meshes[m].triangle_count(); ++t)
+        for (std::size_t t = 0; t < meshes[m]->triangle_count(); ++t)
             refs.push_back({static_cast<std::uint32_t>(m), static_cast<std::uint32_t>(t)});
     band_range.assign(refs.size(), {0, -1});
     std::vector<Setup> setups(static_cast<std::size_t>(workers.size()));
@@ -194,11 +229,10 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& worke
     const std::size_t chunk = 4096;
     workers.parallel_for((refs.size() + chunk - 1) / chunk, [&](std::size_t c, int worker) {
         for (std::size_t r = c * chunk; r < std::min(refs.size(), (c + 1) * chunk); ++r) {
-            auto& poly = polys[static_cast<std::size_t>(worker)];
-            if (!setup_polygon(in, meshes[refs[r].mesh], refs[r].triangle, setups[static_cast<std::size_t>(worker)], poly))
+            double ymin, ymax;
+            if (!row_range(in, *meshes[refs[r].mesh], refs[r].triangle, setups[static_cast<std::size_t>(worker)],
+                           polys[static_cast<std::size_t>(worker)], ymin, ymax))
                 continue;
-            double ymin = poly[0].y, ymax = poly[0].y;
-            for (const auto& v : poly) ymin = std::min(ymin, v.y), ymax = std::max(ymax, v.y);
             double first = std::max(0.0, std::ceil(ymin)), last = std::min(f.height - 1.0, std::ceil(ymax) - 1);
             if (!(first <= last)) continue;
             band_range[r] = {static_cast<int>(first) / band_rows, static_cast<int>(last) / band_rows};
@@ -223,7 +257,7 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& worke
         auto& poly = polys[static_cast<std::size_t>(worker)];
         for (std::size_t n = band_begin[band]; n < band_begin[band + 1]; ++n) {
             const TriangleRef& ref = refs[bucket[n]];
-            const MeshData& mesh = meshes[ref.mesh];
+            const MeshData& mesh = *meshes[ref.mesh];
             if (!setup_polygon(in, mesh, ref.triangle, setups[static_cast<std::size_t>(worker)], poly)) continue;
             for (std::size_t v = 1; v + 1 < poly.size(); ++v)
                 rasterize_triangle(in, mesh.lit, poly[0], poly[v], poly[v + 1], row_begin, row_end, zlists, f.width);

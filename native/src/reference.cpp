@@ -37,7 +37,8 @@ bool intersect(Vec3 o, Vec3 d, Vec3 a, Vec3 b, Vec3 c, double& t, double& u, dou
 
 void mesh_hits(const PreparedScene& prep, Vec3 o, Vec3 d, double t_min, std::vector<Hit>& hits) {
     hits.clear();
-    for (const MeshData& mesh : prep.meshes)
+    for (const MeshData* m : prep.meshes) {
+        const MeshData& mesh = *m;
         for (std::size_t tri = 0; tri < mesh.triangle_count(); ++tri) {
             const std::int32_t* idx = &mesh.triangles[3 * tri];
             Vec3 p[3] = {mesh.vertex(idx[0]), mesh.vertex(idx[1]), mesh.vertex(idx[2])};
@@ -67,6 +68,7 @@ void mesh_hits(const PreparedScene& prep, Vec3 o, Vec3 d, double t_min, std::vec
             }
             hits.push_back({t, shade_fragment(prep.mesh_shader, mesh.lit, rgba, n, o + d * t, prep.view, float(t))});
         }
+    }
     std::sort(hits.begin(), hits.end(), [](const Hit& a, const Hit& b) {
         return a.t != b.t ? a.t < b.t : fragment_before(a.fragment, b.fragment);
     });

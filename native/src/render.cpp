@@ -61,7 +61,6 @@ void validate(const SceneData& scene, const RenderSettings& settings) {
         scene.width > 16384 || scene.height > 16384)
         throw std::invalid_argument("image size " + std::to_string(scene.width) + "x" + std::to_string(scene.height) +
                                     " is out of range (at most 16384 per side and 64 Mpixels)");
-    for (std::size_t n = 0; n < scene.meshes.size(); ++n) scene.meshes[n].validate(n);
     for (const auto& p : scene.cutting_planes)
         if (!std::isfinite(length(p.point) + length(p.normal)) || !(length(p.normal) > 0))
             throw std::invalid_argument("cutting plane point and normal must be finite, normal non-zero");
@@ -76,8 +75,9 @@ PreparedScene prepare(const SceneData& scene, const RenderSettings& settings) {
     validate(scene, settings);
     PreparedScene p;
     p.view = make_camera_view(scene);
-    p.meshes = scene.meshes;
-    for (MeshData& m : cutting_plane_polygons(scene, p.view)) p.meshes.push_back(std::move(m));
+    p.plane_meshes = cutting_plane_polygons(scene, p.view);
+    for (const MeshData& m : scene.meshes) p.meshes.push_back(&m);
+    for (const MeshData& m : p.plane_meshes) p.meshes.push_back(&m);
     p.volume_shader = make_shader(scene, scene.shading, p.view.forward);
     p.mesh_shader = make_shader(scene, true, p.view.forward);
     p.transfer = scene.transfer;
@@ -94,9 +94,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     PreparedScene prep = prepare(scene, settings);
     const int threads = resolve_threads(settings.threads);
     Workers workers(threads);
-    SceneData content = scene;  // the factorisation covers the plane polygons too
-    content.meshes = prep.meshes;
-    const Factorization f = factorize(content, prep.view, settings);
+    const Factorization f = factorize(scene, prep.meshes, prep.view, settings);
     stats["principal_axis"] = f.axis;
     stats["intermediate_width"] = f.width;
     stats["intermediate_height"] = f.height;

@@ -6,6 +6,21 @@
 
 namespace hsw {
 
+namespace {
+
+// x ** e, by squaring for the usual whole exponents (the shading tables evaluate thousands per render).
+double power(double x, double e) {
+    if (e >= 0 && e <= 256 && e == std::floor(e)) {
+        double result = 1, base = x;
+        for (unsigned n = static_cast<unsigned>(e); n; n >>= 1, base *= base)
+            if (n & 1) result *= base;
+        return result;
+    }
+    return std::pow(x, e);
+}
+
+}  // namespace
+
 void Shader::shade(const float c[3], Vec3 n, Vec3 to_eye, float out[3]) const {
     if (!enabled) {
         out[0] = c[0], out[1] = c[1], out[2] = c[2];
@@ -18,7 +33,7 @@ void Shader::shade(const float c[3], Vec3 n, Vec3 to_eye, float out[3]) const {
         double highlight = 0;
         if (oriented && material.specular > 0) {
             Vec3 half = normalized(light.to_light + to_eye);
-            highlight = std::pow(std::fabs(dot(n, half)), material.shininess);
+            highlight = power(std::fabs(dot(n, half)), material.shininess);
         }
         for (int ch = 0; ch < 3; ++ch) {
             diffuse[ch] += light.color[ch] * lambert;

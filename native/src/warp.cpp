@@ -95,6 +95,10 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
             const long long x0 = static_cast<long long>(xf), y0 = static_cast<long long>(yf);
             const Float4 fx = splat(x - xf), fy = splat(y - yf);
             Float4 a, b, c, d;
+            // Both intermediate rows empty around x0: nothing to fetch.
+            const long long y_top = std::max(y0, 0LL), y_bottom = std::min(y0 + 1, H - 1);
+            if (x0 + 1 < std::min(row_lo[y_top], row_lo[y_bottom]) || x0 > std::max(row_hi[y_top], row_hi[y_bottom]))
+                continue;
             if (x0 >= 0 && y0 >= 0 && x0 + 1 < W && y0 + 1 < H) {
                 const Float4* p = image + y0 * W + x0;
                 a = p[0], b = p[1], c = p[W], d = p[W + 1];

@@ -72,9 +72,10 @@ struct Factorization {
 };
 
 // Chooses the principal axis, the base plane and the intermediate image covering what the camera sees of
-// the content (the volume box and the meshes' bounding boxes). Throws std::invalid_argument for settings
+// the content (the scene's volume box and the bounding boxes of `meshes`). Throws std::invalid_argument for settings
 // that would need an absurd intermediate image.
-Factorization factorize(const SceneData& scene, const CameraView& view, const RenderSettings& settings);
+Factorization factorize(const SceneData& scene, const std::vector<const MeshData*>& meshes, const CameraView& view,
+                        const RenderSettings& settings);
 
 // Largest intermediate image the renderer allocates (pixels).
 constexpr double kMaxIntermediatePixels = 48.0 * 1024 * 1024;

@@ -13,7 +13,7 @@
 namespace hsw {
 
 struct RasterInput {
-    const std::vector<MeshData>* meshes;
+    const std::vector<const MeshData*>* meshes;
     const Factorization* factor;
     const CameraView* view;
     const Shader* shader;                 // lights lit meshes

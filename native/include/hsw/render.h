@@ -11,7 +11,8 @@ namespace hsw {
 // What both renderers derive from the scene before drawing anything.
 struct PreparedScene {
     CameraView view;
-    std::vector<MeshData> meshes;  // the scene's meshes plus visible cutting-plane polygons
+    std::vector<MeshData> plane_meshes;     // visible cutting-plane polygons
+    std::vector<const MeshData*> meshes;    // the scene's meshes, then the plane polygons
     Shader volume_shader, mesh_shader;
     TransferFunction transfer;
     double unit_length = 1;
