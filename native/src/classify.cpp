@@ -42,6 +42,9 @@ Vec3 gradient_at(const R& read, const std::array<std::size_t, 3>& dims, std::siz
     const std::size_t stride[3] = {1, dims[0], dims[0] * dims[1]};
     const std::size_t pos[3] = {i, j, k};
     const std::size_t base = i + j * stride[1] + k * stride[2];
+    if (i > 0 && j > 0 && k > 0 && i + 1 < dims[0] && j + 1 < dims[1] && k + 1 < dims[2])
+        return {0.5 * (read(base + 1) - read(base - 1)), 0.5 * (read(base + stride[1]) - read(base - stride[1])),
+                0.5 * (read(base + stride[2]) - read(base - stride[2]))};
     Vec3 g;
     for (int a = 0; a < 3; ++a) {
         std::size_t lo = pos[a] > 0 ? 1 : 0, hi = pos[a] + 1 < dims[a] ? 1 : 0;
@@ -118,7 +121,8 @@ double TransferFunction::gradient_factor(double magnitude) const {
     if (gradient.empty()) return 1.0;
     if (magnitude <= gradient.front()[0]) return gradient.front()[1];
     if (magnitude >= gradient.back()[0]) return gradient.back()[1];
-    std::size_t s = segment_of(gradient, magnitude);
+    std::size_t s = 0;  // ramps have a handful of points: a linear scan beats a binary search
+    while (gradient[s + 1][0] <= magnitude) ++s;
     const auto &a = gradient[s], &b = gradient[s + 1];
     double t = b[0] > a[0] ? (magnitude - a[0]) / (b[0] - a[0]) : 1.0;
     return a[1] + t * (b[1] - a[1]);
@@ -128,71 +132,78 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
                                                      Workers& workers) {
     if (!grid.is_rgba()) transfer.validate();
     const std::size_t n = grid.voxel_count();
-    require_memory(4.0 * static_cast<double>(n), "classification");
+    require_memory(6.0 * static_cast<double>(n), "classification");
     auto cache = std::make_shared<ClassificationCache>();
     cache->transfer = transfer;
     cache->alpha.resize(n);
+    cache->normal.resize(n);
     const auto& dims = grid.dims();
     const bool use_gradient = !grid.is_rgba() && !transfer.gradient.empty();
     const float threshold = static_cast<float>(transfer.min_voxel_opacity);
+    const Mat4& normal_matrix = grid.normal_matrix();
     std::vector<std::size_t> counts(dims[2], 0);
 
-    with_reader(grid, [&](auto read) {
-        // Integer data: tabulate the transfer function once per possible value.
-        std::vector<float> table;
-        float table_offset = 0;
-        if (grid.type() == VoxelType::U8 || grid.type() == VoxelType::U16 || grid.type() == VoxelType::I16) {
-            std::size_t size = grid.type() == VoxelType::U8 ? 256 : 65536;
-            table_offset = grid.type() == VoxelType::I16 ? 32768.0f : 0.0f;
-            table.resize(size);
-            for (std::size_t v = 0; v < size; ++v)
-                table[v] = transfer.evaluate(static_cast<double>(v) - table_offset)[3];
+    // Integer data: tabulate the transfer function once per possible value.
+    std::vector<float> alpha_table;
+    const bool integer = grid.type() == VoxelType::U8 || grid.type() == VoxelType::U16 || grid.type() == VoxelType::I16;
+    if (integer) {
+        const std::size_t size = grid.type() == VoxelType::U8 ? 256 : 65536;
+        cache->color_offset = grid.type() == VoxelType::I16 ? 32768.0 : 0.0;
+        alpha_table.resize(size);
+        cache->color_table.resize(size);
+        for (std::size_t v = 0; v < size; ++v) {
+            auto c = transfer.evaluate(static_cast<double>(v) - cache->color_offset);
+            alpha_table[v] = c[3];
+            cache->color_table[v] = {c[0], c[1], c[2]};
         }
+    }
+    const float offset = static_cast<float>(cache->color_offset);
+    with_reader(grid, [&](auto read) {
         workers.parallel_for(dims[2], [&](std::size_t k, int) {
             std::size_t count = 0;
             for (std::size_t j = 0; j < dims[1]; ++j)
                 for (std::size_t i = 0; i < dims[0]; ++i) {
-                    std::size_t idx = grid.linear_index(i, j, k);
-                    float v = read(idx);
-                    float a;
-                    if (grid.is_rgba())
-                        a = std::clamp(v, 0.0f, 1.0f);
-                    else if (!table.empty())
-                        a = table[static_cast<std::size_t>(v + table_offset)];
-                    else
-                        a = transfer.evaluate(v)[3];
-                    if (use_gradient && a > 0)
-                        a *= static_cast<float>(
-                            transfer.gradient_factor(length(gradient_at(read, dims, i, j, k))));
-                    a = std::min(a, 1.0f);
+                    const std::size_t idx = grid.linear_index(i, j, k);
+                    const float v = read(idx);
+                    float a = grid.is_rgba() ? std::clamp(v, 0.0f, 1.0f)
+                              : integer      ? alpha_table[static_cast<std::size_t>(v + offset)]
+                                             : transfer.evaluate(v)[3];
+                    std::uint16_t code = static_cast<std::uint16_t>(kNoNormal);
+                    if (a > 0) {
+                        const Vec3 g = gradient_at(read, dims, i, j, k);
+                        if (use_gradient) a *= static_cast<float>(transfer.gradient_factor(length(g)));
+                        a = std::min(a, 1.0f);
+                        if (a > threshold)
+                            code = static_cast<std::uint16_t>(encode_normal(normalized(normal_matrix.vector(g))));
+                    }
                     if (a <= threshold || !(a > 0)) a = 0;
                     count += a > 0;
                     cache->alpha[idx] = a;
+                    cache->normal[idx] = code;
                 }
             counts[k] = count;
         });
     });
     for (std::size_t c : counts) cache->nontransparent += c;
-    require_memory(static_cast<double>(cache->nontransparent) * sizeof(ClassifiedVoxel) * 1.5 + 4.0 * n,
+    require_memory(static_cast<double>(cache->nontransparent) * sizeof(ClassifiedVoxel) * 1.5 + 6.0 * n,
                    "the run-length encoded volume");
     return cache;
 }
 
-ClassifiedVoxel classify_voxel(const VolumeGrid& grid, const TransferFunction& transfer, std::size_t i,
-                               std::size_t j, std::size_t k, float alpha) {
+ClassifiedVoxel classified_voxel(const VolumeGrid& grid, const ClassificationCache& classes, std::size_t index) {
     ClassifiedVoxel out{};
-    out.a = alpha;
-    Vec3 g;
-    with_reader(grid, [&](auto read) { g = gradient_at(read, grid.dims(), i, j, k); });
-    std::size_t idx = grid.linear_index(i, j, k);
+    out.a = classes.alpha[index];
+    out.normal = classes.normal[index];
     if (grid.is_rgba()) {
-        const float* c = static_cast<const float*>(grid.data()) + idx * 4;
+        const float* c = static_cast<const float*>(grid.data()) + index * 4;
         out.r = std::max(c[0], 0.0f), out.g = std::max(c[1], 0.0f), out.b = std::max(c[2], 0.0f);
+    } else if (!classes.color_table.empty()) {
+        const auto& c = classes.color_table[static_cast<std::size_t>(grid.value(index) + classes.color_offset)];
+        out.r = c[0], out.g = c[1], out.b = c[2];
     } else {
-        auto c = transfer.evaluate(grid.value(idx));
+        auto c = classes.transfer.evaluate(grid.value(index));
         out.r = c[0], out.g = c[1], out.b = c[2];
     }
-    out.normal = encode_normal(normalized(grid.normal_matrix().vector(g)));
     return out;
 }
 

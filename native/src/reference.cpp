@@ -115,8 +115,7 @@ DenseVolume dense_volume(const VolumeGrid& grid, const PreparedScene& prep, Work
                 std::size_t idx = grid.linear_index(i, j, k);
                 float a = classes->alpha[idx];
                 if (a <= 0) continue;
-                ClassifiedVoxel v = classify_voxel(grid, prep.transfer, i, j, k, a);
-                dv.rgba[idx] = shading.shade(v);
+                dv.rgba[idx] = shading.shade(classified_voxel(grid, *classes, idx));
             }
     });
     return dv;

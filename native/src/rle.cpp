@@ -53,13 +53,11 @@ RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, 
     std::vector<SliceRuns> slices(rle.nk);
     workers.parallel_for(rle.nk, [&](std::size_t k, int) {
         SliceRuns& out = slices[k];
+        out.voxels.reserve(classes.nontransparent / std::max<std::size_t>(rle.nk, 1) * 2);
         out.spans_per_row.assign(rle.nj, 0);
         out.voxels_per_row.assign(rle.nj, 0);
-        std::size_t pos[3];
-        pos[axis] = k;
         for (std::size_t j = 0; j < rle.nj; ++j) {
-            pos[aj] = j;
-            std::size_t row_base = pos[aj] * stride[aj] + k * stride[axis];
+            const std::size_t row_base = j * stride[aj] + k * stride[axis];
             std::size_t i = 0;
             while (i < rle.ni) {
                 while (i < rle.ni && classes.alpha[row_base + i * stride[ai]] == 0) ++i;
@@ -68,8 +66,7 @@ RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, 
                 for (; i < rle.ni; ++i) {
                     float a = classes.alpha[row_base + i * stride[ai]];
                     if (a == 0) break;
-                    pos[ai] = i;
-                    out.voxels.push_back(classify_voxel(grid, classes.transfer, pos[0], pos[1], pos[2], a));
+                    out.voxels.push_back(classified_voxel(grid, classes, row_base + i * stride[ai]));
                 }
                 out.spans.push_back({static_cast<std::uint32_t>(start), static_cast<std::uint32_t>(i - start)});
                 out.spans_per_row[j] += 1;

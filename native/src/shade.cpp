@@ -67,7 +67,7 @@ std::uint32_t encode_normal(Vec3 n) {
         u = fu, v = fv;
     }
     const double top = kNormalGrid - 1;
-    auto cell = [&](double t) { return static_cast<std::uint32_t>(std::lround((t * 0.5 + 0.5) * top)); };
+    auto cell = [&](double t) { return static_cast<std::uint32_t>((t * 0.5 + 0.5) * top + 0.5); };
     return cell(v) * kNormalGrid + cell(u);
 }
 

@@ -35,10 +35,14 @@ struct ClassifiedVoxel {
 
 struct RleVolume;  // rle.h
 
-// Per-grid cache for one transfer function: dense opacities plus the run-length volumes built so far.
+// Per-grid cache for one transfer function: dense opacities and normal codes, a colour table for integer data,
+// and the run-length volumes built so far.
 struct ClassificationCache {
     TransferFunction transfer;
-    std::vector<float> alpha;  // per voxel, grid order; 0 where transparent
+    std::vector<float> alpha;            // per voxel, grid order; 0 where transparent
+    std::vector<std::uint16_t> normal;   // per voxel, shading normal code (valid where alpha > 0)
+    std::vector<std::array<float, 3>> color_table;  // integer data: colour of value v at v + color_offset
+    double color_offset = 0;
     std::size_t nontransparent = 0;
     std::array<std::shared_ptr<const RleVolume>, 3> rle;
 };
@@ -47,9 +51,8 @@ struct ClassificationCache {
 std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, const TransferFunction& transfer,
                                                      Workers& workers);
 
-// Full classification of one voxel (colour, alpha, normal) given its precomputed alpha.
-ClassifiedVoxel classify_voxel(const VolumeGrid& grid, const TransferFunction& transfer, std::size_t i,
-                               std::size_t j, std::size_t k, float alpha);
+// The classified voxel at grid index `index` (which must be non-transparent).
+ClassifiedVoxel classified_voxel(const VolumeGrid& grid, const ClassificationCache& classes, std::size_t index);
 
 // The cached run-length volume for `axis` under `transfer`, building what is missing (thread safe).
 std::shared_ptr<const RleVolume> classified_rle(const VolumeGrid& grid, const TransferFunction& transfer, int axis,
