@@ -43,58 +43,60 @@ RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, 
     RleVolume rle;
     rle.axis = axis;
     rle.ni = dims[ai], rle.nj = dims[aj], rle.nk = dims[axis];
-    const std::size_t stride[3] = {1, dims[0], dims[0] * dims[1]};
-
-    struct SliceRuns {
-        std::vector<RleSpan> spans;
-        std::vector<ClassifiedVoxel> voxels;
-        std::vector<std::uint32_t> spans_per_row, voxels_per_row;
-    };
-    std::vector<SliceRuns> slices(rle.nk);
-    workers.parallel_for(rle.nk, [&](std::size_t k, int) {
-        SliceRuns& out = slices[k];
-        out.voxels.reserve(classes.nontransparent / std::max<std::size_t>(rle.nk, 1) * 2);
-        out.spans_per_row.assign(rle.nj, 0);
-        out.voxels_per_row.assign(rle.nj, 0);
-        for (std::size_t j = 0; j < rle.nj; ++j) {
-            const std::size_t row_base = j * stride[aj] + k * stride[axis];
-            std::size_t i = 0;
-            while (i < rle.ni) {
-                while (i < rle.ni && classes.alpha[row_base + i * stride[ai]] == 0) ++i;
-                if (i == rle.ni) break;
-                std::size_t start = i;
-                for (; i < rle.ni; ++i) {
-                    float a = classes.alpha[row_base + i * stride[ai]];
-                    if (a == 0) break;
-                    out.voxels.push_back(classified_voxel(grid, classes, row_base + i * stride[ai]));
-                }
-                out.spans.push_back({static_cast<std::uint32_t>(start), static_cast<std::uint32_t>(i - start)});
-                out.spans_per_row[j] += 1;
-                out.voxels_per_row[j] += static_cast<std::uint32_t>(i - start);
-            }
-        }
-    });
-
     const std::size_t rows = rle.nk * rle.nj;
+
+    // The grid is read in memory order (x fastest), where every row's voxels still arrive in increasing i, and
+    // split into slabs along an axis that each row lies in (z, or y when rows run along z), so slabs own their
+    // rows. Two passes: count spans and voxels per row, then fill them in place.
+    const int slab_axis = axis == 1 ? 1 : 2;
+    const std::size_t slabs = dims[slab_axis];
+    auto row_of = [&](const std::size_t pos[3]) { return pos[axis] * rle.nj + pos[aj]; };
+    std::vector<std::uint32_t> row_spans(rows, 0), row_voxels(rows, 0);
+    std::vector<std::int64_t> last_i(rows, -2);  // i of the row's last non-transparent voxel
+    auto traverse = [&](std::size_t slab, auto&& visit) {
+        std::size_t pos[3];
+        const std::size_t z0 = slab_axis == 2 ? slab : 0, z1 = slab_axis == 2 ? slab + 1 : dims[2];
+        const std::size_t y0 = slab_axis == 1 ? slab : 0, y1 = slab_axis == 1 ? slab + 1 : dims[1];
+        for (pos[2] = z0; pos[2] < z1; ++pos[2])
+            for (pos[1] = y0; pos[1] < y1; ++pos[1]) {
+                const std::size_t base = (pos[2] * dims[1] + pos[1]) * dims[0];
+                for (pos[0] = 0; pos[0] < dims[0]; ++pos[0])
+                    if (classes.alpha[base + pos[0]] != 0) visit(pos, base + pos[0]);
+            }
+    };
+    workers.parallel_for(slabs, [&](std::size_t slab, int) {
+        traverse(slab, [&](const std::size_t pos[3], std::size_t) {
+            const std::size_t row = row_of(pos);
+            const auto i = static_cast<std::int64_t>(pos[ai]);
+            if (last_i[row] != i - 1) ++row_spans[row];
+            ++row_voxels[row];
+            last_i[row] = i;
+        });
+    });
     rle.row_span_begin.resize(rows + 1);
     rle.row_voxel_begin.resize(rows + 1);
     std::size_t span_total = 0, voxel_total = 0;
-    for (std::size_t k = 0; k < rle.nk; ++k)
-        for (std::size_t j = 0; j < rle.nj; ++j) {
-            rle.row_span_begin[rle.row(j, k)] = span_total;
-            rle.row_voxel_begin[rle.row(j, k)] = voxel_total;
-            span_total += slices[k].spans_per_row[j];
-            voxel_total += slices[k].voxels_per_row[j];
-        }
-    rle.row_span_begin[rows] = span_total;
-    rle.row_voxel_begin[rows] = voxel_total;
-    rle.spans.reserve(span_total);
-    rle.voxels.reserve(voxel_total);
-    for (auto& s : slices) {
-        rle.spans.insert(rle.spans.end(), s.spans.begin(), s.spans.end());
-        rle.voxels.insert(rle.voxels.end(), s.voxels.begin(), s.voxels.end());
-        s = SliceRuns{};
+    for (std::size_t row = 0; row < rows; ++row) {
+        rle.row_span_begin[row] = span_total, rle.row_voxel_begin[row] = voxel_total;
+        span_total += row_spans[row], voxel_total += row_voxels[row];
     }
+    rle.row_span_begin[rows] = span_total, rle.row_voxel_begin[rows] = voxel_total;
+    rle.spans.resize(span_total);
+    rle.voxels.resize(voxel_total);
+    std::fill(last_i.begin(), last_i.end(), -2);
+    std::fill(row_spans.begin(), row_spans.end(), 0);
+    std::fill(row_voxels.begin(), row_voxels.end(), 0);
+    workers.parallel_for(slabs, [&](std::size_t slab, int) {
+        traverse(slab, [&](const std::size_t pos[3], std::size_t index) {
+            const std::size_t row = row_of(pos);
+            const auto i = static_cast<std::int64_t>(pos[ai]);
+            if (last_i[row] != i - 1)
+                rle.spans[rle.row_span_begin[row] + row_spans[row]++] = {static_cast<std::uint32_t>(i), 0};
+            ++rle.spans[rle.row_span_begin[row] + row_spans[row] - 1].length;
+            rle.voxels[rle.row_voxel_begin[row] + row_voxels[row]++] = classified_voxel(grid, classes, index);
+            last_i[row] = i;
+        });
+    });
     build_reach(rle);
     return rle;
 }
