@@ -315,19 +315,25 @@ private:
                     unit_scale_scanline<Split>(y, m, *row0, *row1, w0, w1, image_row, s.merged, key, max_opacity);
                     continue;
                 }
+                // Magnified slices put many pixels between the same two voxels: blend their rows once per voxel.
+                long long cached_i0 = -2;
+                Float4 left{0, 0, 0, 0}, right{0, 0, 0, 0};
                 for (const Interval& iv : s.merged) {
                     for (int x = st_.find(y, iv.lo); x <= iv.hi; x = st_.find(y, x + 1)) {
                         Float4 sample{0, 0, 0, 0};
                         double fi = (x - m.c_i) * inv_ai;
                         long long i0 = static_cast<long long>(std::floor(fi));
                         if (here && fi >= 0.0 && fi <= double(rle.ni - 1)) {
-                            const float wi = static_cast<float>(fi - double(i0));
-                            const Float4 u0 = splat(1.0f - wi), u1 = splat(wi);
-                            const std::size_t c = static_cast<std::size_t>(i0 + 1);
-                            Float4 a0, a1, b0, b1;
-                            row0->taps(c, a0, a1);
-                            row1->taps(c, b0, b1);
-                            sample = w0 * (u0 * a0 + u1 * a1) + w1 * (u0 * b0 + u1 * b1);
+                            if (i0 != cached_i0) {
+                                const std::size_t c = static_cast<std::size_t>(i0 + 1);
+                                Float4 a0, a1, b0, b1;
+                                row0->taps(c, a0, a1);
+                                row1->taps(c, b0, b1);
+                                left = w0 * a0 + w1 * b0, right = w0 * a1 + w1 * b1;
+                                cached_i0 = i0;
+                            }
+                            const Float4 wi = splat(static_cast<float>(fi - double(i0)));
+                            sample = left + wi * (right - left);
                         }
                         const std::size_t p = static_cast<std::size_t>(y) * W + x;
                         Float4& acc = image_row[x];

@@ -104,10 +104,11 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
 
     int samples = settings.depth_samples;
     if (samples == 0 && scene.volume) {
-        // World length of the ray between two slices, along the central view direction.
-        double slice_length = f.length_per_k(f.eye + f.world_to_perm.vector(prep.view.forward));
-        samples = settings.sampling_rate > 0 ? 1
-                                             : std::clamp(int(std::ceil(slice_length / prep.unit_length - 1e-3)), 1, 8);
+        // World length of the ray between two slices, along the central view direction, in unit lengths: up to
+        // 1.73 for cubic voxels (one sample per slice is enough there), more where slices are thicker than the
+        // voxel spacing within them.
+        double ratio = f.length_per_k(f.eye + f.world_to_perm.vector(prep.view.forward)) / prep.unit_length;
+        samples = settings.sampling_rate > 0 ? 1 : std::clamp(int(ratio / 1.75 + 0.5), 1, 8);
     }
     samples = std::max(samples, 1);
     stats["depth_samples"] = samples;

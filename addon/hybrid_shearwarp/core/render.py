@@ -94,7 +94,7 @@ def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None,
 
     Settings: ``threads`` (0 = all cores), ``max_ray_opacity``, ``zlist_opacity_threshold``, ``sampling_rate``
     (None = match the output resolution, 1.0 = classic shear-warp), ``depth_samples`` (samples per slice spacing
-    along the ray; None = one per unit length with automatic sampling_rate, 1 = classic shear-warp otherwise),
+    along the ray; None = automatic: 1 for cubic voxels, more for thick slices; 1 with an explicit sampling_rate),
     ``min_voxel_opacity`` (voxels at or below it are skipped as transparent). Pass a dict as ``stats`` to
     receive timings and zlist node counts.
     """

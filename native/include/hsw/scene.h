@@ -60,8 +60,9 @@ struct RenderSettings {
     double zlist_opacity_threshold = 0.99;
     double sampling_rate = 0;  // 0: match the output resolution
     double min_voxel_opacity = 0;
-    // Samples per slice spacing along the ray; 0: automatic (one per unit length with automatic sampling_rate,
-    // up to 8; 1, classic shear-warp, with an explicit sampling_rate).
+    // Samples per slice spacing along the ray; 0: automatic (with automatic sampling_rate: 1 for cubic voxels,
+    // more for slices thicker than their in-plane spacing, up to 8; 1, classic shear-warp, with an explicit
+    // sampling_rate).
     int depth_samples = 0;
 };
 
