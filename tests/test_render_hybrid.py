@@ -47,7 +47,7 @@ def _compare(volume, transfer, perspective, size, seed, views=52):
 
 # Measured on 2026-12-13, PSNR in dB over the views (min, mean); the bound is 33 dB. Prop edges dominate
 # the error: the reference point-samples each pixel, shear-warp resamples the intermediate image bilinearly.
-@pytest.mark.parametrize("perspective, measured", [(False, "min 36.2, mean 39.0"), (True, "min 36.4, mean 40.2")])
+@pytest.mark.parametrize("perspective, measured", [(False, "min 36.1, mean 39.0"), (True, "min 36.4, mean 40.2")])
 def test_phantom_figure4_matches_reference(perspective, measured):
     volume = head_phantom((48, 52, 40), spacing=(4.0, 3.6, 4.5))
     values = _compare(volume, hsw.TransferFunction.ct_skin(0.4), perspective, 128, seed=3)
@@ -55,7 +55,7 @@ def test_phantom_figure4_matches_reference(perspective, measured):
     assert values.min() >= 33.0, values
 
 
-@pytest.mark.parametrize("perspective, measured", [(False, "min 34.6, mean 38.1"), (True, "min 37.2, mean 40.4")])
+@pytest.mark.parametrize("perspective, measured", [(False, "min 34.6, mean 38.1"), (True, "min 37.2, mean 40.5")])
 def test_brainsmall_figure4_matches_reference(perspective, measured):
     volume = brainsmall_volume()
     values = _compare(volume, hsw.TransferFunction.volpack_brain(), perspective, 256, seed=5)

@@ -36,7 +36,7 @@ def _compare(volume, transfer, perspective, size, seed):
 # next to each case; the bound is the 35 dB.
 @pytest.mark.parametrize(
     "perspective, measured",
-    [(False, "min 36.2, mean 40.4"), (True, "min 38.6, mean 42.6")],
+    [(False, "min 36.2, mean 40.4"), (True, "min 38.6, mean 42.7")],
 )
 def test_phantom_matches_reference(perspective, measured):
     volume = head_phantom((48, 52, 40), spacing=(4.0, 3.6, 4.5))
@@ -47,7 +47,7 @@ def test_phantom_matches_reference(perspective, measured):
 
 @pytest.mark.parametrize(
     "perspective, measured",
-    [(False, "min 37.8, mean 40.6"), (True, "min 38.5, mean 42.9")],
+    [(False, "min 37.8, mean 40.7"), (True, "min 38.5, mean 43.0")],
 )
 def test_brainsmall_matches_reference(perspective, measured):
     volume = brainsmall_volume()
