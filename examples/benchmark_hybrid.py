@@ -20,13 +20,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import paper_figures  # noqa: E402  (the Fig. 4 scene and brainsmall's orientation)
 
 
-def mean_ms(scene: hsw.Scene, cameras: list[hsw.Camera], **settings: object) -> tuple[float, dict]:
+def median_ms(scene: hsw.Scene, cameras: list[hsw.Camera], **settings: object) -> tuple[float, dict]:
+    """Median over the views (robust to the spikes of a shared machine), after a warm-up render."""
     stats: dict = {}
     hsw.render(scene, cameras[0], **settings)  # warm-up: classification and run-length encoding
-    start = time.perf_counter()
+    times = []
     for camera in cameras:
+        start = time.perf_counter()
         hsw.render(scene, camera, stats=stats, **settings)
-    return (time.perf_counter() - start) / len(cameras) * 1000, stats
+        times.append((time.perf_counter() - start) * 1000)
+    return float(np.median(times)), stats
 
 
 def main() -> int:
@@ -51,7 +54,7 @@ def main() -> int:
         eye = (4 * extent * np.sin(a), -4 * extent * np.cos(a), 0.6 * extent)
         cameras.append(hsw.Camera.look_at(eye, (0, 0, 0), width=args.size, height=args.size, ortho_scale=extent))
     print(f"brainsmall at {args.size}x{args.size}, {args.frames} views around the head, threads={args.threads}, "
-          f"VolPack's classification (min voxel opacity 0.05, max ray opacity 0.95); mean ms per frame")
+          f"VolPack's classification (min voxel opacity 0.05, max ray opacity 0.95); median ms per frame")
     print(f"{'scene':34} {'triangles':>9} | {'sampling_rate=1':>15} {'ratio':>6} | {'default':>8} {'ratio':>6} |"
           f" {'zlist nodes':>11}")
     base: dict[str, float] = {}
@@ -60,7 +63,7 @@ def main() -> int:
         row = []
         nodes = 0
         for rate in (1.0, None):
-            ms, stats = mean_ms(scene, cameras, threads=args.threads, sampling_rate=rate, min_voxel_opacity=0.05,
+            ms, stats = median_ms(scene, cameras, threads=args.threads, sampling_rate=rate, min_voxel_opacity=0.05,
                                 max_ray_opacity=0.95)
             key = str(rate)
             base.setdefault(key, ms)

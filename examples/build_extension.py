@@ -8,7 +8,9 @@
 The package source (``addon/hybrid_shearwarp``) is staged with the ``_core`` module of the installed
 ``hybrid_shearwarp`` (the one ``pip install`` built for this Python) and packed by Blender's extension tool:
 ``blender --command extension build`` when a Blender binary is given, else the same tool's script from the
-``bpy`` module (``blender_ext.py build``). Prints the zip's path.
+``bpy`` module (``blender_ext.py build``). The readers' libraries (pydicom, nibabel, pynrrd, OpenImageIO and
+what they need beyond numpy) are downloaded from PyPI as wheels into ``--wheel-cache`` and bundled
+(``--no-wheels`` leaves them out). Prints the zip's path.
 """
 
 from __future__ import annotations
@@ -23,6 +25,18 @@ import tomllib
 from pathlib import Path
 
 PACKAGE_SOURCE = Path(__file__).resolve().parent.parent / "addon" / "hybrid_shearwarp"
+# The readers' libraries (and what they need beyond numpy, which Blender has), bundled as wheels.
+READER_WHEELS = ["pydicom>=3.0,<4", "nibabel==5.4.2", "pynrrd>=1.1,<2", "packaging", "typing_extensions",
+                 "importlib-resources", "OpenImageIO>=3.0,<3.1"]
+
+
+def download_wheels(destination: Path) -> list[Path]:
+    """Wheels of READER_WHEELS for Blender's Python 3.11 on linux-x64, from PyPI (pip reuses what is there)."""
+    destination.mkdir(parents=True, exist_ok=True)
+    subprocess.run([sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", "--only-binary=:all:",
+                    "--python-version", "3.11", "--platform", "manylinux2014_x86_64", "--platform", "any",
+                    "--dest", str(destination), *READER_WHEELS], check=True)
+    return sorted(destination.glob("*.whl"))
 
 
 def compiled_module() -> Path:
@@ -46,14 +60,24 @@ def extension_tool(blender: str | None) -> list[str]:
     return [sys.executable, str(scripts[-1])]
 
 
-def build_extension(output_dir: Path, blender: str | None = None) -> Path:
-    """Stage the package with its compiled module and build the zip into ``output_dir``; returns its path."""
+def build_extension(output_dir: Path, blender: str | None = None, wheels: list[Path] | None = None) -> Path:
+    """Stage the package with its compiled module (and ``wheels``, listed in the manifest) and build the zip
+    into ``output_dir``; returns its path."""
     output_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="hybrid_shearwarp_extension_") as staging:
         source = Path(staging) / "hybrid_shearwarp"
         shutil.copytree(PACKAGE_SOURCE, source, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.so"))
         module = compiled_module()
         shutil.copy2(module, source / module.name)
+        if wheels:
+            (source / "wheels").mkdir()
+            for wheel in wheels:
+                shutil.copy2(wheel, source / "wheels" / wheel.name)
+            listed = ", ".join(f'"./wheels/{wheel.name}"' for wheel in wheels)
+            manifest_path = source / "blender_manifest.toml"
+            text = manifest_path.read_text()
+            first_table = text.index("\n[")  # a top-level key must come before the first [table]
+            manifest_path.write_text(f"{text[:first_table]}\nwheels = [{listed}]\n{text[first_table:]}")
         subprocess.run([*extension_tool(blender), "build", "--source-dir", str(source),
                         "--output-dir", str(output_dir), "--split-platforms"], check=True)
     manifest = tomllib.loads((PACKAGE_SOURCE / "blender_manifest.toml").read_text())
@@ -69,8 +93,13 @@ def main() -> None:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--output-dir", type=Path, default=Path("dist"), help="where the zip goes (dist/)")
     parser.add_argument("--blender", help="a Blender binary to build with (default: the bpy module's tool)")
+    parser.add_argument("--wheel-cache", type=Path, default=Path("dist") / "wheels",
+                        help="where the readers' wheels are downloaded to and reused from (dist/wheels)")
+    parser.add_argument("--no-wheels", action="store_true",
+                        help="leave out the readers' libraries (DICOM, NIfTI, NRRD, image stacks)")
     args = parser.parse_args()
-    print(build_extension(args.output_dir, args.blender))
+    wheels = None if args.no_wheels else download_wheels(args.wheel_cache)
+    print(build_extension(args.output_dir, args.blender, wheels))
 
 
 if __name__ == "__main__":

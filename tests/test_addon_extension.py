@@ -10,7 +10,10 @@ import json
 import os
 import subprocess
 import sys
+import tomllib
 import zipfile
+
+import pytest
 
 from examples_loader import EXAMPLES, load_example
 
@@ -62,3 +65,20 @@ def test_extension_zip_builds_installs_and_renders(tmp_path):
     assert not result["development_package_imported"]
     assert result["core"].startswith(str(user_folder))
     assert result["mean_alpha"] > 0.1
+
+
+def test_extension_bundles_the_readers_wheels(tmp_path):
+    tool = load_example("build_extension")
+    try:
+        wheels = tool.download_wheels(tmp_path / "wheels")
+    except subprocess.CalledProcessError as exc:
+        pytest.skip(f"PyPI was not reachable to download the readers' wheels: {exc}")
+    names = {wheel.name.split("-")[0].lower() for wheel in wheels}
+    assert {"pydicom", "nibabel", "pynrrd", "openimageio"} <= names
+    zip_path = tool.build_extension(tmp_path / "dist", wheels=wheels)
+    archive = zipfile.ZipFile(zip_path)
+    bundled = [name for name in archive.namelist() if name.startswith("wheels/")]
+    assert len(bundled) == len(wheels)
+    manifest = tomllib.loads(archive.read("blender_manifest.toml").decode())
+    assert sorted(manifest["wheels"]) == sorted(f"./wheels/{wheel.name}" for wheel in wheels)
+    assert manifest["permissions"]  # the wheel list did not swallow the tables after it

@@ -110,6 +110,23 @@ PYBIND11_MODULE(_core, m) {
         .def_property_readonly("index_to_world", [](const VolumeGrid& g) { return from_mat4(g.index_to_world()); })
         .def_property_readonly("min_spacing", &VolumeGrid::min_spacing);
 
+    // Converted and validated once, when the Python Mesh is made; renders share it.
+    py::class_<MeshData, std::shared_ptr<MeshData>>(m, "MeshData")
+        .def(py::init([](const py::array& vertices, const py::array& triangles, const py::array& colors,
+                         bool per_vertex, const py::object& normals, bool lit) {
+                 auto mesh = std::make_shared<MeshData>();
+                 mesh->vertices = to_vector<float>(vertices, 3, "mesh vertices");
+                 mesh->triangles = to_vector<std::int32_t>(triangles, 3, "mesh triangles");
+                 mesh->colors = to_vector<float>(colors, 4, "mesh colors");
+                 mesh->per_vertex_colors = per_vertex;
+                 if (!normals.is_none()) mesh->normals = to_vector<float>(normals.cast<py::array>(), 3, "mesh normals");
+                 mesh->lit = lit;
+                 mesh->validate();
+                 return mesh;
+             }),
+             py::arg("vertices"), py::arg("triangles"), py::arg("colors"), py::arg("per_vertex_colors"),
+             py::arg("normals"), py::arg("lit"));
+
     py::class_<RenderSettings>(m, "RenderSettings")
         .def(py::init<>())
         .def_readwrite("threads", &RenderSettings::threads)
@@ -150,21 +167,8 @@ PYBIND11_MODULE(_core, m) {
             "projection", [](const SceneData& s) { return from_mat4(s.projection); },
             [](SceneData& s, const py::array& a) { s.projection = to_mat4(a, "projection"); })
         .def(
-            "add_mesh",
-            [](SceneData& s, const py::array& vertices, const py::array& triangles, const py::array& colors,
-               bool per_vertex, const py::object& normals, bool lit) {
-                MeshData mesh;
-                mesh.vertices = to_vector<float>(vertices, 3, "mesh vertices");
-                mesh.triangles = to_vector<std::int32_t>(triangles, 3, "mesh triangles");
-                mesh.colors = to_vector<float>(colors, 4, "mesh colors");
-                mesh.per_vertex_colors = per_vertex;
-                if (!normals.is_none()) mesh.normals = to_vector<float>(normals.cast<py::array>(), 3, "mesh normals");
-                mesh.lit = lit;
-                mesh.validate(s.meshes.size());
-                s.meshes.push_back(std::move(mesh));
-            },
-            py::arg("vertices"), py::arg("triangles"), py::arg("colors"), py::arg("per_vertex_colors"),
-            py::arg("normals"), py::arg("lit"))
+            "add_mesh", [](SceneData& s, std::shared_ptr<MeshData> mesh) { s.meshes.push_back(std::move(mesh)); },
+            py::arg("mesh"))
         .def(
             "add_light",
             [](SceneData& s, const py::sequence& to_light, const py::sequence& color, double intensity) {

@@ -107,30 +107,46 @@ bool setup_polygon(const RasterInput& in, const MeshData& mesh, std::size_t t, S
     return true;
 }
 
-// Rows of the intermediate image the triangle's clipped polygon spans; a cheap path for triangles that no clip
-// plane touches (the usual case), the full set-up otherwise.
-bool row_range(const RasterInput& in, const MeshData& mesh, std::size_t t, Setup& s, std::vector<ScreenVertex>& poly,
-               double& ymin, double& ymax) {
+// Each mesh vertex once: its intermediate-image position, and whether every clip plane keeps it.
+struct ProjectedVertex {
+    float x, y;
+    bool kept;
+};
+
+std::vector<ProjectedVertex> project_vertices(const RasterInput& in, const MeshData& mesh, Workers& workers) {
     const Factorization& f = *in.factor;
-    const std::int32_t* idx = &mesh.triangles[3 * t];
-    Vec3 p[3];
-    bool inside = true;
-    for (int c = 0; c < 3; ++c) {
-        p[c] = f.world_to_perm.point(mesh.vertex(static_cast<std::size_t>(idx[c])));
-        for (const ClipPlane& plane : in.clip_planes) inside = inside && plane.signed_distance(p[c]) <= 0;
-    }
-    if (inside) {
-        ymin = std::numeric_limits<double>::infinity(), ymax = -ymin;
-        for (const Vec3& v : p) {
-            double x, y, w;
-            f.to_intermediate(v, x, y, w);
-            ymin = std::min(ymin, y), ymax = std::max(ymax, y);
+    std::vector<ProjectedVertex> out(mesh.vertex_count());
+    const std::size_t chunk = 8192;
+    workers.parallel_for((out.size() + chunk - 1) / chunk, [&](std::size_t c, int) {
+        for (std::size_t v = c * chunk; v < std::min(out.size(), (c + 1) * chunk); ++v) {
+            const Vec3 p = f.world_to_perm.point(mesh.vertex(v));
+            bool kept = true;
+            for (const ClipPlane& plane : in.clip_planes) kept = kept && plane.signed_distance(p) <= 0;
+            double x = 0, y = 0, w;
+            if (kept) f.to_intermediate(p, x, y, w);
+            out[v] = {static_cast<float>(x), static_cast<float>(y), kept};
         }
+    });
+    return out;
+}
+
+// Bounding box of the triangle's clipped polygon in the intermediate image: from the projected vertices when
+// no clip plane touches it (the usual case), else from the full set-up.
+bool screen_bounds(const RasterInput& in, const MeshData& mesh, const std::vector<ProjectedVertex>& projected,
+                   std::size_t t, Setup& s, std::vector<ScreenVertex>& poly, double lo[2], double hi[2]) {
+    const std::int32_t* idx = &mesh.triangles[3 * t];
+    const ProjectedVertex &a = projected[idx[0]], &b = projected[idx[1]], &c = projected[idx[2]];
+    if (a.kept && b.kept && c.kept) {
+        // Float positions: widen by a little so that no covered pixel centre is lost to rounding.
+        constexpr double slack = 1e-3;
+        lo[0] = std::min({a.x, b.x, c.x}) - slack, hi[0] = std::max({a.x, b.x, c.x}) + slack;
+        lo[1] = std::min({a.y, b.y, c.y}) - slack, hi[1] = std::max({a.y, b.y, c.y}) + slack;
         return true;
     }
     if (!setup_polygon(in, mesh, t, s, poly)) return false;
-    ymin = poly[0].y, ymax = poly[0].y;
-    for (const auto& v : poly) ymin = std::min(ymin, v.y), ymax = std::max(ymax, v.y);
+    lo[0] = lo[1] = std::numeric_limits<double>::infinity(), hi[0] = hi[1] = -lo[0];
+    for (const auto& v : poly)
+        lo[0] = std::min(lo[0], v.x), hi[0] = std::max(hi[0], v.x), lo[1] = std::min(lo[1], v.y), hi[1] = std::max(hi[1], v.y);
     return true;
 }
 
@@ -224,17 +240,22 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& worke
         for (std::size_t t = 0; t < meshes[m]->triangle_count(); ++t)
             refs.push_back({static_cast<std::uint32_t>(m), static_cast<std::uint32_t>(t)});
     band_range.assign(refs.size(), {0, -1});
+    std::vector<std::vector<ProjectedVertex>> projected;
+    for (const MeshData* mesh : meshes) projected.push_back(project_vertices(in, *mesh, workers));
     std::vector<Setup> setups(static_cast<std::size_t>(workers.size()));
     std::vector<std::vector<ScreenVertex>> polys(static_cast<std::size_t>(workers.size()));
     const std::size_t chunk = 4096;
     workers.parallel_for((refs.size() + chunk - 1) / chunk, [&](std::size_t c, int worker) {
         for (std::size_t r = c * chunk; r < std::min(refs.size(), (c + 1) * chunk); ++r) {
-            double ymin, ymax;
-            if (!row_range(in, *meshes[refs[r].mesh], refs[r].triangle, setups[static_cast<std::size_t>(worker)],
-                           polys[static_cast<std::size_t>(worker)], ymin, ymax))
+            double lo[2], hi[2];
+            if (!screen_bounds(in, *meshes[refs[r].mesh], projected[refs[r].mesh], refs[r].triangle,
+                               setups[static_cast<std::size_t>(worker)], polys[static_cast<std::size_t>(worker)], lo, hi))
                 continue;
-            double first = std::max(0.0, std::ceil(ymin)), last = std::min(f.height - 1.0, std::ceil(ymax) - 1);
-            if (!(first <= last)) continue;
+            // Pixel centres covered lie in [ceil(lo), ceil(hi) - 1] on each axis (the fill rule is half open):
+            // small triangles often hold none and are dropped here.
+            const double x_first = std::max(0.0, std::ceil(lo[0])), x_last = std::min(f.width - 1.0, std::ceil(hi[0]) - 1);
+            double first = std::max(0.0, std::ceil(lo[1])), last = std::min(f.height - 1.0, std::ceil(hi[1]) - 1);
+            if (!(first <= last) || !(x_first <= x_last)) continue;
             band_range[r] = {static_cast<int>(first) / band_rows, static_cast<int>(last) / band_rows};
         }
     });

@@ -26,8 +26,8 @@ void check_unit_interval(double v, const char* name, bool allow_zero) {
 
 }  // namespace
 
-void MeshData::validate(std::size_t index) const {
-    const std::string which = "mesh " + std::to_string(index);
+void MeshData::validate() const {
+    const std::string which = "mesh";
     if (vertices.size() % 3 || triangles.size() % 3)
         throw std::invalid_argument(which + ": vertices and triangles must have 3 columns");
     const std::size_t n = vertex_count(), m = triangle_count();
@@ -76,7 +76,7 @@ PreparedScene prepare(const SceneData& scene, const RenderSettings& settings) {
     PreparedScene p;
     p.view = make_camera_view(scene);
     p.plane_meshes = cutting_plane_polygons(scene, p.view);
-    for (const MeshData& m : scene.meshes) p.meshes.push_back(&m);
+    for (const auto& m : scene.meshes) p.meshes.push_back(m.get());
     for (const MeshData& m : p.plane_meshes) p.meshes.push_back(&m);
     p.volume_shader = make_shader(scene, scene.shading, p.view.forward);
     p.mesh_shader = make_shader(scene, true, p.view.forward);

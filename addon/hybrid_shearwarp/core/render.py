@@ -73,9 +73,8 @@ def _native_scene(scene: Scene, camera: Camera) -> _core.SceneData:
         elif scene.transfer is not None and scene.transfer.unit_length:
             data.unit_length = scene.transfer.unit_length
     for mesh in scene.meshes:
-        if len(mesh.triangles):
-            data.add_mesh(mesh.vertices, mesh.triangles, mesh.colors, mesh.per_vertex_colors,
-                          mesh.normals, mesh.lit)
+        if mesh._native is not None:
+            data.add_mesh(mesh._native)
     for light in scene.lights:
         data.add_light(light.to_light, light.color, light.intensity)
     for plane in scene.cutting_planes:

@@ -271,7 +271,8 @@ class Mesh:
         name: str = "mesh",
     ) -> None:
         self.name = str(name)
-        v = np.ascontiguousarray(vertices, dtype=np.float32)
+        # Copies: the mesh keeps read-only arrays of its own, never the caller's.
+        v = np.array(vertices, dtype=np.float32, order="C")
         if v.ndim != 2 or v.shape[1] != 3:
             raise ValueError(f"Mesh {self.name!r}: vertices must be (N, 3), got shape {v.shape}")
         t = np.asarray(triangles)
@@ -285,10 +286,10 @@ class Mesh:
             raise ValueError(
                 f"Mesh {self.name!r}: triangle indices must be in [0, {len(v) - 1}], got [{t.min()}, {t.max()}]"
             )
-        t = np.ascontiguousarray(t, dtype=np.int32)
+        t = np.array(t, dtype=np.int32, order="C")
         if not np.isfinite(v).all():
             raise ValueError(f"Mesh {self.name!r}: vertices contain NaN or infinite values")
-        c = np.ascontiguousarray(colors, dtype=np.float32)
+        c = np.array(colors, dtype=np.float32, order="C")
         if c.ndim == 1 and c.shape == (4,):
             c = np.ascontiguousarray(np.broadcast_to(c, (len(t), 4)))
         if c.ndim != 2 or c.shape[1] != 4 or c.shape[0] not in (len(t), len(v)):
@@ -301,12 +302,16 @@ class Mesh:
         per_vertex = c.shape[0] == len(v) and not (c.shape[0] == len(t) and len(t) != len(v))
         n = None
         if normals is not None:
-            n = np.ascontiguousarray(normals, dtype=np.float32)
+            n = np.array(normals, dtype=np.float32, order="C")
             if n.shape != v.shape or not np.isfinite(n).all():
                 raise ValueError(f"Mesh {self.name!r}: normals must be finite (N={len(v)}, 3), got {n.shape}")
+        for array in (v, t, c, n):
+            if array is not None:
+                array.flags.writeable = False  # the native copy below is what renders see
         self.vertices, self.triangles, self.colors, self.normals = v, t, c, n
         self.per_vertex_colors = bool(per_vertex)
         self.lit = bool(lit)
+        self._native = _core.MeshData(v, t, c, self.per_vertex_colors, n, self.lit) if len(t) else None
 
     def __repr__(self) -> str:
         return f"Mesh({self.name!r}, {len(self.vertices)} vertices, {len(self.triangles)} triangles)"

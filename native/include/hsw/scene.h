@@ -23,7 +23,7 @@ struct MeshData {
     std::size_t vertex_count() const { return vertices.size() / 3; }
     std::size_t triangle_count() const { return triangles.size() / 3; }
     Vec3 vertex(std::size_t v) const { return {vertices[3 * v], vertices[3 * v + 1], vertices[3 * v + 2]}; }
-    void validate(std::size_t index) const;
+    void validate() const;  // throws std::invalid_argument naming the problem
 };
 
 struct LightData {
@@ -45,7 +45,7 @@ struct SceneData {
     std::shared_ptr<const VolumeGrid> volume;
     TransferFunction transfer;  // ignored for RGBA volumes
     double unit_length = 0;     // 0: the volume's smallest voxel spacing
-    std::vector<MeshData> meshes;
+    std::vector<std::shared_ptr<const MeshData>> meshes;  // shared with the Python Mesh objects
     std::vector<LightData> lights;
     std::vector<CuttingPlaneData> cutting_planes;
     bool shading = true;
