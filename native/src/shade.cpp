@@ -27,12 +27,14 @@ void Shader::shade(const float c[3], Vec3 n, Vec3 to_eye, float out[3]) const {
         return;
     }
     const bool oriented = dot(n, n) > 0.25;
+    const bool usual = to_eye.x == usual_to_eye.x && to_eye.y == usual_to_eye.y && to_eye.z == usual_to_eye.z;
     double diffuse[3] = {0, 0, 0}, specular[3] = {0, 0, 0};
-    for (const LightData& light : lights) {
+    for (std::size_t l = 0; l < lights.size(); ++l) {
+        const LightData& light = lights[l];
         double lambert = oriented ? std::fabs(dot(n, light.to_light)) : 1.0;
         double highlight = 0;
         if (oriented && material.specular > 0) {
-            Vec3 half = normalized(light.to_light + to_eye);
+            Vec3 half = usual ? usual_half[l] : normalized(light.to_light + to_eye);
             highlight = power(std::fabs(dot(n, half)), material.shininess);
         }
         for (int ch = 0; ch < 3; ++ch) {
@@ -51,6 +53,8 @@ Shader make_shader(const SceneData& scene, bool enabled, Vec3 camera_forward) {
     s.material = scene.material;
     s.lights = scene.lights;
     if (s.lights.empty()) s.lights.push_back({normalized(camera_forward * -1.0), {1, 1, 1}});
+    s.usual_to_eye = camera_forward * -1.0;  // exactly what CameraView::to_eye gives orthographic cameras
+    for (const LightData& light : s.lights) s.usual_half.push_back(normalized(light.to_light + s.usual_to_eye));
     return s;
 }
 

@@ -14,6 +14,9 @@ struct Shader {
     bool enabled = true;
     MaterialData material;
     std::vector<LightData> lights;
+    // Half vectors of the lights for the camera's own view direction (every orthographic fragment uses it).
+    Vec3 usual_to_eye;
+    std::vector<Vec3> usual_half;
 
     // Lights the straight colour `c` for a unit normal `n` (zero: no orientation, lit as if facing each light)
     // seen from the unit direction `to_eye`.
