@@ -106,7 +106,6 @@ struct Mat4 {
 // Four packed floats for the compositing kernels (premultiplied r, g, b, alpha).
 typedef float Float4 __attribute__((vector_size(16)));
 
-inline Float4 float4(float r, float g, float b, float a) { return Float4{r, g, b, a}; }
 inline Float4 splat(float s) { return Float4{s, s, s, s}; }
 
 // "Over" for front-to-back compositing of premultiplied colour.

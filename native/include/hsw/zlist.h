@@ -53,8 +53,7 @@ public:
     int band_rows() const { return band_rows_; }
     // Inserts a fragment at pixel (x, y); only the thread owning y's band may call this.
     void insert(int x, int y, const ZNode& fragment);
-    ZNode* head(std::size_t pixel) const { return heads_.empty() ? nullptr : heads_[pixel]; }
-    bool empty() const { return heads_.empty(); }
+    ZNode* head(std::size_t pixel) const { return heads_[pixel]; }
 
     std::size_t live_nodes() const;
     // Pixels holding at least one fragment, and the longest list.
@@ -66,7 +65,7 @@ public:
 private:
     int width_, height_, band_rows_;
     float threshold_;
-    std::vector<ZNode*> heads_;  // allocated on first insert
+    std::vector<ZNode*> heads_;  // per pixel: the nearest fragment
     std::vector<ZNode*> flags_;  // z-flag: the node where the threshold was reached (nullptr: +infinity)
     std::vector<ZNodeArena> arenas_;
     std::vector<ZlistCounts> counts_;
