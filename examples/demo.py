@@ -73,8 +73,9 @@ FILE_FORMATS = {".png": "PNG", ".exr": "OPEN_EXR", ".tif": "TIFF", ".tiff": "TIF
 def demo_scene() -> hsw.Scene:
     volume = head_phantom((128, 128, 112), spacing=(1.6, 1.6, 1.85))  # millimetres, centred at the origin
     transfer = hsw.TransferFunction(
-        [(-500, 0.9, 0.55, 0.45, 0.0), (-300, 0.95, 0.65, 0.55, 0.012), (150, 0.95, 0.7, 0.6, 0.012),
-         (350, 1.0, 0.95, 0.85, 0.25), (1500, 1.0, 1.0, 0.95, 0.6)]
+        # Faint skin and soft tissue, a translucent ivory skull: the implant and the probe show through it.
+        [(-500, 0.95, 0.6, 0.5, 0.0), (-300, 0.95, 0.65, 0.55, 0.006), (150, 0.95, 0.7, 0.6, 0.006),
+         (350, 0.85, 0.78, 0.65, 0.06), (1500, 0.9, 0.85, 0.75, 0.3)]
     )
     props = [
         shapes.quad((0, 0, 0), (120, 0, 0), (0, 0, 110), (0.2, 0.55, 1.0, 0.35), name="coronal plane"),
@@ -83,7 +84,7 @@ def demo_scene() -> hsw.Scene:
         shapes.uv_sphere((-60, -70, 45), 30, (0.6, 1.0, 0.7, 0.3), segments=32, rings=16, name="glass"),
         shapes.cylinder((90, -90, -60), (-70, 60, 70), 4, (0.8, 0.8, 0.85, 1.0), name="probe"),
     ]
-    lights = [hsw.Light((0.5, -1.0, 0.8), intensity=1.0), hsw.Light((-1.0, 0.3, 0.2), intensity=0.35)]
+    lights = [hsw.Light((0.5, -1.0, 0.8), intensity=0.9), hsw.Light((-1.0, 0.3, 0.2), intensity=0.3)]
     return hsw.Scene(volume=volume, transfer=transfer, meshes=props, lights=lights)
 
 
