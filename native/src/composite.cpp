@@ -281,6 +281,7 @@ private:
             const SliceMap mp = previous ? f_.slice_map(double(order(n - 1))) : m;
             const double inv_ai = 1.0 / m.a_i;
             const float key = static_cast<float>(f_.key(double(k)));
+            const bool whole_slice = key - 0.5f >= key_lo && key + 0.5f <= key_hi;
             int ya = y_end, yb = y_begin - 1;
             for (const SliceMap* sm : {current ? &m : nullptr, previous ? &mp : nullptr}) {
                 if (!sm) continue;
@@ -348,8 +349,19 @@ private:
                                                         key_lo, key_hi, p, max_opacity);
                             }
                         }
-                        if (acc[3] < max_opacity)
+                        if (whole_slice && samples == 1) {
+                            // The usual sample: the slice's whole unit segment, so no segment bounds to work out.
+                            if (!(sample[3] > 0)) continue;
+                            const bool plain = !Split || ((st_.next_key.empty() || st_.next_key[p] >= key + 0.5f) &&
+                                                          (!clip_ || (clip_->lo[p] <= key - 0.5f && clip_->hi[p] >= key + 0.5f)));
+                            if (plain)
+                                composite_over(acc, st_.exponent.empty() ? sample * splat(table_->factor(sample[3]))
+                                                                         : corrected(sample, st_.exponent[p]));
+                            else
+                                composite_sample<Split>(acc, sample, key, step, key_lo, key_hi, p, max_opacity);
+                        } else if (acc[3] < max_opacity) {
                             composite_sample<Split>(acc, sample, key, step, key_lo, key_hi, p, max_opacity);
+                        }
                         if (acc[3] >= max_opacity) st_.mark_opaque(y, x);
                     }
                 }
