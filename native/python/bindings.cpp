@@ -185,20 +185,24 @@ PYBIND11_MODULE(_core, m) {
             },
             py::arg("point"), py::arg("normal"), py::arg("show"), py::arg("outer_color"), py::arg("inner_color"));
 
+    py::class_<RenderBuffers, std::shared_ptr<RenderBuffers>>(m, "RenderBuffers",
+                                                              "Working memory kept between renders of one thread")
+        .def(py::init<>());
+
     m.def(
         "render",
-        [](const SceneData& scene, const RenderSettings& settings) {
+        [](const SceneData& scene, const RenderSettings& settings, std::shared_ptr<RenderBuffers> buffers) {
             RenderStats stats;
             Image image;
             {
                 py::gil_scoped_release release;
-                image = render(scene, settings, stats);
+                image = render(scene, settings, stats, buffers.get());
             }
             py::dict info;
             for (const auto& [key, value] : stats) info[py::str(key)] = value;
             return py::make_tuple(to_numpy(std::move(image)), info);
         },
-        py::arg("scene"), py::arg("settings"));
+        py::arg("scene"), py::arg("settings"), py::arg("buffers") = nullptr);
 
     m.def(
         "render_reference",

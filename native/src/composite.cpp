@@ -17,26 +17,6 @@ namespace {
 constexpr float kInf = std::numeric_limits<float>::infinity();
 constexpr int kBlockRows = 4;
 
-struct PixelState {
-    std::vector<Float4> image;
-    std::vector<int> skip;  // per row (width + 1 entries): next pixel that may still be non-opaque
-    std::vector<const ZNode*> cursor;  // next fragment to composite
-    std::vector<float> next_key;       // its key (+inf: none), checked first on the fast path
-    std::vector<float> exponent;       // perspective: unit lengths one sample stands for, per pixel
-    std::vector<Float4> last_sample;   // depth samples: the pixel's sample of the slice last composited...
-    std::vector<std::size_t> last_slice;  // ...and that slice's position in compositing order
-    int width = 0;
-
-    int find(int row, int x) {
-        int* s = &skip[static_cast<std::size_t>(row) * (width + 1)];
-        while (s[x] != x) {
-            s[x] = s[s[x]];
-            x = s[x];
-        }
-        return x;
-    }
-    void mark_opaque(int row, int x) { skip[static_cast<std::size_t>(row) * (width + 1) + x] = x + 1; }
-};
 
 inline float bits_to_float(std::int32_t i) {
     float f;
@@ -169,7 +149,7 @@ struct Scratch {
 
 class Compositor {
 public:
-    Compositor(const CompositeInput& in, PixelState& st) : in_(in), f_(*in.factor), st_(st) {
+    Compositor(const CompositeInput& in, CompositeBuffers& st) : in_(in), f_(*in.factor), st_(st) {
         if (in.clip && !in.clip->empty()) clip_ = in.clip;
         exponent_ = static_cast<float>(f_.length_per_k({0, 0, 0}) / (in.unit_length * in.depth_samples));
         table_ = std::make_unique<OpacityTable>(exponent_);
@@ -188,7 +168,7 @@ public:
 private:
     const CompositeInput& in_;
     const Factorization& f_;
-    PixelState& st_;
+    CompositeBuffers& st_;
     const KeyIntervals* clip_ = nullptr;
     float exponent_ = 1;  // orthographic: unit lengths one sample stands for
     std::unique_ptr<OpacityTable> table_;
@@ -470,13 +450,15 @@ private:
 
 }  // namespace
 
-std::vector<Float4> composite(const CompositeInput& in, Workers& workers) {
+const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers, CompositeBuffers& st) {
     const Factorization& f = *in.factor;
-    PixelState st;
     st.width = f.width;
     const std::size_t pixels = static_cast<std::size_t>(f.width) * f.height;
     st.image.assign(pixels, Float4{0, 0, 0, 0});
-    if (pixels == 0) return std::move(st.image);
+    // Buffers may come from an earlier render: what this one does not use must be empty (paths test for it).
+    for (auto* v : {&st.next_key, &st.exponent}) v->clear();
+    st.skip.clear(), st.cursor.clear(), st.last_sample.clear(), st.last_slice.clear();
+    if (pixels == 0) return st.image;
     if (in.rle) {
         st.skip.resize(static_cast<std::size_t>(f.width + 1) * f.height);
         for (int y = 0; y < f.height; ++y)
@@ -513,7 +495,7 @@ std::vector<Float4> composite(const CompositeInput& in, Workers& workers) {
         int y0 = static_cast<int>(b) * kBlockRows;
         compositor.block(y0, std::min(f.height, y0 + kBlockRows), scratch[static_cast<std::size_t>(worker)]);
     });
-    return std::move(st.image);
+    return st.image;
 }
 
 }  // namespace hsw

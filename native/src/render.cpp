@@ -89,7 +89,7 @@ PreparedScene prepare(const SceneData& scene, const RenderSettings& settings) {
     return p;
 }
 
-Image render(const SceneData& scene, const RenderSettings& settings, RenderStats& stats) {
+Image render(const SceneData& scene, const RenderSettings& settings, RenderStats& stats, RenderBuffers* buffers) {
     const auto start = Clock::now();
     PreparedScene prep = prepare(scene, settings);
     const int threads = resolve_threads(settings.threads);
@@ -155,7 +155,8 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     in.max_ray_opacity = static_cast<float>(settings.max_ray_opacity);
     in.depth_samples = samples;
     in.unit_length = prep.unit_length;
-    std::vector<Float4> intermediate = composite(in, workers);
+    RenderBuffers local;
+    const std::vector<Float4>& intermediate = composite(in, workers, (buffers ? *buffers : local).composite);
     stats["composite_seconds"] = seconds_since(t);
     t = Clock::now();
     Image image = warp(f, intermediate, scene.width, scene.height, workers);

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 from typing import Any
 
 import numpy as np
@@ -88,6 +89,12 @@ def _native_scene(scene: Scene, camera: Camera) -> _core.SceneData:
     return data
 
 
+# Each rendering thread keeps the compositor's working memory between renders (fresh pages cost 10-20 % of a
+# frame), unless a render needed more than this many intermediate pixels (about 48 bytes each).
+_KEEP_BUFFERS_UP_TO_PIXELS = 4 * 1024 * 1024
+_per_thread = threading.local()
+
+
 def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None, **settings: Any) -> np.ndarray:
     """Render with hybrid shear-warp. Returns ``(height, width, 4)`` float32 premultiplied linear RGBA, row 0 top.
 
@@ -98,7 +105,10 @@ def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None,
     receive timings and zlist node counts.
     """
     native_settings = _settings(settings)
-    image, info = _core.render(_native_scene(scene, camera), native_settings)
+    buffers = getattr(_per_thread, "buffers", None) or _core.RenderBuffers()
+    image, info = _core.render(_native_scene(scene, camera), native_settings, buffers)
+    large = info.get("intermediate_width", 0) * info.get("intermediate_height", 0) > _KEEP_BUFFERS_UP_TO_PIXELS
+    _per_thread.buffers = None if large else buffers
     if stats is not None:
         stats.update(info)
     return image

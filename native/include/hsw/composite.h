@@ -28,7 +28,30 @@ struct CompositeInput {
     double unit_length = 1;  // world length the voxel opacities refer to
 };
 
-// Returns the intermediate image (premultiplied RGBA, factor->width x factor->height).
-std::vector<Float4> composite(const CompositeInput& in, Workers& workers);
+// Per-pixel working memory of the compositor. A caller that renders repeatedly keeps one, so that frames reuse
+// its pages instead of faulting fresh ones in.
+struct CompositeBuffers {
+    std::vector<Float4> image;
+    std::vector<int> skip;  // per row (width + 1 entries): next pixel that may still be non-opaque
+    std::vector<const ZNode*> cursor;  // next fragment to composite
+    std::vector<float> next_key;       // its key (+inf: none), checked first on the fast path
+    std::vector<float> exponent;       // perspective: unit lengths one sample stands for, per pixel
+    std::vector<Float4> last_sample;   // depth samples: the pixel's sample of the slice last composited...
+    std::vector<std::size_t> last_slice;  // ...and that slice's position in compositing order
+    int width = 0;
+
+    int find(int row, int x) {
+        int* s = &skip[static_cast<std::size_t>(row) * (width + 1)];
+        while (s[x] != x) {
+            s[x] = s[s[x]];
+            x = s[x];
+        }
+        return x;
+    }
+    void mark_opaque(int row, int x) { skip[static_cast<std::size_t>(row) * (width + 1) + x] = x + 1; }
+};
+
+// Returns the intermediate image (premultiplied RGBA, factor->width x factor->height), held in `buffers`.
+const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers, CompositeBuffers& buffers);
 
 }  // namespace hsw

@@ -4,6 +4,7 @@
 #include <vector>
 
 #include "hsw/clip.h"
+#include "hsw/composite.h"
 #include "hsw/shade.h"
 
 namespace hsw {
@@ -23,6 +24,12 @@ struct PreparedScene {
 void validate(const SceneData& scene, const RenderSettings& settings);
 PreparedScene prepare(const SceneData& scene, const RenderSettings& settings);
 
-Image render(const SceneData& scene, const RenderSettings& settings, RenderStats& stats);
+// Working memory a caller may keep between renders (one per thread that renders).
+struct RenderBuffers {
+    CompositeBuffers composite;
+};
+
+Image render(const SceneData& scene, const RenderSettings& settings, RenderStats& stats,
+             RenderBuffers* buffers = nullptr);
 
 }  // namespace hsw
