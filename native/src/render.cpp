@@ -94,6 +94,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     PreparedScene prep = prepare(scene, settings);
     const int threads = resolve_threads(settings.threads);
     Workers workers(threads);
+    RenderBuffers local;  // used when the caller keeps none
     const Factorization f = factorize(scene, prep.meshes, prep.view, settings);
     stats["principal_axis"] = f.axis;
     stats["intermediate_width"] = f.width;
@@ -128,7 +129,8 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     if (!prep.meshes.empty() && f.width > 0) {
         auto t = Clock::now();
         zlists = std::make_unique<ZlistBuffer>(f.width, f.height, 16,
-                                               static_cast<float>(settings.zlist_opacity_threshold));
+                                               static_cast<float>(settings.zlist_opacity_threshold),
+                                               (buffers ? *buffers : local).zlists);
         RasterInput in{&prep.meshes, &f, &prep.view, &prep.mesh_shader, {}};
         in.clip_planes.push_back(to_permuted(prep.view.near_plane, f));
         if (f.perspective) in.clip_planes.push_back({{0, 0, -f.sign}, -f.sign * f.eye.z - 1e-6});
@@ -155,7 +157,6 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     in.max_ray_opacity = static_cast<float>(settings.max_ray_opacity);
     in.depth_samples = samples;
     in.unit_length = prep.unit_length;
-    RenderBuffers local;
     const std::vector<Float4>& intermediate = composite(in, workers, (buffers ? *buffers : local).composite);
     stats["composite_seconds"] = seconds_since(t);
     t = Clock::now();

@@ -10,14 +10,18 @@ ZNode* ZNodeArena::allocate() {
         node = free_;
         free_ = free_->next;
     } else {
-        if (used_in_chunk_ == kChunk) {
-            chunks_.emplace_back(new ZNode[kChunk]);
-            used_in_chunk_ = 0;
-        }
-        node = &chunks_.back()[used_in_chunk_++];
+        if (chunk_ == chunks_.size()) chunks_.emplace_back(new ZNode[kChunk]);
+        node = &chunks_[chunk_][used_in_chunk_];
+        if (++used_in_chunk_ == kChunk) ++chunk_, used_in_chunk_ = 0;
     }
     if (++live_ > peak_) peak_ = live_;
     return node;
+}
+
+void ZNodeArena::reset() {
+    chunk_ = used_in_chunk_ = 0;
+    free_ = nullptr;
+    live_ = peak_ = 0;
 }
 
 void ZNodeArena::release(ZNode* node) {
@@ -26,43 +30,45 @@ void ZNodeArena::release(ZNode* node) {
     --live_;
 }
 
-ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_threshold)
-    : width_(width), height_(height), band_rows_(band_rows > 0 ? band_rows : 1), threshold_(opacity_threshold) {
-    int bands = (height_ + band_rows_ - 1) / band_rows_;
-    arenas_.resize(static_cast<std::size_t>(bands > 0 ? bands : 0));
-    counts_.resize(arenas_.size());
+ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_threshold, ZlistStorage& storage)
+    : width_(width), height_(height), band_rows_(band_rows > 0 ? band_rows : 1), threshold_(opacity_threshold),
+      store_(storage) {
+    bands_ = std::max(0, (height_ + band_rows_ - 1) / band_rows_);
+    if (store_.arenas.size() < static_cast<std::size_t>(bands_)) store_.arenas.resize(static_cast<std::size_t>(bands_));
+    for (ZNodeArena& arena : store_.arenas) arena.reset();
+    counts_.resize(static_cast<std::size_t>(bands_));
     std::size_t pixels = static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_);
-    heads_.assign(pixels, nullptr);
-    flags_.assign(pixels, nullptr);
+    store_.heads.assign(pixels, nullptr);
+    store_.flags.assign(pixels, nullptr);
 }
 
 void ZlistBuffer::insert(int x, int y, const ZNode& fragment) {
     const std::size_t pixel = static_cast<std::size_t>(y) * width_ + x;
     const std::size_t band = static_cast<std::size_t>(y / band_rows_);
     ZlistCounts& count = counts_[band];
-    ZNode* flag = flags_[pixel];
+    ZNode* flag = store_.flags[pixel];
     // z-flag: behind the node that completed the threshold, nothing can be seen any more.
     if (flag && !fragment_before(fragment, *flag)) {
         ++count.rejected;
         return;
     }
-    ZNodeArena& arena = arenas_[band];
+    ZNodeArena& arena = store_.arenas[band];
     ZNode* node = arena.allocate();
     *node = fragment;
-    ZNode** link = &heads_[pixel];
+    ZNode** link = &store_.heads[pixel];
     while (*link && !fragment_before(fragment, **link)) link = &(*link)->next;
     node->next = *link;
     *link = node;
     ++count.inserted;
 
     float accumulated = 0;
-    ZNode* last = heads_[pixel];
+    ZNode* last = store_.heads[pixel];
     for (; last; last = last->next) {
         accumulated += (1.0f - accumulated) * last->a;
         if (accumulated >= threshold_) break;
     }
     if (!last) {
-        flags_[pixel] = nullptr;
+        store_.flags[pixel] = nullptr;
         return;
     }
     for (ZNode* dead = last->next; dead;) {
@@ -72,24 +78,24 @@ void ZlistBuffer::insert(int x, int y, const ZNode& fragment) {
         dead = next;
     }
     last->next = nullptr;
-    flags_[pixel] = last;
+    store_.flags[pixel] = last;
 }
 
 std::size_t ZlistBuffer::live_nodes() const {
     std::size_t n = 0;
-    for (const auto& a : arenas_) n += a.live();
+    for (int b = 0; b < bands_; ++b) n += store_.arenas[static_cast<std::size_t>(b)].live();
     return n;
 }
 
 std::size_t ZlistBuffer::covered_pixels() const {
     std::size_t n = 0;
-    for (const ZNode* head : heads_) n += head != nullptr;
+    for (const ZNode* head : store_.heads) n += head != nullptr;
     return n;
 }
 
 std::size_t ZlistBuffer::longest_list() const {
     std::size_t longest = 0;
-    for (const ZNode* node : heads_) {
+    for (const ZNode* node : store_.heads) {
         std::size_t length = 0;
         for (; node; node = node->next) ++length;
         longest = std::max(longest, length);
@@ -99,7 +105,7 @@ std::size_t ZlistBuffer::longest_list() const {
 
 std::size_t ZlistBuffer::peak_nodes() const {
     std::size_t n = 0;
-    for (const auto& a : arenas_) n += a.peak();
+    for (int b = 0; b < bands_; ++b) n += store_.arenas[static_cast<std::size_t>(b)].peak();
     return n;
 }
 

@@ -27,6 +27,7 @@ PreparedScene prepare(const SceneData& scene, const RenderSettings& settings);
 // Working memory a caller may keep between renders (one per thread that renders).
 struct RenderBuffers {
     CompositeBuffers composite;
+    ZlistStorage zlists;
 };
 
 Image render(const SceneData& scene, const RenderSettings& settings, RenderStats& stats,

@@ -29,15 +29,23 @@ class ZNodeArena {
 public:
     ZNode* allocate();
     void release(ZNode* node);
+    void reset();  // forgets every node but keeps the chunks for the next render
     std::size_t live() const { return live_; }
     std::size_t peak() const { return peak_; }
 
 private:
     static constexpr std::size_t kChunk = 4096;
     std::vector<std::unique_ptr<ZNode[]>> chunks_;
-    std::size_t used_in_chunk_ = kChunk;
+    std::size_t chunk_ = 0, used_in_chunk_ = 0;  // the next unused node is chunks_[chunk_][used_in_chunk_]
     ZNode* free_ = nullptr;
     std::size_t live_ = 0, peak_ = 0;
+};
+
+// The zlist-buffer's memory, which a caller may keep between renders.
+struct ZlistStorage {
+    std::vector<ZNode*> heads;  // per pixel: the nearest fragment
+    std::vector<ZNode*> flags;  // z-flag: the node where the threshold was reached (nullptr: +infinity)
+    std::vector<ZNodeArena> arenas;  // one per band of rows
 };
 
 struct ZlistCounts {
@@ -47,13 +55,13 @@ struct ZlistCounts {
 class ZlistBuffer {
 public:
     // `band_rows` rows of the intermediate image share one arena; bands are filled by one thread each.
-    ZlistBuffer(int width, int height, int band_rows, float opacity_threshold);
+    ZlistBuffer(int width, int height, int band_rows, float opacity_threshold, ZlistStorage& storage);
 
-    int band_count() const { return static_cast<int>(arenas_.size()); }
+    int band_count() const { return bands_; }
     int band_rows() const { return band_rows_; }
     // Inserts a fragment at pixel (x, y); only the thread owning y's band may call this.
     void insert(int x, int y, const ZNode& fragment);
-    ZNode* head(std::size_t pixel) const { return heads_[pixel]; }
+    ZNode* head(std::size_t pixel) const { return store_.heads[pixel]; }
 
     std::size_t live_nodes() const;
     // Pixels holding at least one fragment, and the longest list.
@@ -63,11 +71,9 @@ public:
     ZlistCounts counts() const;
 
 private:
-    int width_, height_, band_rows_;
+    int width_, height_, band_rows_, bands_;
     float threshold_;
-    std::vector<ZNode*> heads_;  // per pixel: the nearest fragment
-    std::vector<ZNode*> flags_;  // z-flag: the node where the threshold was reached (nullptr: +infinity)
-    std::vector<ZNodeArena> arenas_;
+    ZlistStorage& store_;
     std::vector<ZlistCounts> counts_;
 };
 
