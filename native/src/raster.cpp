@@ -18,6 +18,7 @@ using Attrs = std::array<double, kAttrs>;
 struct ClipVertex {
     Vec3 p;  // permuted space
     Attrs attr;
+    std::int64_t source;  // the mesh vertex it is, or -1 for a point cut by a clip plane
 };
 
 bool lexicographic_less(Vec3 a, Vec3 b) {
@@ -45,6 +46,7 @@ void clip_polygon(std::vector<ClipVertex>& poly, const std::vector<ClipPlane>& p
                 double t = du / (du - dv);
                 ClipVertex c;
                 c.p = u.p + (v.p - u.p) * t;
+                c.source = -1;
                 for (int q = 0; q < kAttrs; ++q) c.attr[q] = u.attr[q] + (v.attr[q] - u.attr[q]) * t;
                 tmp.push_back(c);
             }
@@ -53,8 +55,16 @@ void clip_polygon(std::vector<ClipVertex>& poly, const std::vector<ClipPlane>& p
     }
 }
 
+// Each mesh vertex once: its intermediate-image position, and whether every clip plane keeps it. Every
+// triangle takes its unclipped vertices from here, so coverage tests and fills see the very same numbers.
+struct ProjectedVertex {
+    double x, y, w;
+    bool kept;
+};
+
 struct ScreenVertex {
     double x, y, w;
+    Attrs attr;    // the vertex's attributes
     Attrs attr_w;  // attributes times w (perspective-correct interpolation)
 };
 
@@ -72,13 +82,15 @@ struct Setup {
 };
 
 // Clipped polygon of one triangle in intermediate coordinates; false when nothing is left.
-bool setup_polygon(const RasterInput& in, const MeshData& mesh, std::size_t t, Setup& s,
-                   std::vector<ScreenVertex>& out) {
+bool setup_polygon(const RasterInput& in, const MeshData& mesh, const std::vector<ProjectedVertex>& projected,
+                   std::size_t t, Setup& s, std::vector<ScreenVertex>& out) {
     const Factorization& f = *in.factor;
     const std::int32_t* idx = &mesh.triangles[3 * t];
     Vec3 world[3];
     for (int c = 0; c < 3; ++c) world[c] = mesh.vertex(static_cast<std::size_t>(idx[c]));
-    Vec3 face = normalized(cross(world[1] - world[0], world[2] - world[0]));
+    const bool smooth = !mesh.normals.empty();
+    const Vec3 face = smooth ? Vec3{} : normalized(cross(world[1] - world[0], world[2] - world[0]));
+    bool all_kept = true;
     s.poly.clear();
     for (int c = 0; c < 3; ++c) {
         ClipVertex v;
@@ -88,30 +100,32 @@ bool setup_polygon(const RasterInput& in, const MeshData& mesh, std::size_t t, S
                                                   : &mesh.colors[4 * t];
         for (int q = 0; q < 4; ++q) v.attr[1 + q] = col[q];
         Vec3 n = face;
-        if (!mesh.normals.empty()) {
+        if (smooth) {
             const float* nn = &mesh.normals[3 * static_cast<std::size_t>(idx[c])];
             n = {nn[0], nn[1], nn[2]};
         }
         for (int q = 0; q < 3; ++q) v.attr[5 + q] = n[q], v.attr[8 + q] = world[c][q];
+        v.source = idx[c];
+        all_kept = all_kept && projected[static_cast<std::size_t>(idx[c])].kept;
         s.poly.push_back(v);
     }
-    clip_polygon(s.poly, in.clip_planes, s.tmp);
+    if (!all_kept) clip_polygon(s.poly, in.clip_planes, s.tmp);
     if (s.poly.size() < 3) return false;
     out.clear();
     for (const ClipVertex& v : s.poly) {
         ScreenVertex sv;
-        f.to_intermediate(v.p, sv.x, sv.y, sv.w);
+        if (v.source >= 0) {
+            const ProjectedVertex& pv = projected[static_cast<std::size_t>(v.source)];
+            sv.x = pv.x, sv.y = pv.y, sv.w = pv.w;
+        } else {
+            f.to_intermediate(v.p, sv.x, sv.y, sv.w);
+        }
+        sv.attr = v.attr;
         for (int q = 0; q < kAttrs; ++q) sv.attr_w[q] = v.attr[q] * sv.w;
         out.push_back(sv);
     }
     return true;
 }
-
-// Each mesh vertex once: its intermediate-image position, and whether every clip plane keeps it.
-struct ProjectedVertex {
-    float x, y;
-    bool kept;
-};
 
 std::vector<ProjectedVertex> project_vertices(const RasterInput& in, const MeshData& mesh, Workers& workers) {
     const Factorization& f = *in.factor;
@@ -122,32 +136,12 @@ std::vector<ProjectedVertex> project_vertices(const RasterInput& in, const MeshD
             const Vec3 p = f.world_to_perm.point(mesh.vertex(v));
             bool kept = true;
             for (const ClipPlane& plane : in.clip_planes) kept = kept && plane.signed_distance(p) <= 0;
-            double x = 0, y = 0, w;
+            double x = 0, y = 0, w = 0;
             if (kept) f.to_intermediate(p, x, y, w);
-            out[v] = {static_cast<float>(x), static_cast<float>(y), kept};
+            out[v] = {x, y, w, kept};
         }
     });
     return out;
-}
-
-// Bounding box of the triangle's clipped polygon in the intermediate image: from the projected vertices when
-// no clip plane touches it (the usual case), else from the full set-up.
-bool screen_bounds(const RasterInput& in, const MeshData& mesh, const std::vector<ProjectedVertex>& projected,
-                   std::size_t t, Setup& s, std::vector<ScreenVertex>& poly, double lo[2], double hi[2]) {
-    const std::int32_t* idx = &mesh.triangles[3 * t];
-    const ProjectedVertex &a = projected[idx[0]], &b = projected[idx[1]], &c = projected[idx[2]];
-    if (a.kept && b.kept && c.kept) {
-        // Float positions: widen by a little so that no covered pixel centre is lost to rounding.
-        constexpr double slack = 1e-3;
-        lo[0] = std::min({a.x, b.x, c.x}) - slack, hi[0] = std::max({a.x, b.x, c.x}) + slack;
-        lo[1] = std::min({a.y, b.y, c.y}) - slack, hi[1] = std::max({a.y, b.y, c.y}) + slack;
-        return true;
-    }
-    if (!setup_polygon(in, mesh, t, s, poly)) return false;
-    lo[0] = lo[1] = std::numeric_limits<double>::infinity(), hi[0] = hi[1] = -lo[0];
-    for (const auto& v : poly)
-        lo[0] = std::min(lo[0], v.x), hi[0] = std::max(hi[0], v.x), lo[1] = std::min(lo[1], v.y), hi[1] = std::max(hi[1], v.y);
-    return true;
 }
 
 Plane2 plane_through(const ScreenVertex& a, const ScreenVertex& b, const ScreenVertex& c, double va, double vb,
@@ -157,60 +151,186 @@ Plane2 plane_through(const ScreenVertex& a, const ScreenVertex& b, const ScreenV
 }
 
 // x where the edge crosses row y, computed from the endpoint with smaller (y, x) so shared edges agree.
-double edge_x(const ScreenVertex& a, const ScreenVertex& b, double y) {
+template <class Vertex>
+double edge_x(const Vertex& a, const Vertex& b, double y) {
     bool a_first = a.y < b.y || (a.y == b.y && a.x < b.x);
-    const ScreenVertex& u = a_first ? a : b;
-    const ScreenVertex& v = a_first ? b : a;
+    const Vertex& u = a_first ? a : b;
+    const Vertex& v = a_first ? b : a;
     return u.x + (y - u.y) * (v.x - u.x) / (v.y - u.y);
+}
+
+// The pixel centres [x0, x1) of row y inside the triangle: the half-open fill rule, in one place for the fill
+// and for the coverage test. False when the row holds none.
+template <class Vertex>
+bool row_span(const Vertex* const v[3], int y, int width, int& x0, int& x1) {
+    double xs[2];
+    int found = 0;
+    for (int e = 0; e < 3 && found < 2; ++e) {
+        const Vertex& p = *v[e];
+        const Vertex& q = *v[(e + 1) % 3];
+        double lo = std::min(p.y, q.y), hi = std::max(p.y, q.y);
+        if (lo <= y && y < hi) xs[found++] = edge_x(p, q, y);
+    }
+    if (found < 2) return false;
+    x0 = std::max(0, static_cast<int>(std::ceil(std::min(xs[0], xs[1]))));
+    x1 = std::min(width, static_cast<int>(std::ceil(std::max(xs[0], xs[1]))));
+    return x0 < x1;
+}
+
+// Rows [first, last] of the intermediate image where the triangle covers pixel centres; false when it covers
+// none. Exact for triangles no clip plane touches (the usual case: most triangles of a dense mesh cover no
+// pixel centre and are dropped here); others are bounded by their clipped polygon.
+bool covered_rows(const RasterInput& in, const MeshData& mesh, const std::vector<ProjectedVertex>& projected,
+                  std::size_t t, Setup& s, std::vector<ScreenVertex>& poly, int& first, int& last) {
+    const Factorization& f = *in.factor;
+    const std::int32_t* idx = &mesh.triangles[3 * t];
+    const ProjectedVertex* v[3] = {&projected[idx[0]], &projected[idx[1]], &projected[idx[2]]};
+    double ymin, ymax;
+    if (v[0]->kept && v[1]->kept && v[2]->kept) {
+        ymin = std::min({v[0]->y, v[1]->y, v[2]->y}), ymax = std::max({v[0]->y, v[1]->y, v[2]->y});
+        const int y0 = std::max(0, static_cast<int>(std::ceil(ymin)));
+        const int y1 = std::min(f.height, static_cast<int>(std::ceil(ymax)));
+        first = -1;
+        for (int y = y0, x0, x1; y < y1; ++y)
+            if (row_span(v, y, f.width, x0, x1)) {
+                if (first < 0) first = y;
+                last = y;
+            }
+        return first >= 0;
+    }
+    if (!setup_polygon(in, mesh, projected, t, s, poly)) return false;
+    ymin = std::numeric_limits<double>::infinity(), ymax = -ymin;
+    double xmin = ymin, xmax = ymax;
+    for (const auto& p : poly)
+        xmin = std::min(xmin, p.x), xmax = std::max(xmax, p.x), ymin = std::min(ymin, p.y), ymax = std::max(ymax, p.y);
+    // Pixel centres covered lie in [ceil(lo), ceil(hi) - 1] on each axis (the fill rule is half open).
+    if (!(std::max(0.0, std::ceil(xmin)) <= std::min(f.width - 1.0, std::ceil(xmax) - 1))) return false;
+    first = static_cast<int>(std::max(0.0, std::ceil(ymin)));
+    last = static_cast<int>(std::min(f.height - 1.0, std::ceil(ymax) - 1));
+    return first <= last;
+}
+
+// What varies over a triangle's fragments, decided once per triangle: the key always; the colour unless the
+// vertices share it; the shading unless it is an affine function of the colour that holds for the whole
+// triangle (unlit, or a flat normal seen by an orthographic camera, where the view direction is constant).
+enum class Varying { Key, KeyAndColour, Everything };
+
+// Lit colour = straight colour * gain + highlight, for triangles whose shading does not vary.
+struct AffineShading {
+    float gain[3] = {1, 1, 1}, highlight[3] = {0, 0, 0};
+};
+
+AffineShading constant_shading(const RasterInput& in, bool lit, Vec3 normal) {
+    AffineShading s;
+    if (!lit) return s;
+    // shade() is affine in the colour: its value for black is the highlight, for white gain + highlight.
+    const float white[3] = {1, 1, 1}, black[3] = {0, 0, 0};
+    float lit_white[3];
+    const Vec3 to_eye = in.view->to_eye({0, 0, 0});
+    in.shader->shade(white, normal, to_eye, lit_white);
+    in.shader->shade(black, normal, to_eye, s.highlight);
+    for (int ch = 0; ch < 3; ++ch) s.gain[ch] = lit_white[ch] - s.highlight[ch];
+    return s;
+}
+
+bool same_attributes(const ScreenVertex& a, const ScreenVertex& b, const ScreenVertex& c, int first, int count) {
+    for (int q = first; q < first + count; ++q)
+        if (a.attr[q] != b.attr[q] || a.attr[q] != c.attr[q]) return false;
+    return true;
+}
+
+struct TriangleFill {
+    const RasterInput* in;
+    bool lit;
+    const ScreenVertex* v[3];
+    Plane2 w;
+    std::array<Plane2, kAttrs> attr;
+    int used;  // attributes interpolated (a prefix of Attrs)
+    AffineShading shading;
+    int row_begin, row_end, width;
+};
+
+template <bool Perspective, Varying Kind>
+void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
+    const ScreenVertex& a = *t.v[0];
+    const ScreenVertex& b = *t.v[1];
+    const ScreenVertex& c = *t.v[2];
+    double ymin = std::min({a.y, b.y, c.y}), ymax = std::max({a.y, b.y, c.y});
+    int y0 = std::max(t.row_begin, static_cast<int>(std::ceil(ymin)));
+    int y1 = std::min(t.row_end, static_cast<int>(std::ceil(ymax)));
+    ZNode flat{};  // the fragment's colour when it does not vary
+    if constexpr (Kind == Varying::Key) {
+        flat.a = static_cast<float>(std::min(a.attr[4], 1.0));
+        if (!(flat.a > 0)) return;  // a fully transparent triangle has nothing to composite
+        for (int ch = 0; ch < 3; ++ch)
+            (&flat.r)[ch] = static_cast<float>(a.attr[1 + ch]) * t.shading.gain[ch] + t.shading.highlight[ch];
+    }
+    for (int y = y0, x0, x1; y < y1; ++y) {
+        if (!row_span(t.v, y, t.width, x0, x1)) continue;
+        // Step the interpolants along the span (attributes are premultiplied by w, see ScreenVertex).
+        const double dx0 = x0 - a.x, dy = y - a.y;
+        double ww = t.w.v0 + t.w.vx * dx0 + t.w.vy * dy;
+        double val[kAttrs] = {};
+        for (int q = 0; q < t.used; ++q) val[q] = t.attr[q].v0 + t.attr[q].vx * dx0 + t.attr[q].vy * dy;
+        for (int x = x0; x < x1; ++x) {
+            if (!Perspective || ww > 0) {
+                const double inv = Perspective ? 1.0 / ww : 1.0;
+                if constexpr (Kind == Varying::Key) {
+                    flat.key = static_cast<float>(val[0] * inv);
+                    zlists.insert(x, y, flat);
+                } else if (val[4] * inv > 0) {  // a fully transparent fragment has nothing to composite
+                    float rgba[4] = {static_cast<float>(val[1] * inv), static_cast<float>(val[2] * inv),
+                                     static_cast<float>(val[3] * inv), static_cast<float>(std::min(val[4] * inv, 1.0))};
+                    ZNode node;
+                    if constexpr (Kind == Varying::KeyAndColour) {
+                        node.key = static_cast<float>(val[0] * inv);
+                        node.a = rgba[3];
+                        for (int ch = 0; ch < 3; ++ch)
+                            (&node.r)[ch] = rgba[ch] * t.shading.gain[ch] + t.shading.highlight[ch];
+                    } else {
+                        Vec3 normal = t.lit ? normalized({val[5], val[6], val[7]}) : Vec3{};
+                        Vec3 position{val[8] * inv, val[9] * inv, val[10] * inv};
+                        node = shade_fragment(*t.in->shader, t.lit, rgba, normal, position, *t.in->view,
+                                              static_cast<float>(val[0] * inv));
+                    }
+                    zlists.insert(x, y, node);
+                }
+            }
+            if constexpr (Perspective) ww += t.w.vx;
+            for (int q = 0; q < t.used; ++q) val[q] += t.attr[q].vx;
+        }
+    }
 }
 
 void rasterize_triangle(const RasterInput& in, bool lit, const ScreenVertex& a, const ScreenVertex& b,
                         const ScreenVertex& c, int row_begin, int row_end, ZlistBuffer& zlists, int width) {
     double det = (b.x - a.x) * (c.y - a.y) - (c.x - a.x) * (b.y - a.y);
     if (!(std::fabs(det) > 1e-300)) return;  // degenerate: covers no pixel centre
-    double inv_det = 1.0 / det;
-    Plane2 w = plane_through(a, b, c, a.w, b.w, c.w, inv_det);
-    const int used = !lit ? 5 : (in.view->perspective ? kAttrs : 8);
-    std::array<Plane2, kAttrs> attr;
-    for (int q = 0; q < used; ++q) attr[q] = plane_through(a, b, c, a.attr_w[q], b.attr_w[q], c.attr_w[q], inv_det);
-
-    double ymin = std::min({a.y, b.y, c.y}), ymax = std::max({a.y, b.y, c.y});
-    int y0 = std::max(row_begin, static_cast<int>(std::ceil(ymin)));
-    int y1 = std::min(row_end, static_cast<int>(std::ceil(ymax)));
-    const ScreenVertex* v[3] = {&a, &b, &c};
-    for (int y = y0; y < y1; ++y) {
-        double xs[2];
-        int found = 0;
-        for (int e = 0; e < 3 && found < 2; ++e) {
-            const ScreenVertex& p = *v[e];
-            const ScreenVertex& q = *v[(e + 1) % 3];
-            double lo = std::min(p.y, q.y), hi = std::max(p.y, q.y);
-            if (lo <= y && y < hi) xs[found++] = edge_x(p, q, y);
-        }
-        if (found < 2) continue;
-        double xl = std::min(xs[0], xs[1]), xr = std::max(xs[0], xs[1]);
-        int x0 = std::max(0, static_cast<int>(std::ceil(xl)));
-        int x1 = std::min(width, static_cast<int>(std::ceil(xr)));
-        // Step the interpolants along the span: key and RGBA always, the normal when lit, the position when lit
-        // in perspective (where it sets the view direction).
-        const double dx0 = x0 - a.x, dy = y - a.y;
-        double ww = w.v0 + w.vx * dx0 + w.vy * dy;
-        double val[kAttrs] = {};
-        for (int q = 0; q < used; ++q) val[q] = attr[q].v0 + attr[q].vx * dx0 + attr[q].vy * dy;
-        for (int x = x0; x < x1; ++x, ww += w.vx) {
-            if (ww > 0) {
-                const double inv = 1.0 / ww;
-                if (val[4] * inv > 0) {  // a fully transparent fragment has nothing to composite
-                    float rgba[4] = {static_cast<float>(val[1] * inv), static_cast<float>(val[2] * inv),
-                                     static_cast<float>(val[3] * inv), static_cast<float>(std::min(val[4] * inv, 1.0))};
-                    Vec3 normal = lit ? normalized({val[5], val[6], val[7]}) : Vec3{};
-                    Vec3 position{val[8] * inv, val[9] * inv, val[10] * inv};
-                    zlists.insert(x, y, shade_fragment(*in.shader, lit, rgba, normal, position, *in.view,
-                                                       static_cast<float>(val[0] * inv)));
-                }
-            }
-            for (int q = 0; q < used; ++q) val[q] += attr[q].vx;
-        }
+    const bool perspective = in.view->perspective;
+    const bool flat_normal = same_attributes(a, b, c, 5, 3);
+    Varying kind = Varying::Everything;
+    TriangleFill t{&in, lit, {&a, &b, &c}, {}, {}, 0, {}, row_begin, row_end, width};
+    if (!lit || (!perspective && flat_normal)) {
+        t.shading = constant_shading(in, lit, normalized({a.attr[5], a.attr[6], a.attr[7]}));
+        kind = same_attributes(a, b, c, 1, 4) ? Varying::Key : Varying::KeyAndColour;
+    }
+    // Interpolated: the key always, RGBA unless constant, the normal when lit per fragment, the position when
+    // lit per fragment in perspective (where it sets the view direction).
+    t.used = kind == Varying::Key ? 1 : kind == Varying::KeyAndColour || !lit ? 5 : perspective ? kAttrs : 8;
+    const double inv_det = 1.0 / det;
+    t.w = plane_through(a, b, c, a.w, b.w, c.w, inv_det);
+    for (int q = 0; q < t.used; ++q)
+        t.attr[q] = plane_through(a, b, c, a.attr_w[q], b.attr_w[q], c.attr_w[q], inv_det);
+    // The one dispatch point of the fill kernels.
+    switch (kind) {
+        case Varying::Key:
+            return perspective ? fill_triangle<true, Varying::Key>(t, zlists) : fill_triangle<false, Varying::Key>(t, zlists);
+        case Varying::KeyAndColour:
+            return perspective ? fill_triangle<true, Varying::KeyAndColour>(t, zlists)
+                               : fill_triangle<false, Varying::KeyAndColour>(t, zlists);
+        case Varying::Everything:
+            return perspective ? fill_triangle<true, Varying::Everything>(t, zlists)
+                               : fill_triangle<false, Varying::Everything>(t, zlists);
     }
 }
 
@@ -247,16 +367,10 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& worke
     const std::size_t chunk = 4096;
     workers.parallel_for((refs.size() + chunk - 1) / chunk, [&](std::size_t c, int worker) {
         for (std::size_t r = c * chunk; r < std::min(refs.size(), (c + 1) * chunk); ++r) {
-            double lo[2], hi[2];
-            if (!screen_bounds(in, *meshes[refs[r].mesh], projected[refs[r].mesh], refs[r].triangle,
-                               setups[static_cast<std::size_t>(worker)], polys[static_cast<std::size_t>(worker)], lo, hi))
-                continue;
-            // Pixel centres covered lie in [ceil(lo), ceil(hi) - 1] on each axis (the fill rule is half open):
-            // small triangles often hold none and are dropped here.
-            const double x_first = std::max(0.0, std::ceil(lo[0])), x_last = std::min(f.width - 1.0, std::ceil(hi[0]) - 1);
-            double first = std::max(0.0, std::ceil(lo[1])), last = std::min(f.height - 1.0, std::ceil(hi[1]) - 1);
-            if (!(first <= last) || !(x_first <= x_last)) continue;
-            band_range[r] = {static_cast<int>(first) / band_rows, static_cast<int>(last) / band_rows};
+            int first = 0, last = -1;
+            if (covered_rows(in, *meshes[refs[r].mesh], projected[refs[r].mesh], refs[r].triangle,
+                             setups[static_cast<std::size_t>(worker)], polys[static_cast<std::size_t>(worker)], first, last))
+                band_range[r] = {first / band_rows, last / band_rows};
         }
     });
     std::vector<std::size_t> band_begin(static_cast<std::size_t>(bands) + 1, 0);
@@ -279,7 +393,8 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& worke
         for (std::size_t n = band_begin[band]; n < band_begin[band + 1]; ++n) {
             const TriangleRef& ref = refs[bucket[n]];
             const MeshData& mesh = *meshes[ref.mesh];
-            if (!setup_polygon(in, mesh, ref.triangle, setups[static_cast<std::size_t>(worker)], poly)) continue;
+            if (!setup_polygon(in, mesh, projected[ref.mesh], ref.triangle, setups[static_cast<std::size_t>(worker)], poly))
+                continue;
             for (std::size_t v = 1; v + 1 < poly.size(); ++v)
                 rasterize_triangle(in, mesh.lit, poly[0], poly[v], poly[v + 1], row_begin, row_end, zlists, f.width);
         }
