@@ -29,7 +29,9 @@ fixed in eye space (vpShadeTable maps it into object space every frame): ours is
 frame (``light_in_world``). The script checks these matrices against the object-to-screen matrix that
 VolPack reports for the saved frame.
 
-Timings are wall-clock means over the frames after one untimed warm-up frame; shared machines make them noisy.
+Timings are wall-clock medians over the frames after one untimed warm-up frame. Shared machines are noisy, so
+the whole measurement (VolPack's run, then ours) is repeated ``--rounds`` times, alternating, and each figure
+is the median over the rounds: a slow spell of the machine then hits both renderers alike.
 Our renderer builds each principal axis's run-length encoding lazily: before the timed frames it renders one
 frame per principal axis that the animation uses. Classification: VolPack's ``vpVolumeNormals`` (gradients +
 encoded normals), ``vpClassifyVolume`` (classification + run-length encoding for all three axes) and
@@ -39,7 +41,7 @@ looking down x, y and z, timed by the renderer's ``classify_seconds`` stat (else
 Usage::
 
     python examples/benchmark_volpack.py               # 72 frames, 256/512/1024 px, both volumes
-    python examples/benchmark_volpack.py --frames 8 --sizes 512 --volumes 128x128x84 --out out/volpack
+    python examples/benchmark_volpack.py --frames 8 --sizes 512 --volumes 128x128x84 --rounds 1 --out out/volpack
 """
 
 from __future__ import annotations
@@ -313,7 +315,7 @@ def read_pam(path: Path) -> np.ndarray:
 
 @dataclass
 class OurResult:
-    ms_per_frame: float
+    ms_per_frame: float  # median over the frames
     min_ms: float
     image: np.ndarray | None = None  # the saved frame, (h, w, 4) float32 premultiplied
     stats: dict[str, float] = field(default_factory=dict)  # mean ms/frame of the renderer's *_seconds stats
@@ -419,7 +421,7 @@ class OurBenchmark:
                     name = key.removesuffix("_seconds") + "_ms"
                     sums[name] = sums.get(name, 0.0) + value
         breakdown = {key: total * 1e3 / frames for key, total in sums.items()}
-        return OurResult(float(np.mean(times)), float(np.min(times)), image, breakdown)
+        return OurResult(float(np.median(times)), float(np.min(times)), image, breakdown)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -480,6 +482,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None,
                         help="write the saved frame of each renderer (composited over black) as PNG here")
     parser.add_argument("--save-frame", type=int, default=0, help="frame to save and compare (default 0)")
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="alternating rounds of VolPack's and our runs; figures are medians over them (default 3)")
     parser.add_argument("--volpack-color", choices=("rgb", "gray"), default="rgb",
                         help="VolPack shader: rgb (3 channels, like ours; default) or gray (1 channel, as "
                              "the VolPack example; faster)")
@@ -488,8 +492,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=None,
                         help="also write all measurements to this JSON file")
     args = parser.parse_args(argv)
-    if args.frames < 1 or not 0 <= args.save_frame < args.frames:
-        parser.error("--frames must be >= 1 and 0 <= --save-frame < --frames")
+    if args.frames < 1 or not 0 <= args.save_frame < args.frames or args.rounds < 1:
+        parser.error("--frames and --rounds must be >= 1 and 0 <= --save-frame < --frames")
 
     if not args.data.exists():
         print(f"SKIP: {args.data} not found (brainsmall.den, see ../shared/data/README.md); "
@@ -510,7 +514,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine: {cores} logical cores, load average {os.getloadavg()[0]:.2f} "
           "(shared machines give noisy timings)")
     print(f"{args.frames} frames per size, {STEP_DEGREES:g} degrees apart about Y from VolPack's example "
-          "view; untimed warm-up: 1 frame (VolPack), 1 frame per principal axis used (ours)")
+          "view; untimed warm-up: 1 frame (VolPack), 1 frame per principal axis used (ours); "
+          f"{args.rounds} alternating rounds, medians")
 
     results: dict[str, Any] = {"frames": args.frames, "sizes": args.sizes, "cores": cores, "volumes": {}}
     with tempfile.TemporaryDirectory(prefix="hsw_volpack_") as tmp:
@@ -523,49 +528,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"VolPack harness NOT BUILT: {exc}")
         for dims in args.volumes:
             tag = "x".join(map(str, dims))
-            entry: dict[str, Any] = {"volpack": None, "ours": {}}
+            rounds = [measure_round(exe, hsw, original, dims, args, workdir, last=r == args.rounds - 1)
+                      for r in range(args.rounds)]
+            volpack, entry, rows = combine_rounds(rounds)
             results["volumes"][tag] = entry
-            volpack = None
-            data = original
-            if exe is not None:
-                volpack, raw_path = run_harness(exe, args.data, dims, args, workdir)
-                entry["volpack"] = {k: v for k, v in volpack.items()}
-                if raw_path is not None:  # the very bytes VolPack rendered
-                    data = np.fromfile(raw_path, dtype=np.uint8).reshape(dims[2], dims[1], dims[0])
-            elif dims != parse_dims(ORIGINAL):
-                data = upsample_trilinear(original, dims)
-            if data.shape != (dims[2], dims[1], dims[0]):
-                raise SystemExit(f"cannot make a {tag} volume (only {ORIGINAL} and upsamplings of it)")
-
-            ours = OurBenchmark(hsw, data) if hsw is not None else None
-            if ours is not None:
-                entry["ours"]["classify"] = ours.classify()
-            rows = []
-            for size in args.sizes:
-                row: dict[str, Any] = {"size": size}
-                if volpack is not None:
-                    row["volpack"] = volpack["render"][size]["ms_per_frame"]
-                vp_image = None
-                if volpack is not None and size in volpack["frame"]:
-                    vp_image = read_pam(Path(volpack["frame"][size]["path"]))
-                    if args.out is not None:
-                        write_png(args.out / f"volpack_{tag}_{size}.png", volpack_rgb(vp_image))
-                if ours is not None:
-                    for label, rate in (("sr1", 1.0), ("auto", None)):
-                        for threads in (1, 0):
-                            res = ours.run(size, args.frames, threads, rate, args.save_frame)
-                            row[f"{label}_t{threads}"] = res.ms_per_frame
-                            entry["ours"][f"{size}_{label}_t{threads}"] = {
-                                "ms_per_frame": res.ms_per_frame, "min_ms": res.min_ms,
-                                "stats": res.stats}
-                            if threads == 0 and res.image is not None:
-                                ours_rgb = to_uint8(res.image[..., :3])
-                                if vp_image is not None:
-                                    row[f"{label}_psnr"] = psnr(ours_rgb, volpack_rgb(vp_image))
-                                if args.out is not None:
-                                    write_png(args.out / f"ours_{tag}_{size}_{label}.png", ours_rgb)
-                rows.append(row)
-                entry.setdefault("rows", []).append(row)
             print_table(tag, rows, volpack, entry["ours"], cores, args)
             if volpack is not None and volpack["frame"]:
                 print("  " + check_camera(next(iter(volpack["frame"].values())), dims))
@@ -576,11 +542,82 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def measure_round(exe: Path | None, hsw: Any, original: np.ndarray, dims: tuple[int, int, int],
+                  args: argparse.Namespace, workdir: Path, last: bool) -> dict[str, Any]:
+    """One round for one volume: VolPack's run (classification and all sizes), then ours. Images are compared
+    and written in the last round only."""
+    tag = "x".join(map(str, dims))
+    entry: dict[str, Any] = {"volpack": None, "ours": {}}
+    volpack = None
+    data = original
+    if exe is not None:
+        volpack, raw_path = run_harness(exe, args.data, dims, args, workdir)
+        entry["volpack"] = dict(volpack)
+        if raw_path is not None:  # the very bytes VolPack rendered
+            data = np.fromfile(raw_path, dtype=np.uint8).reshape(dims[2], dims[1], dims[0])
+    elif dims != parse_dims(ORIGINAL):
+        data = upsample_trilinear(original, dims)
+    if data.shape != (dims[2], dims[1], dims[0]):
+        raise SystemExit(f"cannot make a {tag} volume (only {ORIGINAL} and upsamplings of it)")
+
+    ours = OurBenchmark(hsw, data) if hsw is not None else None
+    if ours is not None:
+        entry["ours"]["classify"] = ours.classify()
+    rows = []
+    for size in args.sizes:
+        row: dict[str, Any] = {"size": size}
+        if volpack is not None:
+            row["volpack"] = volpack["render"][size]["median_ms"]
+        vp_image = None
+        if last and volpack is not None and size in volpack["frame"]:
+            vp_image = read_pam(Path(volpack["frame"][size]["path"]))
+            if args.out is not None:
+                write_png(args.out / f"volpack_{tag}_{size}.png", volpack_rgb(vp_image))
+        if ours is not None:
+            for label, rate in (("sr1", 1.0), ("auto", None)):
+                for threads in (1, 0):
+                    res = ours.run(size, args.frames, threads, rate, args.save_frame)
+                    row[f"{label}_t{threads}"] = res.ms_per_frame
+                    entry["ours"][f"{size}_{label}_t{threads}"] = {
+                        "ms_per_frame": res.ms_per_frame, "min_ms": res.min_ms, "stats": res.stats}
+                    if last and threads == 0 and res.image is not None:
+                        ours_rgb = to_uint8(res.image[..., :3])
+                        if vp_image is not None:
+                            row[f"{label}_psnr"] = psnr(ours_rgb, volpack_rgb(vp_image))
+                        if args.out is not None:
+                            write_png(args.out / f"ours_{tag}_{size}_{label}.png", ours_rgb)
+        rows.append(row)
+    entry["rows"] = rows
+    return {"volpack": volpack, "entry": entry}
+
+
+def median_of(values: list[Any]) -> Any:
+    """Numbers: their median; dicts: key by key (the keys of the last); lists of one length: item by item;
+    anything else (paths, names): the last value."""
+    if all(v == values[0] for v in values):
+        return values[-1]
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        return float(np.median(values))
+    if all(isinstance(v, dict) for v in values):
+        return {k: median_of([v[k] for v in values if k in v]) for k in values[-1]}
+    if all(isinstance(v, list) for v in values) and len({len(v) for v in values}) == 1:
+        return [median_of(list(items)) for items in zip(*values, strict=True)]
+    return values[-1]
+
+
+def combine_rounds(rounds: list[dict[str, Any]]) -> tuple[dict[str, Any] | None, dict[str, Any], list[dict]]:
+    """Medians over the rounds of every measurement (paths and images from the last round)."""
+    volpack = None if rounds[0]["volpack"] is None else median_of([r["volpack"] for r in rounds])
+    entry = median_of([r["entry"] for r in rounds])
+    entry["rounds"] = len(rounds)
+    return volpack, entry, entry["rows"]
+
+
 def print_table(tag: str, rows: list[dict[str, Any]], volpack: dict[str, Any] | None,
                 ours: dict[str, Any], cores: int, args: argparse.Namespace) -> None:
     print()
     who = f"VolPack {args.volpack_color} shader (1 thread)" if volpack is not None else "VolPack absent"
-    print(f"brainsmall {tag}: {who} vs ours (1 thread / all {cores} cores); mean ms/frame, "
+    print(f"brainsmall {tag}: {who} vs ours (1 thread / all {cores} cores); median ms/frame, "
           "ratio = ours / VolPack")
     print(f"{'':15}|{'sampling_rate=1.0':^44}|{'sampling_rate=None':^44}")
     cols = f" {'1 thread':>9} {'ratio':>6} {f'{cores} thr':>8} {'ratio':>6} {'PSNR':>8} "

@@ -77,6 +77,12 @@ static double now_ms(void)
     return ts.tv_sec * 1e3 + ts.tv_nsec * 1e-6;
 }
 
+static int compare_doubles(const void *a, const void *b)
+{
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
 static void die(const char *what, vpContext *vpc)
 {
     if (vpc != NULL)
@@ -385,14 +391,13 @@ int main(int argc, char **argv)
             }
             CHECK(vpRotate(vpc, VP_Y_AXIS, 5.0), "vpRotate");
         }
-        double total = 0, tmin = times[0];
-        for (int n = 0; n < frames; n++) {
-            total += times[n];
-            if (times[n] < tmin) tmin = times[n];
-        }
-        printf("{\"type\":\"render\",\"size\":%d,\"frames\":%d,\"ms_per_frame\":%.3f,\"min_ms\":%.3f,"
-               "\"shade_table_ms\":%.3f,\"view_axis_frames\":[%d,%d,%d]}\n",
-               size, frames, total / frames, tmin, shade_total / frames, axis_count[0], axis_count[1],
+        double total = 0;
+        for (int n = 0; n < frames; n++) total += times[n];
+        qsort(times, (size_t)frames, sizeof(double), compare_doubles);
+        double median = frames % 2 ? times[frames / 2] : 0.5 * (times[frames / 2 - 1] + times[frames / 2]);
+        printf("{\"type\":\"render\",\"size\":%d,\"frames\":%d,\"ms_per_frame\":%.3f,\"median_ms\":%.3f,"
+               "\"min_ms\":%.3f,\"shade_table_ms\":%.3f,\"view_axis_frames\":[%d,%d,%d]}\n",
+               size, frames, total / frames, median, times[0], shade_total / frames, axis_count[0], axis_count[1],
                axis_count[2]);
         fflush(stdout);
     }

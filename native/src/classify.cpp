@@ -128,6 +128,13 @@ double TransferFunction::gradient_factor(double magnitude) const {
     return a[1] + t * (b[1] - a[1]);
 }
 
+namespace {
+
+// [0, 1] -> 0..65535, to nearest.
+std::uint16_t pack_unit(float v) { return static_cast<std::uint16_t>(std::clamp(v, 0.0f, 1.0f) * 65535.0f + 0.5f); }
+
+}  // namespace
+
 std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, const TransferFunction& transfer,
                                                      Workers& workers) {
     if (!grid.is_rgba()) transfer.validate();
@@ -142,6 +149,7 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
     const float threshold = static_cast<float>(transfer.min_voxel_opacity);
     const Mat4& normal_matrix = grid.normal_matrix();
     std::vector<std::size_t> counts(dims[2], 0);
+    std::vector<float> brightest(dims[2], 0.0f);  // per slice: the largest colour component of a kept voxel
 
     // Integer data: tabulate the transfer function once per possible value.
     std::vector<float> alpha_table;
@@ -156,6 +164,16 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
             alpha_table[v] = c[3];
             cache->color_table[v] = {c[0], c[1], c[2]};
         }
+    }
+    // The packed colours' full scale: transfer functions interpolate their points, so the points bound them;
+    // pre-classified colours are bounded after the pass below.
+    if (!grid.is_rgba()) {
+        float scale = 0;
+        for (const auto& p : transfer.points) scale = std::max({scale, float(p[1]), float(p[2]), float(p[3])});
+        cache->color_scale = scale > 0 ? scale : 1.0f;
+        for (const auto& c : cache->color_table)
+            cache->packed_color_table.push_back({pack_unit(c[0] / cache->color_scale), pack_unit(c[1] / cache->color_scale),
+                                                 pack_unit(c[2] / cache->color_scale)});
     }
     const float offset = static_cast<float>(cache->color_offset);
     with_reader(grid, [&](auto read) {
@@ -178,6 +196,10 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
                     }
                     if (a <= threshold || !(a > 0)) a = 0;
                     count += a > 0;
+                    if (a > 0 && grid.is_rgba()) {
+                        const float* c = static_cast<const float*>(grid.data()) + idx * 4;
+                        brightest[k] = std::max({brightest[k], c[0], c[1], c[2]});
+                    }
                     cache->alpha[idx] = a;
                     cache->normal[idx] = code;
                 }
@@ -185,25 +207,40 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
         });
     });
     for (std::size_t c : counts) cache->nontransparent += c;
+    if (grid.is_rgba()) {
+        float scale = 0;
+        for (float b : brightest) scale = std::max(scale, b);
+        cache->color_scale = std::isfinite(scale) && scale > 0 ? scale : 1.0f;
+    }
     require_memory(static_cast<double>(cache->nontransparent) * sizeof(ClassifiedVoxel) * 1.5 + 6.0 * n,
                    "the run-length encoded volume");
     return cache;
 }
 
-ClassifiedVoxel classified_voxel(const VolumeGrid& grid, const ClassificationCache& classes, std::size_t index) {
-    ClassifiedVoxel out{};
-    out.a = classes.alpha[index];
-    out.normal = classes.normal[index];
+std::array<float, 3> voxel_color(const VolumeGrid& grid, const ClassificationCache& classes, std::size_t index) {
     if (grid.is_rgba()) {
         const float* c = static_cast<const float*>(grid.data()) + index * 4;
-        out.r = std::max(c[0], 0.0f), out.g = std::max(c[1], 0.0f), out.b = std::max(c[2], 0.0f);
-    } else if (!classes.color_table.empty()) {
-        const auto& c = classes.color_table[static_cast<std::size_t>(grid.value(index) + classes.color_offset)];
+        return {std::max(c[0], 0.0f), std::max(c[1], 0.0f), std::max(c[2], 0.0f)};
+    }
+    if (!classes.color_table.empty())
+        return classes.color_table[static_cast<std::size_t>(grid.value(index) + classes.color_offset)];
+    auto c = classes.transfer.evaluate(grid.value(index));
+    return {std::max(c[0], 0.0f), std::max(c[1], 0.0f), std::max(c[2], 0.0f)};
+}
+
+ClassifiedVoxel classified_voxel(const VolumeGrid& grid, const ClassificationCache& classes, std::size_t index) {
+    ClassifiedVoxel out{};
+    if (!classes.packed_color_table.empty()) {
+        const auto& c = classes.packed_color_table[static_cast<std::size_t>(grid.value(index) + classes.color_offset)];
         out.r = c[0], out.g = c[1], out.b = c[2];
     } else {
-        auto c = classes.transfer.evaluate(grid.value(index));
-        out.r = c[0], out.g = c[1], out.b = c[2];
+        const auto c = voxel_color(grid, classes, index);
+        const float to_unit = 1.0f / classes.color_scale;
+        out.r = pack_unit(c[0] * to_unit), out.g = pack_unit(c[1] * to_unit), out.b = pack_unit(c[2] * to_unit);
     }
+    // A stored voxel keeps some opacity, however little.
+    out.alpha = std::max<std::uint16_t>(pack_unit(classes.alpha[index]), 1);
+    out.normal = classes.normal[index];
     return out;
 }
 

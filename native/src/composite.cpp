@@ -15,7 +15,6 @@ namespace hsw {
 namespace {
 
 constexpr float kInf = std::numeric_limits<float>::infinity();
-constexpr int kBlockRows = 4;
 
 
 inline float bits_to_float(std::int32_t i) {
@@ -141,7 +140,8 @@ private:
     const VoxelShading* shading_ = nullptr;
 };
 
-struct Scratch {
+// Per worker; cache-line aligned because the cursors and interval lists change in the innermost loops.
+struct alignas(64) Scratch {
     RowCache rows[2], zero;
     long long tag[2] = {-1, -1};
     std::vector<Interval> a, merged, other;
@@ -490,10 +490,15 @@ const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers,
     std::vector<Scratch> scratch(static_cast<std::size_t>(workers.size()));
     for (Scratch& s : scratch)
         for (RowCache* row : {&s.rows[0], &s.rows[1], &s.zero}) row->resize(ni + 2);
-    const std::size_t blocks = (static_cast<std::size_t>(f.height) + kBlockRows - 1) / kBlockRows;
+    // Each block of scanlines runs through every slice; within a slice it reads consecutive voxel rows, one
+    // stretch of memory per block and slice. Tall blocks make those stretches long (streamed, not waited for:
+    // 4-row blocks were 1.3x slower on a 256x256x168 head); enough blocks per thread keep the threads balanced.
+    // Blocks do not change the image: every pixel is composited on its own.
+    const int block_rows = std::clamp(f.height / (4 * workers.size()), 8, 64);
+    const std::size_t blocks = (static_cast<std::size_t>(f.height) + block_rows - 1) / block_rows;
     workers.parallel_for(blocks, [&](std::size_t b, int worker) {
-        int y0 = static_cast<int>(b) * kBlockRows;
-        compositor.block(y0, std::min(f.height, y0 + kBlockRows), scratch[static_cast<std::size_t>(worker)]);
+        int y0 = static_cast<int>(b) * block_rows;
+        compositor.block(y0, std::min(f.height, y0 + block_rows), scratch[static_cast<std::size_t>(worker)]);
     });
     return st.image;
 }

@@ -108,14 +108,15 @@ DenseVolume dense_volume(const VolumeGrid& grid, const PreparedScene& prep, Work
     dv.dims = grid.dims();
     auto classes = classify_volume(grid, prep.transfer, workers);
     dv.rgba.assign(grid.voxel_count(), Float4{0, 0, 0, 0});
-    const VoxelShading shading(prep.volume_shader, prep.view.forward * -1.0, workers);
+    const VoxelShading shading(prep.volume_shader, prep.view.forward * -1.0, classes->color_scale, workers);
     workers.parallel_for(dv.dims[2], [&](std::size_t k, int) {
         for (std::size_t j = 0; j < dv.dims[1]; ++j)
             for (std::size_t i = 0; i < dv.dims[0]; ++i) {
                 std::size_t idx = grid.linear_index(i, j, k);
                 float a = classes->alpha[idx];
                 if (a <= 0) continue;
-                dv.rgba[idx] = shading.shade(classified_voxel(grid, *classes, idx));
+                const auto c = voxel_color(grid, *classes, idx);  // unquantised: the reference is exact
+                dv.rgba[idx] = shading.shade(Float4{c[0], c[1], c[2], 1.0f}, classes->normal[idx], a);
             }
     });
     return dv;

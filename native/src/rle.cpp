@@ -83,6 +83,7 @@ RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, 
     rle.row_span_begin[rows] = span_total, rle.row_voxel_begin[rows] = voxel_total;
     rle.spans.resize(span_total);
     rle.voxels.resize(voxel_total);
+    rle.color_scale = classes.color_scale;
     std::fill(last_i.begin(), last_i.end(), -2);
     std::fill(row_spans.begin(), row_spans.end(), 0);
     std::fill(row_voxels.begin(), row_voxels.end(), 0);

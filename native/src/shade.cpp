@@ -87,8 +87,9 @@ Vec3 decode_normal(std::uint32_t code) {
     return normalized(n);
 }
 
-VoxelShading::VoxelShading(const Shader& shader, Vec3 to_eye, Workers& workers)
-    : table(kNoNormal + 1) {
+VoxelShading::VoxelShading(const Shader& shader, Vec3 to_eye, float color_scale, Workers& workers)
+    : table(kNoNormal + 1),
+      unpack{color_scale * kPackedUnit, color_scale * kPackedUnit, color_scale * kPackedUnit, kPackedUnit} {
     const float white[3] = {1, 1, 1}, black[3] = {0, 0, 0};
     workers.parallel_for(kNoNormal + 1, [&](std::size_t index, int) {
         const auto code = static_cast<std::uint32_t>(index);
@@ -97,8 +98,8 @@ VoxelShading::VoxelShading(const Shader& shader, Vec3 to_eye, Workers& workers)
         Vec3 n = decode_normal(code);
         shader.shade(white, n, to_eye, lit_white);
         shader.shade(black, n, to_eye, lit_black);
-        table[code].gain = Float4{lit_white[0] - lit_black[0], lit_white[1] - lit_black[1], lit_white[2] - lit_black[2], 1};
-        table[code].highlight = Float4{lit_black[0], lit_black[1], lit_black[2], 0};
+        table[code].gain = Float4{lit_white[0] - lit_black[0], lit_white[1] - lit_black[1], lit_white[2] - lit_black[2], 0};
+        table[code].highlight = Float4{lit_black[0], lit_black[1], lit_black[2], 1};
     }, 256);
 }
 

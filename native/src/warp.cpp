@@ -8,6 +8,24 @@
 
 namespace hsw {
 
+namespace {
+
+// One output row, each pixel written exactly once (no clearing pass first: the frame is large and the
+// memory traffic is what a warp costs).
+class RowWriter {
+public:
+    explicit RowWriter(float* row) : row_(row) {}
+    void put(int px, Float4 v) { std::memcpy(row_ + 4 * px, &v, sizeof v); }
+    void zeros(int begin, int end) {
+        if (end > begin) std::memset(row_ + 4 * begin, 0, sizeof(float) * 4 * static_cast<std::size_t>(end - begin));
+    }
+
+private:
+    float* row_;
+};
+
+}  // namespace
+
 Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int width, int height, Workers& workers) {
     Image out(width, height);
     auto clear = [&] { std::memset(out.rgba.get(), 0, sizeof(float) * 4 * static_cast<std::size_t>(width) * height); };
@@ -52,8 +70,7 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
         static_cast<std::size_t>(height),
         [&](std::size_t row_index, int) {
         const double py = double(row_index);
-        float* row = out.row(static_cast<int>(row_index));
-        std::memset(row, 0, sizeof(float) * 4 * static_cast<std::size_t>(width));
+        RowWriter row(out.row(static_cast<int>(row_index)));
         // The map is a ratio of affine functions of the pixel: step them along the row (the denominator is
         // constant for orthographic cameras).
         double ni = f.warp_i(0, py), nj = f.warp_j(0, py), nw = f.warp_w(0, py), nv = f.warp_valid(0, py);
@@ -76,38 +93,48 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
             };
             clip(x_start, x_step, lo_x, hi_x);
             clip(y_start, y_step, lo_y, hi_y);
-            if (last < first) return;
+            if (last < first) {
+                row.zeros(0, width);
+                return;
+            }
             px_begin = static_cast<int>(first), px_end = static_cast<int>(last) + 1;
         }
+        row.zeros(0, px_begin);
+        row.zeros(px_end, width);
         ni += di * px_begin, nj += dj * px_begin, nw += dw * px_begin, nv += dv * px_begin;
-        for (int px = px_begin; px < px_end; ++px, ni += di, nj += dj, nw += dw, nv += dv) {
-            float x, y;
-            if (f.perspective) {
-                if (nv <= 0 || std::fabs(nw) < 1e-300) continue;
-                const double inv = 1.0 / nw;
-                x = static_cast<float>(f.scale_i * (ni * inv) - f.origin_x);
-                y = static_cast<float>(f.scale_j * (nj * inv) - f.origin_y);
-            } else {
-                x = x_start + x_step * float(px), y = y_start + y_step * float(px);
-            }
-            if (!(x > lo_x && y > lo_y && x < hi_x && y < hi_y)) continue;
+        // The bilinear lookup of intermediate point (x, y); zero outside what holds anything.
+        auto lookup = [&](float x, float y) -> Float4 {
+            if (!(x > lo_x && y > lo_y && x < hi_x && y < hi_y)) return Float4{0, 0, 0, 0};
             const float xf = std::floor(x), yf = std::floor(y);
             const long long x0 = static_cast<long long>(xf), y0 = static_cast<long long>(yf);
-            const Float4 fx = splat(x - xf), fy = splat(y - yf);
-            Float4 a, b, c, d;
             // Both intermediate rows empty around x0: nothing to fetch.
             const long long y_top = std::max(y0, 0LL), y_bottom = std::min(y0 + 1, H - 1);
             if (x0 + 1 < std::min(row_lo[y_top], row_lo[y_bottom]) || x0 > std::max(row_hi[y_top], row_hi[y_bottom]))
-                continue;
+                return Float4{0, 0, 0, 0};
+            Float4 a, b, c, d;
             if (x0 >= 0 && y0 >= 0 && x0 + 1 < W && y0 + 1 < H) {
                 const Float4* p = image + y0 * W + x0;
                 a = p[0], b = p[1], c = p[W], d = p[W + 1];
             } else {
                 a = texel(x0, y0), b = texel(x0 + 1, y0), c = texel(x0, y0 + 1), d = texel(x0 + 1, y0 + 1);
             }
+            const Float4 fx = splat(x - xf), fy = splat(y - yf);
             const Float4 top = a + fx * (b - a), bottom = c + fx * (d - c);
-            const Float4 v = top + fy * (bottom - top);
-            std::memcpy(row + 4 * px, &v, sizeof v);
+            return top + fy * (bottom - top);
+        };
+        if (!f.perspective) {
+            for (int px = px_begin; px < px_end; ++px)
+                row.put(px, lookup(x_start + x_step * float(px), y_start + y_step * float(px)));
+            return;
+        }
+        for (int px = px_begin; px < px_end; ++px, ni += di, nj += dj, nw += dw, nv += dv) {
+            if (nv <= 0 || std::fabs(nw) < 1e-300) {
+                row.put(px, Float4{0, 0, 0, 0});
+                continue;
+            }
+            const double inv = 1.0 / nw;
+            row.put(px, lookup(static_cast<float>(f.scale_i * (ni * inv) - f.origin_x),
+                               static_cast<float>(f.scale_j * (nj * inv) - f.origin_y)));
         }
         },
         8);

@@ -26,12 +26,16 @@ struct TransferFunction {
     double gradient_factor(double magnitude) const;
 };
 
-// One classified, non-transparent voxel: straight colour, opacity per unit length and its world-space normal
-// as an octahedral code (see shade.h; kNoNormal where the gradient vanishes).
+// One classified, non-transparent voxel, packed into 10 bytes because the compositor streams millions of them
+// per frame (half the size of floats, so a head's run-length volume stays in the L2 cache): straight colour in
+// units of the classification's colour_scale / 65535, opacity per unit length in units of 1 / 65535, and the
+// world-space normal as an octahedral code (see shade.h; kNoNormal where the gradient vanishes). The colour
+// and opacity come first, so that one 8-byte load fetches all four.
 struct ClassifiedVoxel {
-    float r, g, b, a;
-    std::uint32_t normal;
+    std::uint16_t r, g, b, alpha;
+    std::uint16_t normal;
 };
+constexpr float kPackedUnit = 1.0f / 65535.0f;
 
 struct RleVolume;  // rle.h
 
@@ -42,7 +46,9 @@ struct ClassificationCache {
     std::vector<float> alpha;            // per voxel, grid order; 0 where transparent
     std::vector<std::uint16_t> normal;   // per voxel, shading normal code (valid where alpha > 0)
     std::vector<std::array<float, 3>> color_table;  // integer data: colour of value v at v + color_offset
+    std::vector<std::array<std::uint16_t, 3>> packed_color_table;  // the same, packed (see ClassifiedVoxel)
     double color_offset = 0;
+    float color_scale = 1;  // the largest straight colour component (> 0): the packed colours' full scale
     std::size_t nontransparent = 0;
     std::array<std::shared_ptr<const RleVolume>, 3> rle;
 };
@@ -51,7 +57,9 @@ struct ClassificationCache {
 std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, const TransferFunction& transfer,
                                                      Workers& workers);
 
-// The classified voxel at grid index `index` (which must be non-transparent).
+// The straight colour of the voxel at grid index `index`, unquantised.
+std::array<float, 3> voxel_color(const VolumeGrid& grid, const ClassificationCache& classes, std::size_t index);
+// The classified voxel at grid index `index` (which must be non-transparent), packed.
 ClassifiedVoxel classified_voxel(const VolumeGrid& grid, const ClassificationCache& classes, std::size_t index);
 
 // The cached run-length volume for `axis` under `transfer`, building what is missing (thread safe).

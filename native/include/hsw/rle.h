@@ -29,6 +29,7 @@ struct RleVolume {
     std::vector<std::size_t> row_voxel_begin;  // nk * nj + 1 offsets into voxels
     std::vector<RleSpan> spans;
     std::vector<ClassifiedVoxel> voxels;
+    float color_scale = 1;  // what a packed colour of 65535 stands for (ClassificationCache::color_scale)
     // For row j of slice k: the reach of rows j and j + 1 together, merged (view independent, so built once).
     std::vector<std::size_t> row_reach_begin;  // nk * nj + 1 offsets into reach
     std::vector<RleReach> reach;

@@ -3,6 +3,7 @@
 // renderers: two-sided Blinn-Phong with directional lights.
 #include <array>
 #include <cstdint>
+#include <cstring>
 #include <vector>
 
 #include "hsw/parallel.h"
@@ -45,13 +46,24 @@ Vec3 decode_normal(std::uint32_t code);
 // central one, as for a distant viewer).
 struct VoxelShading {
     struct Entry {
-        Float4 gain, highlight;  // rgb, unused fourth lane 1 and 0 (so alpha passes through)
+        Float4 gain, highlight;  // rgb; fourth lanes 0 and 1, so that the lit colour's fourth lane is 1
     };
     std::vector<Entry> table;
-    VoxelShading(const Shader& shader, Vec3 to_eye, Workers& workers);
+    Float4 unpack;  // packed (r, g, b, alpha) -> straight colour and opacity, see ClassifiedVoxel
+
+    // `color_scale`: that of the packed voxels to be shaded (RleVolume::color_scale).
+    VoxelShading(const Shader& shader, Vec3 to_eye, float color_scale, Workers& workers);
+    // Lit and premultiplied: a straight colour (any fourth lane) of opacity a with normal code `normal`.
+    Float4 shade(Float4 straight, std::uint32_t normal, float a) const {
+        const Entry& e = table[normal];
+        return (straight * e.gain + e.highlight) * splat(a);
+    }
     Float4 shade(const ClassifiedVoxel& v) const {
-        const Entry& e = table[v.normal];
-        return (Float4{v.r, v.g, v.b, 1.0f} * e.gain + e.highlight) * splat(v.a);
+        typedef std::uint16_t Packed4 __attribute__((vector_size(8)));
+        Packed4 packed;
+        std::memcpy(&packed, &v, sizeof packed);  // r, g, b, alpha
+        const Float4 rgba = __builtin_convertvector(packed, Float4) * unpack;
+        return shade(rgba, v.normal, rgba[3]);
     }
 };
 
