@@ -60,7 +60,8 @@ def main() -> int:
         eye = (4 * extent * np.sin(a), -4 * extent * np.cos(a), 0.6 * extent)
         cameras.append(hsw.Camera.look_at(eye, (0, 0, 0), width=args.size, height=args.size, ortho_scale=extent))
     print(f"brainsmall at {args.size}x{args.size}, {args.frames} views around the head, threads={args.threads}, "
-          f"VolPack's classification (min voxel opacity 0.05, max ray opacity 0.95); median ms per frame, scenes interleaved view by view")
+          "VolPack's classification (min voxel opacity 0.05, max ray opacity 0.95);\n"
+          f"median ms per frame over {args.repeats} passes, the scenes interleaved view by view")
     print(f"{'scene':34} {'triangles':>9} | {'sampling_rate=1':>15} {'ratio':>6} | {'default':>8} {'ratio':>6} |"
           f" {'zlist nodes':>11}")
     scenes = {"volume alone": volume_only, "Fig. 4 props (2 planes + sphere)": figure4,
