@@ -454,36 +454,39 @@ const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers,
     const Factorization& f = *in.factor;
     st.width = f.width;
     const std::size_t pixels = static_cast<std::size_t>(f.width) * f.height;
-    st.image.assign(pixels, Float4{0, 0, 0, 0});
+    st.image.resize(pixels);
     // Buffers may come from an earlier render: what this one does not use must be empty (paths test for it).
     for (auto* v : {&st.next_key, &st.exponent}) v->clear();
     st.skip.clear(), st.cursor.clear(), st.last_sample.clear(), st.last_slice.clear();
     if (pixels == 0) return st.image;
-    if (in.rle) {
-        st.skip.resize(static_cast<std::size_t>(f.width + 1) * f.height);
-        for (int y = 0; y < f.height; ++y)
-            for (int x = 0; x <= f.width; ++x) st.skip[static_cast<std::size_t>(y) * (f.width + 1) + x] = x;
-    }
+    if (in.rle) st.skip.resize(static_cast<std::size_t>(f.width + 1) * f.height);
+    if (in.zlists) st.cursor.resize(pixels), st.next_key.resize(pixels);
+    // Per-pixel state, row by row in parallel: a hybrid frame's intermediate image is the output's size.
+    workers.parallel_for(static_cast<std::size_t>(f.height), [&](std::size_t y, int) {
+        const std::size_t row = y * static_cast<std::size_t>(f.width);
+        std::fill_n(st.image.begin() + static_cast<std::ptrdiff_t>(row), f.width, Float4{0, 0, 0, 0});
+        if (in.rle)
+            for (int x = 0; x <= f.width; ++x) st.skip[y * static_cast<std::size_t>(f.width + 1) + x] = x;
+        if (in.zlists)
+            for (std::size_t p = row; p < row + static_cast<std::size_t>(f.width); ++p) {
+                st.cursor[p] = in.zlists->head(p);
+                st.next_key[p] = st.cursor[p] ? st.cursor[p]->key : kInf;
+            }
+    }, 8);
     if (in.rle && f.perspective) {
         st.exponent.resize(pixels);
         const double per_sample = 1.0 / (in.unit_length * in.depth_samples);
         workers.parallel_for(static_cast<std::size_t>(f.height), [&](std::size_t y, int) {
+            // Rays of a row cross the plane k_ref on a line, so their world step per k is affine in x.
+            const Vec3 start = f.world_per_k(f.ray_point(0, double(y), f.k_ref));
+            const Vec3 step = f.world_per_k(f.ray_point(1, double(y), f.k_ref)) - start;
             for (int x = 0; x < f.width; ++x)
-                st.exponent[y * f.width + x] =
-                    static_cast<float>(f.length_per_k(f.ray_point(x, double(y), f.k_ref)) * per_sample);
+                st.exponent[y * f.width + x] = static_cast<float>(length(start + step * double(x)) * per_sample);
         });
     }
     if (in.rle && in.depth_samples > 1) {
         st.last_sample.resize(pixels);
         st.last_slice.assign(pixels, static_cast<std::size_t>(-1));
-    }
-    if (in.zlists) {
-        st.cursor.resize(pixels);
-        st.next_key.resize(pixels);
-        for (std::size_t p = 0; p < pixels; ++p) {
-            st.cursor[p] = in.zlists->head(p);
-            st.next_key[p] = st.cursor[p] ? st.cursor[p]->key : kInf;
-        }
     }
     Compositor compositor(in, st);
     const std::size_t ni = in.rle ? in.rle->ni : 0;

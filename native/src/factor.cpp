@@ -108,10 +108,10 @@ void Factorization::to_intermediate(Vec3 p, double& x, double& y, double& w) con
     w = 1.0;
 }
 
-double Factorization::length_per_k(Vec3 p) const {
+Vec3 Factorization::world_per_k(Vec3 p) const {
     Vec3 d = perspective ? p - eye : dir;
-    if (std::fabs(d.z) < 1e-12) return 1.0;
-    return length(perm_to_world.vector(d * (1.0 / std::fabs(d.z))));
+    if (std::fabs(d.z) < 1e-12) return {0, 0, 1};  // a ray along the slices (never composited): unit length
+    return perm_to_world.vector(d * (1.0 / std::fabs(d.z)));
 }
 
 Factorization factorize(const SceneData& scene, const std::vector<const MeshData*>& meshes, const CameraView& view,

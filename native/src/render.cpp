@@ -130,7 +130,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
         auto t = Clock::now();
         zlists = std::make_unique<ZlistBuffer>(f.width, f.height, 16,
                                                static_cast<float>(settings.zlist_opacity_threshold),
-                                               (buffers ? *buffers : local).zlists);
+                                               (buffers ? *buffers : local).zlists, workers);
         RasterInput in{&prep.meshes, &f, &prep.view, &prep.mesh_shader, {}};
         in.clip_planes.push_back(to_permuted(prep.view.near_plane, f));
         if (f.perspective) in.clip_planes.push_back({{0, 0, -f.sign}, -f.sign * f.eye.z - 1e-6});
@@ -138,8 +138,9 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
         ZlistCounts counts = zlists->counts();
         stats["zlist_nodes"] = double(zlists->live_nodes());
         stats["zlist_peak_nodes"] = double(zlists->peak_nodes());
-        stats["zlist_covered_pixels"] = double(zlists->covered_pixels());
-        stats["zlist_longest_list"] = double(zlists->longest_list());
+        const ZlistBuffer::Coverage coverage = zlists->coverage(workers);
+        stats["zlist_covered_pixels"] = double(coverage.covered_pixels);
+        stats["zlist_longest_list"] = double(coverage.longest_list);
         stats["zlist_inserted"] = double(counts.inserted);
         stats["zlist_rejected"] = double(counts.rejected);
         stats["zlist_freed"] = double(counts.freed);

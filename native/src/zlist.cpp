@@ -30,7 +30,8 @@ void ZNodeArena::release(ZNode* node) {
     --live_;
 }
 
-ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_threshold, ZlistStorage& storage)
+ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_threshold, ZlistStorage& storage,
+                         Workers& workers)
     : width_(width), height_(height), band_rows_(band_rows > 0 ? band_rows : 1), threshold_(opacity_threshold),
       store_(storage) {
     bands_ = std::max(0, (height_ + band_rows_ - 1) / band_rows_);
@@ -38,8 +39,14 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     for (ZNodeArena& arena : store_.arenas) arena.reset();
     counts_.resize(static_cast<std::size_t>(bands_));
     std::size_t pixels = static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_);
-    store_.heads.assign(pixels, nullptr);
-    store_.flags.assign(pixels, nullptr);
+    store_.heads.resize(pixels);
+    store_.flags.resize(pixels);
+    workers.parallel_for(static_cast<std::size_t>(bands_), [&](std::size_t band, int) {
+        const std::size_t begin = band * static_cast<std::size_t>(band_rows_) * width_;
+        const std::size_t count = std::min(pixels, begin + static_cast<std::size_t>(band_rows_) * width_) - begin;
+        std::fill_n(store_.heads.begin() + static_cast<std::ptrdiff_t>(begin), count, nullptr);
+        std::fill_n(store_.flags.begin() + static_cast<std::ptrdiff_t>(begin), count, nullptr);
+    });
 }
 
 void ZlistBuffer::insert(int x, int y, const ZNode& fragment) {
@@ -87,20 +94,23 @@ std::size_t ZlistBuffer::live_nodes() const {
     return n;
 }
 
-std::size_t ZlistBuffer::covered_pixels() const {
-    std::size_t n = 0;
-    for (const ZNode* head : store_.heads) n += head != nullptr;
-    return n;
-}
-
-std::size_t ZlistBuffer::longest_list() const {
-    std::size_t longest = 0;
-    for (const ZNode* node : store_.heads) {
-        std::size_t length = 0;
-        for (; node; node = node->next) ++length;
-        longest = std::max(longest, length);
-    }
-    return longest;
+ZlistBuffer::Coverage ZlistBuffer::coverage(Workers& workers) const {
+    std::vector<Coverage> per_band(static_cast<std::size_t>(bands_));
+    workers.parallel_for(static_cast<std::size_t>(bands_), [&](std::size_t band, int) {
+        const std::size_t begin = band * static_cast<std::size_t>(band_rows_) * width_;
+        const std::size_t end = std::min(store_.heads.size(), begin + static_cast<std::size_t>(band_rows_) * width_);
+        Coverage& c = per_band[band];
+        for (std::size_t p = begin; p < end; ++p) {
+            std::size_t length = 0;
+            for (const ZNode* node = store_.heads[p]; node; node = node->next) ++length;
+            c.covered_pixels += length > 0;
+            c.longest_list = std::max(c.longest_list, length);
+        }
+    });
+    Coverage total;
+    for (const Coverage& c : per_band)
+        total.covered_pixels += c.covered_pixels, total.longest_list = std::max(total.longest_list, c.longest_list);
+    return total;
 }
 
 std::size_t ZlistBuffer::peak_nodes() const {

@@ -67,8 +67,9 @@ struct Factorization {
     Vec3 ray_point(double x, double y, double k) const;
     // Intermediate coordinates of a permuted-space point: x, y and the perspective weight 1 / depth_from_eye.
     void to_intermediate(Vec3 p, double& x, double& y, double& w) const;
-    // World length of the ray per unit of k through permuted point p.
-    double length_per_k(Vec3 p) const;
+    // World displacement along the ray through permuted point p per unit of k, and its length.
+    Vec3 world_per_k(Vec3 p) const;
+    double length_per_k(Vec3 p) const { return length(world_per_k(p)); }
 };
 
 // Chooses the principal axis, the base plane and the intermediate image covering what the camera sees of

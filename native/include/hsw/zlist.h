@@ -7,6 +7,8 @@
 #include <memory>
 #include <vector>
 
+#include "hsw/parallel.h"
+
 namespace hsw {
 
 struct ZNode {
@@ -24,8 +26,10 @@ inline bool fragment_before(const ZNode& x, const ZNode& y) {
     return x.b < y.b;
 }
 
-// Chunked node storage with stable addresses; freed nodes are reused before new chunks are taken.
-class ZNodeArena {
+// Chunked node storage with stable addresses; freed nodes are reused before new chunks are taken. One per band
+// of rows, written by the thread filling that band: cache-line aligned so that neighbouring bands' arenas do
+// not share lines (that false sharing once cost an eighth of a hybrid frame).
+class alignas(64) ZNodeArena {
 public:
     ZNode* allocate();
     void release(ZNode* node);
@@ -48,14 +52,15 @@ struct ZlistStorage {
     std::vector<ZNodeArena> arenas;  // one per band of rows
 };
 
-struct ZlistCounts {
+struct alignas(64) ZlistCounts {  // per band, like the arenas
     std::size_t inserted = 0, rejected = 0, freed = 0;
 };
 
 class ZlistBuffer {
 public:
     // `band_rows` rows of the intermediate image share one arena; bands are filled by one thread each.
-    ZlistBuffer(int width, int height, int band_rows, float opacity_threshold, ZlistStorage& storage);
+    ZlistBuffer(int width, int height, int band_rows, float opacity_threshold, ZlistStorage& storage,
+                Workers& workers);
 
     int band_count() const { return bands_; }
     int band_rows() const { return band_rows_; }
@@ -64,9 +69,11 @@ public:
     ZNode* head(std::size_t pixel) const { return store_.heads[pixel]; }
 
     std::size_t live_nodes() const;
-    // Pixels holding at least one fragment, and the longest list.
-    std::size_t covered_pixels() const;
-    std::size_t longest_list() const;
+    // Pixels holding at least one fragment, and the longest list (one parallel pass over the rows).
+    struct Coverage {
+        std::size_t covered_pixels = 0, longest_list = 0;
+    };
+    Coverage coverage(Workers& workers) const;
     std::size_t peak_nodes() const;
     ZlistCounts counts() const;
 
