@@ -30,6 +30,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..core.linalg import determinant3, inverse_transpose3
 from ..core.scene import Camera, CuttingPlane, Light, Scene, TransferFunction, Volume
 from .errors import SceneError
 from .materials import world_color
@@ -264,7 +265,7 @@ def _read_volume(name: str, instance: Any, warnings: list[str]) -> _ExportedVolu
 def _cutting_plane(name: str, settings: Any, matrix_world: np.ndarray) -> CuttingPlane:
     linear = matrix_world[:3, :3]
     # A zero scale leaves no normal; CuttingPlane rejects the zero vector with a message.
-    normal = np.linalg.inv(linear).T[:, 2] if abs(np.linalg.det(linear)) > 1e-18 else np.zeros(3)
+    normal = inverse_transpose3(linear)[:, 2] if abs(determinant3(linear)) > 1e-18 else np.zeros(3)
     if settings.flip_cutting_plane:
         normal = -normal
     try:

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from ..core.linalg import inverse_transpose3
 from ..core.scene import Mesh
 from .errors import SceneError
 from .materials import SurfaceColor, surface_color
@@ -59,6 +60,14 @@ class _Chunk:
     colors: np.ndarray
 
 
+def _transformed(points: np.ndarray, linear: np.ndarray) -> np.ndarray:
+    """``points @ linear.T`` without BLAS. numpy hands even (n, 3) x (3, 3) products of big meshes to OpenBLAS,
+    whose threads then spin (sched_yield) for a tenth of a second and take the cores from the render that
+    follows: that made the engine's renders 1.5x slower."""
+    p = points.astype(np.float64, copy=False)
+    return p[:, 0:1] * linear[:, 0] + p[:, 1:2] * linear[:, 1] + p[:, 2:3] * linear[:, 2]
+
+
 @dataclass
 class MeshCollector:
     """Accumulates object instances in world space; ``meshes()`` merges them for the renderer."""
@@ -73,12 +82,12 @@ class MeshCollector:
         if not len(mesh.triangles):
             return
         linear, offset = matrix_world[:3, :3], matrix_world[:3, 3]
-        world_positions = (mesh.positions @ linear.T + offset).astype(np.float32)
+        world_positions = (_transformed(mesh.positions, linear) + offset).astype(np.float32)
         if not np.isfinite(world_positions).all():
             raise SceneError(f"Object '{object_name}': vertex positions are NaN or infinite in world space")
         self.bounds_min = np.minimum(self.bounds_min, world_positions.min(axis=0))
         self.bounds_max = np.maximum(self.bounds_max, world_positions.max(axis=0))
-        normals = mesh.corner_normals @ _normal_matrix(linear).T
+        normals = _transformed(mesh.corner_normals, _normal_matrix(linear))
         lengths = np.linalg.norm(normals, axis=1, keepdims=True)
         normals = (normals / np.maximum(lengths, 1e-20)).astype(np.float32)
         surfaces = [self._surface(material) for material in materials] or [self._surface(None)]
@@ -124,6 +133,6 @@ class MeshCollector:
 def _normal_matrix(linear: np.ndarray) -> np.ndarray:
     """Normals transform by the inverse transpose; a degenerate (zero-scale) matrix keeps its directions."""
     try:
-        return np.linalg.inv(linear).T
-    except np.linalg.LinAlgError:
+        return inverse_transpose3(linear)
+    except ValueError:
         return linear

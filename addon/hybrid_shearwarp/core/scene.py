@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _core
+from .linalg import determinant3
 
 SCALAR_DTYPES = (np.uint8, np.uint16, np.int16, np.float32)
 
@@ -371,7 +372,7 @@ class Camera:
         self.width, self.height = _image_size(width, height)
         self.world_to_camera = _matrix4(world_to_camera, "Camera.world_to_camera")
         self.projection = _matrix4(projection, "Camera.projection")
-        if abs(np.linalg.det(self.world_to_camera[:3, :3])) < 1e-12:
+        if abs(determinant3(self.world_to_camera)) < 1e-12:
             raise ValueError("Camera.world_to_camera is singular")
         if abs(np.linalg.det(self.projection)) < 1e-300:
             raise ValueError("Camera.projection is singular")
