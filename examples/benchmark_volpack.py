@@ -359,15 +359,16 @@ class OurBenchmark:
         return {"threads": threads, "sampling_rate": sampling_rate, "max_ray_opacity": MAX_RAY_OPACITY,
                 "min_voxel_opacity": MIN_VOXEL_OPACITY}
 
-    def classify(self) -> dict[str, Any]:
-        """Classification + RLE build for a fresh Volume, like vpClassifyVolume for all three principal axes:
-        three small renders looking down x, y and z (1 thread). Uses the renderer's ``classify_seconds`` stat
-        when it reports one, else first renders minus cached renders."""
+    def classify(self, threads: int) -> dict[str, Any]:
+        """Classification + RLE build for a fresh Volume from its scalars (gradients, normals, classification and
+        the run-length volumes of all three principal axes, like vpClassifyScalars): three small renders looking
+        down x, y and z. Uses the renderer's ``classify_seconds`` stat when it reports one, else first renders
+        minus cached renders."""
         hsw = self.hsw
         t0 = time.perf_counter()
         volume = hsw.Volume(self.data, self.matrix)
         setup_ms = (time.perf_counter() - t0) * 1e3
-        settings = self.settings(1, 1.0)
+        settings = self.settings(threads, 1.0)
         half_turn_y, half_turn_x = volpack_rotation(1, 90.0), volpack_rotation(0, 90.0)
         jobs = [(self.scene(0, volume), self.camera_for_model(model, 64))
                 for model in (np.eye(4), half_turn_y, half_turn_x)]  # down the z, x and y axes
@@ -562,7 +563,8 @@ def measure_round(exe: Path | None, hsw: Any, original: np.ndarray, dims: tuple[
 
     ours = OurBenchmark(hsw, data) if hsw is not None else None
     if ours is not None:
-        entry["ours"]["classify"] = ours.classify()
+        entry["ours"]["classify"] = ours.classify(1)
+        entry["ours"]["classify_all_cores"] = ours.classify(0)
     rows = []
     for size in args.sizes:
         row: dict[str, Any] = {"size": size}
@@ -639,14 +641,16 @@ def print_table(tag: str, rows: list[dict[str, Any]], volpack: dict[str, Any] | 
               f"{c['normals_ms'] + c['classify_ms']:.1f} ms); vpClassifyScalars (both in one) "
               f"{c['classify_scalars_ms']:.1f} ms")
     if classify is not None:
-        line = (f"  ours classify + RLE (all 3 axes): {classify['all_axes_ms']:.1f} ms (first axis "
-                f"{classify['first_axis_ms']:.1f} ms; {classify['method']}; Volume() "
-                f"{classify['volume_setup_ms']:.1f} ms)")
+        every_core = ours.get("classify_all_cores", {}).get("all_axes_ms")
+        line = (f"  ours classify + RLE from the scalars (all 3 axes): {classify['all_axes_ms']:.1f} ms on 1 thread"
+                f" (first axis {classify['first_axis_ms']:.1f} ms; {classify['method']}), "
+                f"{every_core:.1f} ms on {cores} cores")
         if volpack is not None:
             c = volpack["classify"]
             both = c["normals_ms"] + c["classify_ms"]
-            line += (f": {classify['all_axes_ms'] / c['classify_ms']:.2f}x vpClassifyVolume, "
-                     f"{classify['all_axes_ms'] / both:.2f}x normals + classify")
+            line += (f": 1 thread {classify['all_axes_ms'] / c['classify_scalars_ms']:.2f}x vpClassifyScalars, "
+                     f"{classify['all_axes_ms'] / both:.2f}x normals + classify, "
+                     f"{classify['all_axes_ms'] / c['classify_ms']:.2f}x vpClassifyVolume alone")
         print(line)
     for size in (512,) if any(r["size"] == 512 for r in rows) else ():
         parts = []
@@ -666,8 +670,10 @@ def print_table(tag: str, rows: list[dict[str, Any]], volpack: dict[str, Any] | 
                 f"{'met' if one <= 1.0 else 'NOT met'}), all cores {all_:.2f}x (<= 0.6x: "
                 f"{'met' if all_ <= 0.6 else 'NOT met'})")
         if classify is not None and volpack is not None:
-            ratio = classify["all_axes_ms"] / volpack["classify"]["classify_ms"]
-            line += (f", classify + RLE {ratio:.2f}x vpClassifyVolume "
+            # VolPack's classification from the scalars is vpClassifyScalars (vpClassifyVolume alone starts from
+            # the gradients and normals vpVolumeNormals made): that is the like-for-like call.
+            ratio = classify["all_axes_ms"] / volpack["classify"]["classify_scalars_ms"]
+            line += (f", classify + RLE (1 thread) {ratio:.2f}x vpClassifyScalars "
                      f"(<= 1.0x: {'met' if ratio <= 1 else 'NOT met'})")
         print(line)
 

@@ -150,6 +150,8 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
     const Mat4& normal_matrix = grid.normal_matrix();
     std::vector<std::size_t> counts(dims[2], 0);
     std::vector<float> brightest(dims[2], 0.0f);  // per slice: the largest colour component of a kept voxel
+    std::vector<std::vector<VoxelRun>> slice_runs(dims[2]);
+    cache->row_run_begin.assign(dims[1] * dims[2] + 1, 0);
 
     // Integer data: tabulate the transfer function once per possible value.
     std::vector<float> alpha_table;
@@ -179,7 +181,9 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
     with_reader(grid, [&](auto read) {
         workers.parallel_for(dims[2], [&](std::size_t k, int) {
             std::size_t count = 0;
-            for (std::size_t j = 0; j < dims[1]; ++j)
+            std::vector<VoxelRun>& runs = slice_runs[k];
+            for (std::size_t j = 0; j < dims[1]; ++j) {
+                const std::size_t runs_before = runs.size();
                 for (std::size_t i = 0; i < dims[0]; ++i) {
                     const std::size_t idx = grid.linear_index(i, j, k);
                     const float v = read(idx);
@@ -192,7 +196,7 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
                         if (use_gradient) a *= static_cast<float>(transfer.gradient_factor(length(g)));
                         a = std::min(a, 1.0f);
                         if (a > threshold)
-                            code = static_cast<std::uint16_t>(encode_normal(normalized(normal_matrix.vector(g))));
+                            code = static_cast<std::uint16_t>(encode_normal(normal_matrix.vector(g)));
                     }
                     if (a <= threshold || !(a > 0)) a = 0;
                     count += a > 0;
@@ -202,11 +206,26 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
                     }
                     cache->alpha[idx] = a;
                     cache->normal[idx] = code;
+                    if (a > 0) {
+                        if (runs.size() > runs_before && runs.back().start + runs.back().length == i)
+                            ++runs.back().length;
+                        else
+                            runs.push_back({static_cast<std::uint32_t>(i), 1});
+                    }
                 }
+                cache->row_run_begin[k * dims[1] + j + 1] = runs.size() - runs_before;  // a count, summed below
+            }
             counts[k] = count;
         });
     });
     for (std::size_t c : counts) cache->nontransparent += c;
+    for (std::size_t row = 0; row + 1 < cache->row_run_begin.size(); ++row)
+        cache->row_run_begin[row + 1] += cache->row_run_begin[row];
+    cache->runs.reserve(cache->row_run_begin.back());
+    for (auto& runs : slice_runs) {
+        cache->runs.insert(cache->runs.end(), runs.begin(), runs.end());
+        std::vector<VoxelRun>().swap(runs);
+    }
     if (grid.is_rgba()) {
         float scale = 0;
         for (float b : brightest) scale = std::max(scale, b);

@@ -1,8 +1,41 @@
 #include "hsw/parallel.h"
 
 #include <algorithm>
+#include <chrono>
+
+#if defined(__x86_64__) || defined(__i386__)
+#include <immintrin.h>
+#endif
 
 namespace hsw {
+
+namespace {
+
+inline void cpu_relax() {
+#if defined(__x86_64__) || defined(__i386__)
+    _mm_pause();
+#elif defined(__aarch64__)
+    asm volatile("yield");
+#endif
+}
+
+// A render's stages follow each other within microseconds, and a sleeping thread takes tens of microseconds to
+// wake on a shared machine: so both sides spin this long before they sleep. Short enough that an idle pool
+// (between renders it is destroyed anyway) costs nothing measurable.
+constexpr auto kSpin = std::chrono::microseconds(50);
+
+// Spins until done() or kSpin has passed; true when done() held.
+template <class Done>
+bool spin_until(Done done) {
+    const auto deadline = std::chrono::steady_clock::now() + kSpin;
+    for (unsigned n = 1;; ++n) {
+        if (done()) return true;
+        cpu_relax();
+        if (n % 64 == 0 && std::chrono::steady_clock::now() > deadline) return false;
+    }
+}
+
+}  // namespace
 
 Workers::Workers(int threads) {
     for (int w = 1; w < std::max(threads, 1); ++w) helpers_.emplace_back(&Workers::help, this, w);
@@ -19,13 +52,8 @@ Workers::~Workers() {
 
 void Workers::run_items(int worker) {
     for (;;) {
-        std::size_t begin;
-        {
-            std::lock_guard<std::mutex> lock(mutex_);
-            if (next_ >= count_) return;
-            begin = next_;
-            next_ = std::min(count_, next_ + grain_);
-        }
+        const std::size_t begin = next_.fetch_add(grain_);
+        if (begin >= count_) return;
         const std::size_t end = std::min(count_, begin + grain_);
         try {
             for (std::size_t i = begin; i < end; ++i) (*body_)(i, worker);
@@ -41,16 +69,17 @@ void Workers::run_items(int worker) {
 void Workers::help(int worker) {
     unsigned long long seen = 0;
     for (;;) {
-        {
+        auto posted = [&] { return stop_ || generation_ != seen; };
+        if (!spin_until(posted)) {
             std::unique_lock<std::mutex> lock(mutex_);
-            wake_.wait(lock, [&] { return stop_ || generation_ != seen; });
-            if (stop_) return;
-            seen = generation_;
+            wake_.wait(lock, posted);
         }
+        if (stop_) return;
+        seen = generation_;
         run_items(worker);
-        {
-            std::lock_guard<std::mutex> lock(mutex_);
-            if (--busy_ == 0) done_.notify_one();
+        if (--busy_ == 0) {
+            std::lock_guard<std::mutex> lock(mutex_);  // pairs with the caller's wait
+            done_.notify_one();
         }
     }
 }
@@ -66,14 +95,18 @@ void Workers::parallel_for(std::size_t count, const std::function<void(std::size
         body_ = &body, count_ = count, grain_ = std::max<std::size_t>(grain, 1), next_ = 0;
         busy_ = static_cast<int>(helpers_.size());
         error_ = nullptr;
-        ++generation_;
+        ++generation_;  // publishes the job: helpers read it after seeing the new generation
     }
     wake_.notify_all();
     run_items(0);
+    auto finished = [&] { return busy_ == 0; };
+    if (!spin_until(finished)) {
+        std::unique_lock<std::mutex> lock(mutex_);
+        done_.wait(lock, finished);
+    }
     std::exception_ptr error;
     {
-        std::unique_lock<std::mutex> lock(mutex_);
-        done_.wait(lock, [&] { return busy_ == 0; });
+        std::lock_guard<std::mutex> lock(mutex_);
         error = error_;
         body_ = nullptr;
     }

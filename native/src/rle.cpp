@@ -59,9 +59,11 @@ RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, 
         const std::size_t y0 = slab_axis == 1 ? slab : 0, y1 = slab_axis == 1 ? slab + 1 : dims[1];
         for (pos[2] = z0; pos[2] < z1; ++pos[2])
             for (pos[1] = y0; pos[1] < y1; ++pos[1]) {
-                const std::size_t base = (pos[2] * dims[1] + pos[1]) * dims[0];
-                for (pos[0] = 0; pos[0] < dims[0]; ++pos[0])
-                    if (classes.alpha[base + pos[0]] != 0) visit(pos, base + pos[0]);
+                const std::size_t grid_row = pos[2] * dims[1] + pos[1], base = grid_row * dims[0];
+                for (std::size_t n = classes.row_run_begin[grid_row]; n < classes.row_run_begin[grid_row + 1]; ++n) {
+                    const VoxelRun run = classes.runs[n];
+                    for (pos[0] = run.start; pos[0] < run.start + run.length; ++pos[0]) visit(pos, base + pos[0]);
+                }
             }
     };
     workers.parallel_for(slabs, [&](std::size_t slab, int) {

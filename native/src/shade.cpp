@@ -64,7 +64,7 @@ namespace hsw {
 
 std::uint32_t encode_normal(Vec3 n) {
     double l1 = std::fabs(n.x) + std::fabs(n.y) + std::fabs(n.z);
-    if (!(l1 > 1e-12)) return kNoNormal;
+    if (!(l1 > 0) || !std::isfinite(l1)) return kNoNormal;  // no direction (the scale does not matter)
     double u = n.x / l1, v = n.y / l1;
     if (n.z < 0) {
         double fu = (1 - std::fabs(v)) * (u >= 0 ? 1 : -1), fv = (1 - std::fabs(u)) * (v >= 0 ? 1 : -1);

@@ -39,12 +39,19 @@ constexpr float kPackedUnit = 1.0f / 65535.0f;
 
 struct RleVolume;  // rle.h
 
+struct VoxelRun {
+    std::uint32_t start, length;  // a run of non-transparent voxels along a row
+};
+
 // Per-grid cache for one transfer function: dense opacities and normal codes, a colour table for integer data,
 // and the run-length volumes built so far.
 struct ClassificationCache {
     TransferFunction transfer;
     std::vector<float> alpha;            // per voxel, grid order; 0 where transparent
     std::vector<std::uint16_t> normal;   // per voxel, shading normal code (valid where alpha > 0)
+    // The non-transparent voxels as runs along x, per grid row z * ny + y: run-length builds visit only these.
+    std::vector<std::size_t> row_run_begin;  // ny * nz + 1 offsets into runs
+    std::vector<VoxelRun> runs;
     std::vector<std::array<float, 3>> color_table;  // integer data: colour of value v at v + color_offset
     std::vector<std::array<std::uint16_t, 3>> packed_color_table;  // the same, packed (see ClassifiedVoxel)
     double color_offset = 0;

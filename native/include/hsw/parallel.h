@@ -1,6 +1,7 @@
 #pragma once
 // A fork-join worker pool, made once per render and shared by its stages. Every parallel stage splits work into
 // items whose results do not depend on which thread ran them, so images are bit-identical for any thread count.
+#include <atomic>
 #include <condition_variable>
 #include <cstddef>
 #include <exception>
@@ -35,13 +36,14 @@ private:
     void run_items(int worker);
 
     std::vector<std::thread> helpers_;
-    std::mutex mutex_;
+    std::mutex mutex_;  // guards sleeping and waking, and error_
     std::condition_variable wake_, done_;
     const std::function<void(std::size_t, int)>* body_ = nullptr;
-    std::size_t count_ = 0, grain_ = 1, next_ = 0;
-    unsigned long long generation_ = 0;
-    int busy_ = 0;
-    bool stop_ = false;
+    std::size_t count_ = 0, grain_ = 1;
+    std::atomic<std::size_t> next_{0};
+    std::atomic<unsigned long long> generation_{0};
+    std::atomic<int> busy_{0};
+    std::atomic<bool> stop_{false};
     std::exception_ptr error_;
 };
 

@@ -10,9 +10,7 @@
 
 namespace hsw {
 
-struct RleSpan {
-    std::uint32_t start, length;  // a run of non-transparent voxels along i
-};
+using RleSpan = VoxelRun;  // along i
 
 // Where a pair of adjacent rows can contribute: bilinear samples at i in the open interval (lo, hi).
 struct RleReach {

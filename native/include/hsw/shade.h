@@ -38,7 +38,7 @@ namespace hsw {
 // "no orientation". Voxels are lit through per-render tables indexed by code, as VolPack does.
 constexpr std::uint32_t kNormalGrid = 64;
 constexpr std::uint32_t kNoNormal = kNormalGrid * kNormalGrid;
-std::uint32_t encode_normal(Vec3 unit_normal);
+std::uint32_t encode_normal(Vec3 normal);  // any length: the code depends on the direction only
 Vec3 decode_normal(std::uint32_t code);
 
 // Per render: for every normal code, the factors that light a straight colour c into c * gain + highlight.
