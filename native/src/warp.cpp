@@ -60,6 +60,15 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
         clear();
         return out;
     }
+    // Per pair of rows (y0, y0 + 1), y0 from -1 to H - 1 at index y0 + 1: the columns either row holds
+    // anything in (none: lo > hi), so that a lookup between two empty stretches stops after one test.
+    std::vector<int> pair_lo(static_cast<std::size_t>(H) + 1), pair_hi(static_cast<std::size_t>(H) + 1);
+    for (long long y0 = -1; y0 < H; ++y0) {
+        long long lo = W, hi = -1;
+        for (long long y = std::max(y0, 0LL); y <= std::min(y0 + 1, H - 1); ++y)
+            lo = std::min(lo, row_lo[static_cast<std::size_t>(y)]), hi = std::max(hi, row_hi[static_cast<std::size_t>(y)]);
+        pair_lo[static_cast<std::size_t>(y0 + 1)] = static_cast<int>(lo), pair_hi[static_cast<std::size_t>(y0 + 1)] = static_cast<int>(hi);
+    }
     // Bilinear lookups reach one pixel beyond: the open box (lo - 1, hi + 1) in intermediate coordinates.
     const float lo_x = float(bx0 - 1), hi_x = float(bx1 + 1), lo_y = float(by0 - 1), hi_y = float(by1 + 1);
     auto texel = [&](long long x, long long y) {
@@ -103,18 +112,20 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
         row.zeros(px_end, width);
         ni += di * px_begin, nj += dj * px_begin, nw += dw * px_begin, nv += dv * px_begin;
         // The bilinear lookup of intermediate point (x, y); zero outside what holds anything.
-        auto lookup = [&](float x, float y) -> Float4 {
+        // Copies of what the lookup reads, so that the compiler need not reload them after every store.
+        const int w = static_cast<int>(W), h = static_cast<int>(H);
+        const int* const lo_of_pair = pair_lo.data();
+        const int* const hi_of_pair = pair_hi.data();
+        auto lookup = [=](float x, float y) -> Float4 {
             if (!(x > lo_x && y > lo_y && x < hi_x && y < hi_y)) return Float4{0, 0, 0, 0};
             const float xf = std::floor(x), yf = std::floor(y);
-            const long long x0 = static_cast<long long>(xf), y0 = static_cast<long long>(yf);
-            // Both intermediate rows empty around x0: nothing to fetch.
-            const long long y_top = std::max(y0, 0LL), y_bottom = std::min(y0 + 1, H - 1);
-            if (x0 + 1 < std::min(row_lo[y_top], row_lo[y_bottom]) || x0 > std::max(row_hi[y_top], row_hi[y_bottom]))
-                return Float4{0, 0, 0, 0};
+            const int x0 = static_cast<int>(xf), y0 = static_cast<int>(yf);  // within [-1, W - 1] x [-1, H - 1]
+            if (x0 + 1 < lo_of_pair[y0 + 1] || x0 > hi_of_pair[y0 + 1])
+                return Float4{0, 0, 0, 0};  // both rows empty around x0: nothing to fetch
             Float4 a, b, c, d;
-            if (x0 >= 0 && y0 >= 0 && x0 + 1 < W && y0 + 1 < H) {
-                const Float4* p = image + y0 * W + x0;
-                a = p[0], b = p[1], c = p[W], d = p[W + 1];
+            if (static_cast<unsigned>(x0) < static_cast<unsigned>(w - 1) && static_cast<unsigned>(y0) < static_cast<unsigned>(h - 1)) {
+                const Float4* p = image + static_cast<std::ptrdiff_t>(y0) * w + x0;
+                a = p[0], b = p[1], c = p[w], d = p[w + 1];
             } else {
                 a = texel(x0, y0), b = texel(x0 + 1, y0), c = texel(x0, y0 + 1), d = texel(x0 + 1, y0 + 1);
             }
