@@ -222,14 +222,7 @@ struct AffineShading {
 
 AffineShading constant_shading(const RasterInput& in, bool lit, Vec3 normal) {
     AffineShading s;
-    if (!lit) return s;
-    // shade() is affine in the colour: its value for black is the highlight, for white gain + highlight.
-    const float white[3] = {1, 1, 1}, black[3] = {0, 0, 0};
-    float lit_white[3];
-    const Vec3 to_eye = in.view->to_eye({0, 0, 0});
-    in.shader->shade(white, normal, to_eye, lit_white);
-    in.shader->shade(black, normal, to_eye, s.highlight);
-    for (int ch = 0; ch < 3; ++ch) s.gain[ch] = lit_white[ch] - s.highlight[ch];
+    if (lit) in.shader->affine(normal, in.view->to_eye({0, 0, 0}), s.gain, s.highlight);
     return s;
 }
 

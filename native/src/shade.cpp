@@ -21,9 +21,9 @@ double power(double x, double e) {
 
 }  // namespace
 
-void Shader::shade(const float c[3], Vec3 n, Vec3 to_eye, float out[3]) const {
+void Shader::affine(Vec3 n, Vec3 to_eye, float gain[3], float highlight[3]) const {
     if (!enabled) {
-        out[0] = c[0], out[1] = c[1], out[2] = c[2];
+        for (int ch = 0; ch < 3; ++ch) gain[ch] = 1, highlight[ch] = 0;
         return;
     }
     const bool oriented = dot(n, n) > 0.25;
@@ -42,9 +42,10 @@ void Shader::shade(const float c[3], Vec3 n, Vec3 to_eye, float out[3]) const {
             specular[ch] += light.color[ch] * highlight;
         }
     }
-    for (int ch = 0; ch < 3; ++ch)
-        out[ch] = static_cast<float>(c[ch] * (material.ambient + material.diffuse * diffuse[ch]) +
-                                     material.specular * specular[ch]);
+    for (int ch = 0; ch < 3; ++ch) {
+        gain[ch] = static_cast<float>(material.ambient + material.diffuse * diffuse[ch]);
+        highlight[ch] = static_cast<float>(material.specular * specular[ch]);
+    }
 }
 
 Shader make_shader(const SceneData& scene, bool enabled, Vec3 camera_forward) {
@@ -90,16 +91,11 @@ Vec3 decode_normal(std::uint32_t code) {
 VoxelShading::VoxelShading(const Shader& shader, Vec3 to_eye, float color_scale, Workers& workers)
     : table(kNoNormal + 1),
       unpack{color_scale * kPackedUnit, color_scale * kPackedUnit, color_scale * kPackedUnit, kPackedUnit} {
-    const float white[3] = {1, 1, 1}, black[3] = {0, 0, 0};
     workers.parallel_for(kNoNormal + 1, [&](std::size_t index, int) {
-        const auto code = static_cast<std::uint32_t>(index);
-        // shade() is affine in the colour: its value for black is the highlight, for white gain + highlight.
-        float lit_white[3], lit_black[3];
-        Vec3 n = decode_normal(code);
-        shader.shade(white, n, to_eye, lit_white);
-        shader.shade(black, n, to_eye, lit_black);
-        table[code].gain = Float4{lit_white[0] - lit_black[0], lit_white[1] - lit_black[1], lit_white[2] - lit_black[2], 0};
-        table[code].highlight = Float4{lit_black[0], lit_black[1], lit_black[2], 1};
+        float gain[3], highlight[3];
+        shader.affine(decode_normal(static_cast<std::uint32_t>(index)), to_eye, gain, highlight);
+        table[index].gain = Float4{gain[0], gain[1], gain[2], 0};
+        table[index].highlight = Float4{highlight[0], highlight[1], highlight[2], 1};
     }, 256);
 }
 

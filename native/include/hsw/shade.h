@@ -19,9 +19,15 @@ struct Shader {
     Vec3 usual_to_eye;
     std::vector<Vec3> usual_half;
 
-    // Lights the straight colour `c` for a unit normal `n` (zero: no orientation, lit as if facing each light)
-    // seen from the unit direction `to_eye`.
-    void shade(const float c[3], Vec3 n, Vec3 to_eye, float out[3]) const;
+    // Lighting is affine in the colour: lit = c * gain + highlight, per channel, for a unit normal `n` (zero: no
+    // orientation, lit as if facing each light) seen from the unit direction `to_eye`.
+    void affine(Vec3 n, Vec3 to_eye, float gain[3], float highlight[3]) const;
+    // Lights the straight colour `c`.
+    void shade(const float c[3], Vec3 n, Vec3 to_eye, float out[3]) const {
+        float gain[3], highlight[3];
+        affine(n, to_eye, gain, highlight);
+        for (int ch = 0; ch < 3; ++ch) out[ch] = c[ch] * gain[ch] + highlight[ch];
+    }
 };
 
 // The scene's lights, or a white headlight from the camera when shading is on and it has none.
