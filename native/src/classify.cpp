@@ -118,14 +118,15 @@ std::array<float, 4> TransferFunction::evaluate(double value) const {
 }
 
 double TransferFunction::gradient_factor(double magnitude) const {
-    if (gradient.empty()) return 1.0;
-    if (magnitude <= gradient.front()[0]) return gradient.front()[1];
-    if (magnitude >= gradient.back()[0]) return gradient.back()[1];
+    const std::size_t n = gradient.size();
+    if (n == 0) return 1.0;
+    const std::array<double, 2>* p = gradient.data();  // called per voxel: plain pointers, no iterators
+    if (magnitude <= p[0][0]) return p[0][1];
+    if (magnitude >= p[n - 1][0]) return p[n - 1][1];
     std::size_t s = 0;  // ramps have a handful of points: a linear scan beats a binary search
-    while (gradient[s + 1][0] <= magnitude) ++s;
-    const auto &a = gradient[s], &b = gradient[s + 1];
-    double t = b[0] > a[0] ? (magnitude - a[0]) / (b[0] - a[0]) : 1.0;
-    return a[1] + t * (b[1] - a[1]);
+    while (p[s + 1][0] <= magnitude) ++s;
+    // p[s][0] <= magnitude < p[s + 1][0], so the segment has a length.
+    return p[s][1] + (magnitude - p[s][0]) / (p[s + 1][0] - p[s][0]) * (p[s + 1][1] - p[s][1]);
 }
 
 namespace {
