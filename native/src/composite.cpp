@@ -106,6 +106,10 @@ public:
         shading_ = &shading;
         ++now_;  // forget what was lit for the previous row
         rewind();
+        // The row is read from here on, left to right: ask for all of it at once rather than line by line.
+        const char* begin = reinterpret_cast<const char*>(voxels_);
+        const char* end = reinterpret_cast<const char*>(rle.voxels.data() + rle.row_voxel_begin[row + 1]);
+        for (const char* line = begin; line < end; line += 64) __builtin_prefetch(line);
     }
     // The voxels at columns c and c + 1 (a bilinear sample's two taps); c must not decrease between rewinds
     // (one scanline reads left to right).
