@@ -36,13 +36,14 @@ struct AlphaReader {
 };
 
 // Central differences in index space, one-sided at the faces (value units per voxel step).
+// `inner_row`: the voxel's row (j, k) is off the volume's faces, so only i decides whether it is interior.
 template <class R>
 Vec3 gradient_at(const R& read, const std::array<std::size_t, 3>& dims, std::size_t i, std::size_t j,
-                 std::size_t k) {
+                 std::size_t k, bool inner_row) {
     const std::size_t stride[3] = {1, dims[0], dims[0] * dims[1]};
     const std::size_t pos[3] = {i, j, k};
     const std::size_t base = i + j * stride[1] + k * stride[2];
-    if (i > 0 && j > 0 && k > 0 && i + 1 < dims[0] && j + 1 < dims[1] && k + 1 < dims[2])
+    if (inner_row && i > 0 && i + 1 < dims[0])
         return {0.5 * (read(base + 1) - read(base - 1)), 0.5 * (read(base + stride[1]) - read(base - stride[1])),
                 0.5 * (read(base + stride[2]) - read(base - stride[2]))};
     Vec3 g;
@@ -184,16 +185,17 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
             std::size_t count = 0;
             std::vector<VoxelRun>& runs = slice_runs[k];
             for (std::size_t j = 0; j < dims[1]; ++j) {
-                const std::size_t runs_before = runs.size();
+                const std::size_t runs_before = runs.size(), row_start = grid.linear_index(0, j, k);
+                const bool inner_row = j > 0 && k > 0 && j + 1 < dims[1] && k + 1 < dims[2];
                 for (std::size_t i = 0; i < dims[0]; ++i) {
-                    const std::size_t idx = grid.linear_index(i, j, k);
+                    const std::size_t idx = row_start + i;
                     const float v = read(idx);
                     float a = grid.is_rgba() ? std::clamp(v, 0.0f, 1.0f)
                               : integer      ? alpha_table[static_cast<std::size_t>(v + offset)]
                                              : transfer.evaluate(v)[3];
                     std::uint16_t code = static_cast<std::uint16_t>(kNoNormal);
                     if (a > 0) {
-                        const Vec3 g = gradient_at(read, dims, i, j, k);
+                        const Vec3 g = gradient_at(read, dims, i, j, k, inner_row);
                         if (use_gradient) a *= static_cast<float>(transfer.gradient_factor(length(g)));
                         a = std::min(a, 1.0f);
                         if (a > threshold)
@@ -232,8 +234,22 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
         for (float b : brightest) scale = std::max(scale, b);
         cache->color_scale = std::isfinite(scale) && scale > 0 ? scale : 1.0f;
     }
-    require_memory(static_cast<double>(cache->nontransparent) * sizeof(ClassifiedVoxel) * 1.5 + 6.0 * n,
+    require_memory(static_cast<double>(cache->nontransparent) * sizeof(ClassifiedVoxel) * 2.5 + 6.0 * n,
                    "the run-length encoded volume");
+    const std::size_t grid_rows = dims[1] * dims[2];
+    cache->row_voxel_begin.assign(grid_rows + 1, 0);
+    for (std::size_t row = 0; row < grid_rows; ++row) {
+        std::size_t voxels = 0;
+        for (std::size_t r = cache->row_run_begin[row]; r < cache->row_run_begin[row + 1]; ++r) voxels += cache->runs[r].length;
+        cache->row_voxel_begin[row + 1] = cache->row_voxel_begin[row] + voxels;
+    }
+    cache->packed.resize(cache->row_voxel_begin.back());
+    workers.parallel_for(grid_rows, [&](std::size_t row, int) {
+        std::size_t out = cache->row_voxel_begin[row];
+        for (std::size_t r = cache->row_run_begin[row]; r < cache->row_run_begin[row + 1]; ++r)
+            for (std::size_t i = cache->runs[r].start; i < cache->runs[r].start + cache->runs[r].length; ++i)
+                cache->packed[out++] = classified_voxel(grid, *cache, row * dims[0] + i);
+    }, 64);
     return cache;
 }
 

@@ -59,10 +59,11 @@ RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, 
         const std::size_t y0 = slab_axis == 1 ? slab : 0, y1 = slab_axis == 1 ? slab + 1 : dims[1];
         for (pos[2] = z0; pos[2] < z1; ++pos[2])
             for (pos[1] = y0; pos[1] < y1; ++pos[1]) {
-                const std::size_t grid_row = pos[2] * dims[1] + pos[1], base = grid_row * dims[0];
+                const std::size_t grid_row = pos[2] * dims[1] + pos[1];
+                std::size_t packed = classes.row_voxel_begin[grid_row];
                 for (std::size_t n = classes.row_run_begin[grid_row]; n < classes.row_run_begin[grid_row + 1]; ++n) {
                     const VoxelRun run = classes.runs[n];
-                    for (pos[0] = run.start; pos[0] < run.start + run.length; ++pos[0]) visit(pos, base + pos[0]);
+                    for (pos[0] = run.start; pos[0] < run.start + run.length; ++pos[0]) visit(pos, packed++);
                 }
             }
     };
@@ -90,13 +91,13 @@ RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, 
     std::fill(row_spans.begin(), row_spans.end(), 0);
     std::fill(row_voxels.begin(), row_voxels.end(), 0);
     workers.parallel_for(slabs, [&](std::size_t slab, int) {
-        traverse(slab, [&](const std::size_t pos[3], std::size_t index) {
+        traverse(slab, [&](const std::size_t pos[3], std::size_t packed) {
             const std::size_t row = row_of(pos);
             const auto i = static_cast<std::int64_t>(pos[ai]);
             if (last_i[row] != i - 1)
                 rle.spans[rle.row_span_begin[row] + row_spans[row]++] = {static_cast<std::uint32_t>(i), 0};
             ++rle.spans[rle.row_span_begin[row] + row_spans[row] - 1].length;
-            rle.voxels[rle.row_voxel_begin[row] + row_voxels[row]++] = classified_voxel(grid, classes, index);
+            rle.voxels[rle.row_voxel_begin[row] + row_voxels[row]++] = classes.packed[packed];
             last_i[row] = i;
         });
     });

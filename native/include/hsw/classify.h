@@ -52,6 +52,10 @@ struct ClassificationCache {
     // The non-transparent voxels as runs along x, per grid row z * ny + y: run-length builds visit only these.
     std::vector<std::size_t> row_run_begin;  // ny * nz + 1 offsets into runs
     std::vector<VoxelRun> runs;
+    // The runs' voxels, packed once for the run-length builds of all three axes: grid row r's start at
+    // row_voxel_begin[r], in run order.
+    std::vector<std::size_t> row_voxel_begin;  // ny * nz + 1 offsets into packed
+    std::vector<ClassifiedVoxel> packed;
     std::vector<std::array<float, 3>> color_table;  // integer data: colour of value v at v + color_offset
     std::vector<std::array<std::uint16_t, 3>> packed_color_table;  // the same, packed (see ClassifiedVoxel)
     double color_offset = 0;
