@@ -30,8 +30,10 @@ frame (``light_in_world``). The script checks these matrices against the object-
 VolPack reports for the saved frame.
 
 Timings are wall-clock medians over the frames after one untimed warm-up frame. Shared machines are noisy, so
-the whole measurement (VolPack's run, then ours) is repeated ``--rounds`` times, alternating, and each figure
-is the median over the rounds: a slow spell of the machine then hits both renderers alike.
+the frames are measured in rounds of ``--chunk`` frames, alternating: VolPack's run of a round's frames, then
+ours of the same frames, a fraction of a second apart. Each time is the median over the rounds and each ratio
+the median of the rounds' own ratios, so that a slow spell of the machine, which hits both renderers of a
+round alike, does not move it.
 Our renderer builds each principal axis's run-length encoding lazily: before the timed frames it renders one
 frame per principal axis that the animation uses. Classification: VolPack's ``vpVolumeNormals`` (gradients +
 encoded normals), ``vpClassifyVolume`` (classification + run-length encoding for all three axes) and
@@ -41,7 +43,7 @@ looking down x, y and z, timed by the renderer's ``classify_seconds`` stat (else
 Usage::
 
     python examples/benchmark_volpack.py               # 72 frames, 256/512/1024 px, both volumes
-    python examples/benchmark_volpack.py --frames 8 --sizes 512 --volumes 128x128x84 --rounds 1 --out out/volpack
+    python examples/benchmark_volpack.py --frames 8 --sizes 512 --volumes 128x128x84 --chunk 8 --out out/volpack
 """
 
 from __future__ import annotations
@@ -278,9 +280,10 @@ def compile_harness(workdir: Path) -> Path:
 
 
 def run_harness(exe: Path, data_path: Path, dims: tuple[int, int, int], args: argparse.Namespace,
-                workdir: Path) -> tuple[dict[str, Any], Path | None]:
+                workdir: Path, frames: range) -> tuple[dict[str, Any], Path | None]:
     tag = "x".join(map(str, dims))
-    cmd = [str(exe), "-i", str(data_path), "-n", str(args.frames), "-s", ",".join(map(str, args.sizes)),
+    cmd = [str(exe), "-i", str(data_path), "-n", str(len(frames)), "-F", str(frames.start),
+           "-s", ",".join(map(str, args.sizes)),
            "-c", args.volpack_color, "-o", str(workdir / f"volpack_{tag}"), "-f", str(args.save_frame)]
     raw_path = None
     if dims != parse_dims(ORIGINAL):
@@ -393,24 +396,24 @@ class OurBenchmark:
         return {"volume_setup_ms": setup_ms, "first_axis_ms": per_axis[0], "all_axes_ms": sum(per_axis),
                 "per_axis_ms": per_axis, "method": method}
 
-    def warm_up(self, size: int, frames: int, settings: dict[str, Any]) -> None:
+    def warm_up(self, size: int, frames: range, settings: dict[str, Any]) -> None:
         """One untimed render per principal axis the animation uses (VolPack has all three built before its
         timed frames; ours builds each axis's RLE lazily)."""
         seen: set[int] = set()
-        for n in range(frames):
+        for n in frames:
             axis = principal_axis(n)
             if axis not in seen:
                 seen.add(axis)
                 self.hsw.render(self.scene(n), self.camera(n, size), **settings)
 
-    def run(self, size: int, frames: int, threads: int, sampling_rate: float | None,
+    def run(self, size: int, frames: range, threads: int, sampling_rate: float | None,
             save_frame: int) -> OurResult:
         hsw = self.hsw
         settings = self.settings(threads, sampling_rate)
-        jobs = [(self.scene(n), self.camera(n, size)) for n in range(frames)]
+        jobs = {n: (self.scene(n), self.camera(n, size)) for n in frames}
         self.warm_up(size, frames, settings)
         times, image, sums = [], None, {}
-        for n, (scene, camera) in enumerate(jobs):
+        for n, (scene, camera) in jobs.items():
             stats: dict[str, Any] = {}
             t0 = time.perf_counter()
             img = hsw.render(scene, camera, stats=stats, **settings)
@@ -421,7 +424,7 @@ class OurBenchmark:
                 if key.endswith("_seconds") and isinstance(value, (int, float)):
                     name = key.removesuffix("_seconds") + "_ms"
                     sums[name] = sums.get(name, 0.0) + value
-        breakdown = {key: total * 1e3 / frames for key, total in sums.items()}
+        breakdown = {key: total * 1e3 / len(frames) for key, total in sums.items()}
         return OurResult(float(np.median(times)), float(np.min(times)), image, breakdown)
 
 
@@ -461,10 +464,8 @@ def fmt_ms(value: float | None) -> str:
     return "-" if value is None else f"{value:8.2f}"
 
 
-def fmt_ratio(value: float | None, reference: float | None) -> str:
-    if value is None or not reference:
-        return "     -"
-    return f"{value / reference:5.2f}x"
+def fmt_ratio(value: float | None) -> str:
+    return "     -" if value is None else f"{value:5.2f}x"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -483,8 +484,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None,
                         help="write the saved frame of each renderer (composited over black) as PNG here")
     parser.add_argument("--save-frame", type=int, default=0, help="frame to save and compare (default 0)")
-    parser.add_argument("--rounds", type=int, default=3,
-                        help="alternating rounds of VolPack's and our runs; figures are medians over them (default 3)")
+    parser.add_argument("--chunk", type=int, default=8,
+                        help="frames per round: VolPack and ours alternate round by round (default 8)")
     parser.add_argument("--volpack-color", choices=("rgb", "gray"), default="rgb",
                         help="VolPack shader: rgb (3 channels, like ours; default) or gray (1 channel, as "
                              "the VolPack example; faster)")
@@ -493,8 +494,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=None,
                         help="also write all measurements to this JSON file")
     args = parser.parse_args(argv)
-    if args.frames < 1 or not 0 <= args.save_frame < args.frames or args.rounds < 1:
-        parser.error("--frames and --rounds must be >= 1 and 0 <= --save-frame < --frames")
+    if args.frames < 1 or not 0 <= args.save_frame < args.frames or args.chunk < 1:
+        parser.error("--frames and --chunk must be >= 1 and 0 <= --save-frame < --frames")
 
     if not args.data.exists():
         print(f"SKIP: {args.data} not found (brainsmall.den, see ../shared/data/README.md); "
@@ -516,7 +517,7 @@ def main(argv: list[str] | None = None) -> int:
           "(shared machines give noisy timings)")
     print(f"{args.frames} frames per size, {STEP_DEGREES:g} degrees apart about Y from VolPack's example "
           "view; untimed warm-up: 1 frame (VolPack), 1 frame per principal axis used (ours); "
-          f"{args.rounds} alternating rounds, medians")
+          f"rounds of {args.chunk} frames alternating between the renderers, medians")
 
     results: dict[str, Any] = {"frames": args.frames, "sizes": args.sizes, "cores": cores, "volumes": {}}
     with tempfile.TemporaryDirectory(prefix="hsw_volpack_") as tmp:
@@ -529,8 +530,9 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"VolPack harness NOT BUILT: {exc}")
         for dims in args.volumes:
             tag = "x".join(map(str, dims))
-            rounds = [measure_round(exe, hsw, original, dims, args, workdir, last=r == args.rounds - 1)
-                      for r in range(args.rounds)]
+            rounds = [measure_round(exe, hsw, original, dims, args, workdir,
+                                    range(first, min(first + args.chunk, args.frames)))
+                      for first in range(0, args.frames, args.chunk)]
             volpack, entry, rows = combine_rounds(rounds)
             results["volumes"][tag] = entry
             print_table(tag, rows, volpack, entry["ours"], cores, args)
@@ -544,15 +546,16 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def measure_round(exe: Path | None, hsw: Any, original: np.ndarray, dims: tuple[int, int, int],
-                  args: argparse.Namespace, workdir: Path, last: bool) -> dict[str, Any]:
-    """One round for one volume: VolPack's run (classification and all sizes), then ours. Images are compared
-    and written in the last round only."""
+                  args: argparse.Namespace, workdir: Path, frames: range) -> dict[str, Any]:
+    """One round for one volume: VolPack's run of `frames` (classification and all sizes), then ours. Images
+    are compared and written in the round that renders the saved frame."""
+    last = args.save_frame in frames
     tag = "x".join(map(str, dims))
     entry: dict[str, Any] = {"volpack": None, "ours": {}}
     volpack = None
     data = original
     if exe is not None:
-        volpack, raw_path = run_harness(exe, args.data, dims, args, workdir)
+        volpack, raw_path = run_harness(exe, args.data, dims, args, workdir, frames)
         entry["volpack"] = dict(volpack)
         if raw_path is not None:  # the very bytes VolPack rendered
             data = np.fromfile(raw_path, dtype=np.uint8).reshape(dims[2], dims[1], dims[0])
@@ -565,6 +568,10 @@ def measure_round(exe: Path | None, hsw: Any, original: np.ndarray, dims: tuple[
     if ours is not None:
         entry["ours"]["classify"] = ours.classify(1)
         entry["ours"]["classify_all_cores"] = ours.classify(0)
+        if volpack is not None:
+            for key in ("classify", "classify_all_cores"):
+                entry["ours"][key]["ratio"] = (entry["ours"][key]["all_axes_ms"] /
+                                               volpack["classify"]["classify_scalars_ms"])
     rows = []
     for size in args.sizes:
         row: dict[str, Any] = {"size": size}
@@ -578,8 +585,10 @@ def measure_round(exe: Path | None, hsw: Any, original: np.ndarray, dims: tuple[
         if ours is not None:
             for label, rate in (("sr1", 1.0), ("auto", None)):
                 for threads in (1, 0):
-                    res = ours.run(size, args.frames, threads, rate, args.save_frame)
+                    res = ours.run(size, frames, threads, rate, args.save_frame)
                     row[f"{label}_t{threads}"] = res.ms_per_frame
+                    if volpack is not None:
+                        row[f"{label}_t{threads}_ratio"] = res.ms_per_frame / row["volpack"]
                     entry["ours"][f"{size}_{label}_t{threads}"] = {
                         "ms_per_frame": res.ms_per_frame, "min_ms": res.min_ms, "stats": res.stats}
                     if last and threads == 0 and res.image is not None:
@@ -594,21 +603,22 @@ def measure_round(exe: Path | None, hsw: Any, original: np.ndarray, dims: tuple[
 
 
 def median_of(values: list[Any]) -> Any:
-    """Numbers: their median; dicts: key by key (the keys of the last); lists of one length: item by item;
+    """Numbers: their median; dicts: key by key (over the keys of all); lists of one length: item by item;
     anything else (paths, names): the last value."""
     if all(v == values[0] for v in values):
         return values[-1]
     if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
         return float(np.median(values))
     if all(isinstance(v, dict) for v in values):
-        return {k: median_of([v[k] for v in values if k in v]) for k in values[-1]}
+        keys = dict.fromkeys(k for v in values for k in v)
+        return {k: median_of([v[k] for v in values if k in v]) for k in keys}
     if all(isinstance(v, list) for v in values) and len({len(v) for v in values}) == 1:
         return [median_of(list(items)) for items in zip(*values, strict=True)]
     return values[-1]
 
 
 def combine_rounds(rounds: list[dict[str, Any]]) -> tuple[dict[str, Any] | None, dict[str, Any], list[dict]]:
-    """Medians over the rounds of every measurement (paths and images from the last round)."""
+    """Medians over the rounds of every measurement (paths: of the round that wrote them)."""
     volpack = None if rounds[0]["volpack"] is None else median_of([r["volpack"] for r in rounds])
     entry = median_of([r["entry"] for r in rounds])
     entry["rounds"] = len(rounds)
@@ -629,8 +639,9 @@ def print_table(tag: str, rows: list[dict[str, Any]], volpack: dict[str, Any] | 
         line = f"{row['size']:>5} {fmt_ms(vp):>8} |"
         for label in ("sr1", "auto"):
             t1, t0 = row.get(f"{label}_t1"), row.get(f"{label}_t0")
+            r1, r0 = row.get(f"{label}_t1_ratio"), row.get(f"{label}_t0_ratio")
             p = row.get(f"{label}_psnr")
-            line += (f" {fmt_ms(t1):>9} {fmt_ratio(t1, vp):>6} {fmt_ms(t0):>8} {fmt_ratio(t0, vp):>6}"
+            line += (f" {fmt_ms(t1):>9} {fmt_ratio(r1):>6} {fmt_ms(t0):>8} {fmt_ratio(r0):>6}"
                      f" {'-' if p is None else f'{p:5.1f} dB':>8} |")
         print(line.rstrip("|"))
     classify = ours.get("classify")
@@ -648,8 +659,9 @@ def print_table(tag: str, rows: list[dict[str, Any]], volpack: dict[str, Any] | 
         if volpack is not None:
             c = volpack["classify"]
             both = c["normals_ms"] + c["classify_ms"]
-            line += (f": 1 thread {classify['all_axes_ms'] / c['classify_scalars_ms']:.2f}x vpClassifyScalars, "
-                     f"{classify['all_axes_ms'] / both:.2f}x normals + classify, "
+            line += (f": vpClassifyScalars x{classify['ratio']:.2f} on 1 thread, "
+                     f"x{ours['classify_all_cores']['ratio']:.2f} on {cores} cores; "
+                     f"1 thread {classify['all_axes_ms'] / both:.2f}x normals + classify, "
                      f"{classify['all_axes_ms'] / c['classify_ms']:.2f}x vpClassifyVolume alone")
         print(line)
     for size in (512,) if any(r["size"] == 512 for r in rows) else ():
@@ -665,16 +677,17 @@ def print_table(tag: str, rows: list[dict[str, Any]], volpack: dict[str, Any] | 
     for r in rows:
         if r["size"] != 512 or "volpack" not in r or "sr1_t1" not in r:
             continue
-        one, all_ = r["sr1_t1"] / r["volpack"], r["sr1_t0"] / r["volpack"]
+        one, all_ = r["sr1_t1_ratio"], r["sr1_t0_ratio"]
         line = (f"  targets at 512 px, sampling_rate=1: 1 thread {one:.2f}x (<= 1.0x: "
                 f"{'met' if one <= 1.0 else 'NOT met'}), all cores {all_:.2f}x (<= 0.6x: "
                 f"{'met' if all_ <= 0.6 else 'NOT met'})")
         if classify is not None and volpack is not None:
             # VolPack's classification from the scalars is vpClassifyScalars (vpClassifyVolume alone starts from
             # the gradients and normals vpVolumeNormals made): that is the like-for-like call.
-            ratio = classify["all_axes_ms"] / volpack["classify"]["classify_scalars_ms"]
-            line += (f", classify + RLE (1 thread) {ratio:.2f}x vpClassifyScalars "
-                     f"(<= 1.0x: {'met' if ratio <= 1 else 'NOT met'})")
+            for label, key in (("1 thread", "classify"), ("all cores", "classify_all_cores")):
+                ratio = ours[key]["ratio"]
+                line += (f", classify + RLE ({label}) {ratio:.2f}x vpClassifyScalars "
+                         f"(<= 1.0x: {'met' if ratio <= 1 else 'NOT met'})")
         print(line)
 
 

@@ -2,7 +2,7 @@
  * volpack_harness.c -- time VolPack on brainsmall.den, classified and lit exactly as VolPack's example.
  *
  * Build:  cc -O2 -o volpack_harness volpack_harness.c -lvolpack -lm
- * Run:    ./volpack_harness [-i brainsmall.den] [-u 256x256x168] [-n 72] [-s 256,512,1024] [-c rgb|gray]
+ * Run:    ./volpack_harness [-i brainsmall.den] [-u 256x256x168] [-n 72] [-F 0] [-s 256,512,1024] [-c rgb|gray]
  *                           [-o out/prefix] [-f frame] [-W upsampled.raw] [-q]
  *
  * Used by examples/benchmark_volpack.py, which compiles it when volpack.h and libvolpack are present.
@@ -174,11 +174,12 @@ static void print_matrix(const char *name, vpMatrix4 m)
 static void usage(const char *argv0)
 {
     fprintf(stderr,
-            "usage: %s [-i file.den] [-u XxYxZ] [-n frames] [-s sizes] [-c rgb|gray] [-o prefix] [-f frame]\n"
+            "usage: %s [-i file.den] [-u XxYxZ] [-n frames] [-F first] [-s sizes] [-c rgb|gray] [-o prefix] [-f frame]\n"
             "          [-W raw_out] [-q]\n"
             "  -i  input .den (62-byte header, 128x128x84 uint8, x fastest); default " DEFAULT_FILE "\n"
             "  -u  upsample trilinearly to XxYxZ voxels before classification (e.g. 256x256x168)\n"
             "  -n  frames per image size (default 72; 5 degrees apart)\n"
+            "  -F  number of the first frame (default 0): the view starts 5 * first degrees on\n"
             "  -s  comma-separated square image sizes (default 256,512,1024)\n"
             "  -c  rgb (3 colour channels, VP_RGBA image; default) or gray (1 channel, VP_LUMINANCEA)\n"
             "  -o  write frame -f of each size to <prefix>_<size>.pam (top row first)\n"
@@ -192,7 +193,7 @@ static void usage(const char *argv0)
 int main(int argc, char **argv)
 {
     const char *path = DEFAULT_FILE, *prefix = NULL, *raw_out = NULL;
-    int ux = 0, uy = 0, uz = 0, frames = 72, save_frame = 0, depth_cue = 0, channels = 3;
+    int ux = 0, uy = 0, uz = 0, frames = 72, first = 0, save_frame = 0, depth_cue = 0, channels = 3;
     int sizes[MAX_SIZES] = {256, 512, 1024}, nsizes = 3;
 
     for (int a = 1; a < argc; a++) {
@@ -206,6 +207,7 @@ int main(int argc, char **argv)
         case 'o': prefix = val; break;
         case 'W': raw_out = val; break;
         case 'n': frames = atoi(val); break;
+        case 'F': first = atoi(val); break;
         case 'f': save_frame = atoi(val); break;
         case 'u':
             if (sscanf(val, "%dx%dx%d", &ux, &uy, &uz) != 3 || ux < 2 || uy < 2 || uz < 2) usage(argv[0]);
@@ -354,6 +356,7 @@ int main(int argc, char **argv)
         CHECK(vpSeti(vpc, VP_CONCAT_MODE, VP_CONCAT_LEFT), "VP_CONCAT_MODE");
         CHECK(vpRotate(vpc, VP_Y_AXIS, 130.0), "vpRotate");
         CHECK(vpRotate(vpc, VP_X_AXIS, -15.0), "vpRotate");
+        if (first != 0) CHECK(vpRotate(vpc, VP_Y_AXIS, 5.0 * first), "vpRotate");  /* start at frame `first` */
         CHECK(vpCurrentMatrix(vpc, VP_PROJECT), "vpCurrentMatrix");
         CHECK(vpIdentityMatrix(vpc), "vpIdentityMatrix");
         CHECK(vpWindow(vpc, VP_PARALLEL, -0.5, 0.5, -0.5, 0.5, -0.5, 0.5), "vpWindow");
@@ -375,7 +378,7 @@ int main(int argc, char **argv)
             int axis = -1;
             vpGeti(vpc, VP_VIEW_AXIS, &axis);
             if (axis >= 0 && axis < 3) axis_count[axis]++;
-            if (n == save_frame && prefix != NULL) {
+            if (first + n == save_frame && prefix != NULL) {
                 char out_path[4096];
                 vpMatrix4 model, screen;
                 snprintf(out_path, sizeof(out_path), "%s_%d.pam", prefix, size);
@@ -383,7 +386,7 @@ int main(int argc, char **argv)
                 vpGetMatrix(vpc, VP_MODEL, model);
                 vpGetMatrix(vpc, VP_SCREEN, screen);
                 printf("{\"type\":\"frame\",\"size\":%d,\"frame\":%d,\"path\":\"%s\",\"view_axis\":%d,",
-                       size, n, out_path, axis);
+                       size, first + n, out_path, axis);
                 print_matrix("model", model);
                 printf(",");
                 print_matrix("screen", screen);

@@ -147,3 +147,48 @@ def test_sampling_rate_one_is_classic_shear_warp():
     assert stats["sampling_rate_i"] == 1.0 and stats["intermediate_width"] < 80
     hsw.render(scene, camera, stats=stats)
     assert stats["sampling_rate_i"] > 1.5  # matches the 200-pixel output, not the 40-voxel volume
+
+
+def test_concurrent_renders_from_python_threads_agree():
+    # Each Python thread keeps its own buffers and worker pool; a shared volume's classification cache is
+    # built once under its lock. Renders running at the same time must give the images of renders one by one.
+    from concurrent.futures import ThreadPoolExecutor
+
+    volume = head_phantom((40, 44, 36))
+    scene = hsw.Scene(volume=volume, transfer=hsw.TransferFunction.ct_bone())
+    cameras = [orbit_camera(_centre(volume), 400.0, (0.4, -1.0, 0.2 * n), n % 2 == 0, 96, 220.0) for n in range(6)]
+    alone = [hsw.render(scene, camera, threads=2) for camera in cameras]
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        together = list(pool.map(lambda camera: hsw.render(scene, camera, threads=2), cameras))
+    for a, b in zip(alone, together, strict=True):
+        assert np.array_equal(a, b)
+
+
+def test_render_buffers_serve_one_render_at_a_time():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from hybrid_shearwarp import _core
+    from hybrid_shearwarp.core.render import _native_scene, _settings
+
+    volume = head_phantom((96, 96, 96))
+    scene = hsw.Scene(volume=volume, transfer=hsw.TransferFunction.ct_skin())
+    camera = orbit_camera(_centre(volume), 400.0, (0.4, -1.0, 0.5), True, 512, 220.0)
+    native, settings = _native_scene(scene, camera), _settings({"threads": 1})
+    shared = _core.RenderBuffers()
+    expected, _ = _core.render(native, settings, shared)  # classification done: what follows only renders
+    # Renders on three threads with the same buffers, started together: each takes tens of milliseconds, so
+    # they overlap. Those that find the buffers busy are refused with a clear message; none runs on top of
+    # another (which would corrupt both images).
+
+    def attempt(_: int) -> str:
+        try:
+            image, _ = _core.render(native, settings, shared)
+        except ValueError as exc:
+            assert "in use by a render running on another thread" in str(exc)
+            return "refused"
+        assert np.array_equal(image, expected)
+        return "rendered"
+
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        outcomes = list(pool.map(attempt, range(12)))
+    assert "rendered" in outcomes and "refused" in outcomes

@@ -1,5 +1,7 @@
 #include "hsw/render.h"
 
+#include <unistd.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -93,8 +95,22 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     const auto start = Clock::now();
     PreparedScene prep = prepare(scene, settings);
     const int threads = resolve_threads(settings.threads);
-    Workers workers(threads);
     RenderBuffers local;  // used when the caller keeps none
+    RenderBuffers& kept = buffers ? *buffers : local;
+    std::unique_lock<std::mutex> hold(kept.in_use, std::try_to_lock);
+    if (!hold.owns_lock())
+        throw std::invalid_argument("these RenderBuffers are in use by a render running on another thread: "
+                                    "give each thread its own");
+    const long process = static_cast<long>(getpid());
+    if (kept.workers && kept.owner_process != process) {
+        // Inherited through fork(): the threads stayed in the parent, so there is nothing to join here.
+        static_cast<void>(kept.workers.release());
+    }
+    if (!kept.workers || kept.workers->size() != threads) {
+        kept.workers = std::make_unique<Workers>(threads);  // threads start once, then serve every render
+        kept.owner_process = process;
+    }
+    Workers& workers = *kept.workers;
     const Factorization f = factorize(scene, prep.meshes, prep.view, settings);
     stats["principal_axis"] = f.axis;
     stats["intermediate_width"] = f.width;
@@ -130,7 +146,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
         auto t = Clock::now();
         zlists = std::make_unique<ZlistBuffer>(f.width, f.height, 16,
                                                static_cast<float>(settings.zlist_opacity_threshold),
-                                               (buffers ? *buffers : local).zlists, workers);
+                                               kept.zlists, workers);
         RasterInput in{&prep.meshes, &f, &prep.view, &prep.mesh_shader, {}};
         in.clip_planes.push_back(to_permuted(prep.view.near_plane, f));
         if (f.perspective) in.clip_planes.push_back({{0, 0, -f.sign}, -f.sign * f.eye.z - 1e-6});
@@ -158,7 +174,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     in.max_ray_opacity = static_cast<float>(settings.max_ray_opacity);
     in.depth_samples = samples;
     in.unit_length = prep.unit_length;
-    const std::vector<Float4>& intermediate = composite(in, workers, (buffers ? *buffers : local).composite);
+    const std::vector<Float4>& intermediate = composite(in, workers, kept.composite);
     stats["composite_seconds"] = seconds_since(t);
     t = Clock::now();
     Image image = warp(f, intermediate, scene.width, scene.height, workers);

@@ -1,6 +1,8 @@
 #pragma once
 // Orchestration of one hybrid shear-warp render: classify (cached) -> shade -> rasterize props into the
 // zlist-buffer -> composite slices with fragments -> warp. Also the preparation shared with the reference.
+#include <memory>
+#include <mutex>
 #include <vector>
 
 #include "hsw/clip.h"
@@ -24,10 +26,14 @@ struct PreparedScene {
 void validate(const SceneData& scene, const RenderSettings& settings);
 PreparedScene prepare(const SceneData& scene, const RenderSettings& settings);
 
-// Working memory a caller may keep between renders (one per thread that renders).
+// Working memory and worker threads a caller may keep between renders (one per thread that renders; a second
+// render using them while one runs is refused).
 struct RenderBuffers {
     CompositeBuffers composite;
     ZlistStorage zlists;
+    std::unique_ptr<Workers> workers;  // kept while renders ask for the same number of threads
+    long owner_process = 0;            // the process the workers' threads live in
+    std::mutex in_use;
 };
 
 Image render(const SceneData& scene, const RenderSettings& settings, RenderStats& stats,
