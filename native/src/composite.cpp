@@ -499,9 +499,10 @@ const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers,
         for (RowCache* row : {&s.rows[0], &s.rows[1], &s.zero}) row->resize(ni + 2);
     // Each block of scanlines runs through every slice; within a slice it reads consecutive voxel rows, one
     // stretch of memory per block and slice. Tall blocks make those stretches long (streamed, not waited for:
-    // 4-row blocks were 1.3x slower on a 256x256x168 head); enough blocks per thread keep the threads balanced.
+    // 4-row blocks were 1.3x slower on a 256x256x168 head); with several threads, eight blocks each keep them
+    // balanced (a head's middle rows cost far more than its top and bottom).
     // Blocks do not change the image: every pixel is composited on its own.
-    const int block_rows = std::clamp(f.height / (4 * workers.size()), 8, 64);
+    const int block_rows = workers.size() == 1 ? 64 : std::clamp(f.height / (8 * workers.size()), 8, 64);
     const std::size_t blocks = (static_cast<std::size_t>(f.height) + block_rows - 1) / block_rows;
     workers.parallel_for(blocks, [&](std::size_t b, int worker) {
         int y0 = static_cast<int>(b) * block_rows;
