@@ -144,8 +144,8 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
     require_memory(6.0 * static_cast<double>(n), "classification");
     auto cache = std::make_shared<ClassificationCache>();
     cache->transfer = transfer;
-    cache->alpha.resize(n);
-    cache->normal.resize(n);
+    cache->alpha.allocate(n);
+    cache->normal.allocate(n);
     const auto& dims = grid.dims();
     const bool use_gradient = !grid.is_rgba() && !transfer.gradient.empty();
     const float threshold = static_cast<float>(transfer.min_voxel_opacity);

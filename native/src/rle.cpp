@@ -51,6 +51,9 @@ RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, 
     const int slab_axis = axis == 1 ? 1 : 2;
     const std::size_t slabs = dims[slab_axis];
     auto row_of = [&](const std::size_t pos[3]) { return pos[axis] * rle.nj + pos[aj]; };
+    // Neighbouring slabs own neighbouring rows' counters (for the x axis, rows x * nj + z for slab z): slabs go
+    // to threads in long consecutive stretches, so that threads do not share those cache lines.
+    const std::size_t slab_grain = std::max<std::size_t>(1, slabs / (4 * static_cast<std::size_t>(workers.size())));
     std::vector<std::uint32_t> row_spans(rows, 0), row_voxels(rows, 0);
     std::vector<std::int64_t> last_i(rows, -2);  // i of the row's last non-transparent voxel
     auto traverse = [&](std::size_t slab, auto&& visit) {
@@ -75,7 +78,7 @@ RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, 
             ++row_voxels[row];
             last_i[row] = i;
         });
-    });
+    }, slab_grain);
     rle.row_span_begin.resize(rows + 1);
     rle.row_voxel_begin.resize(rows + 1);
     std::size_t span_total = 0, voxel_total = 0;
@@ -100,7 +103,7 @@ RleVolume build_rle(const VolumeGrid& grid, const ClassificationCache& classes, 
             rle.voxels[rle.row_voxel_begin[row] + row_voxels[row]++] = classes.packed[packed];
             last_i[row] = i;
         });
-    });
+    }, slab_grain);
     build_reach(rle);
     return rle;
 }

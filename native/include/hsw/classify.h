@@ -39,6 +39,21 @@ constexpr float kPackedUnit = 1.0f / 65535.0f;
 
 struct RleVolume;  // rle.h
 
+// A per-voxel array that is not zeroed when made: its owner writes every element (in parallel, so that the
+// pages are first touched by the threads that fill them rather than by one clearing pass).
+template <class T>
+class DenseArray {
+public:
+    void allocate(std::size_t n) { data_.reset(new T[n]), size_ = n; }
+    T& operator[](std::size_t i) { return data_[i]; }
+    const T& operator[](std::size_t i) const { return data_[i]; }
+    std::size_t size() const { return size_; }
+
+private:
+    std::unique_ptr<T[]> data_;
+    std::size_t size_ = 0;
+};
+
 struct VoxelRun {
     std::uint32_t start, length;  // a run of non-transparent voxels along a row
 };
@@ -47,8 +62,8 @@ struct VoxelRun {
 // and the run-length volumes built so far.
 struct ClassificationCache {
     TransferFunction transfer;
-    std::vector<float> alpha;            // per voxel, grid order; 0 where transparent
-    std::vector<std::uint16_t> normal;   // per voxel, shading normal code (valid where alpha > 0)
+    DenseArray<float> alpha;             // per voxel, grid order; 0 where transparent
+    DenseArray<std::uint16_t> normal;    // per voxel, shading normal code (valid where alpha > 0)
     // The non-transparent voxels as runs along x, per grid row z * ny + y: run-length builds visit only these.
     std::vector<std::size_t> row_run_begin;  // ny * nz + 1 offsets into runs
     std::vector<VoxelRun> runs;
