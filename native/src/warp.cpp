@@ -116,22 +116,34 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
         const int w = static_cast<int>(W), h = static_cast<int>(H);
         const int* const lo_of_pair = pair_lo.data();
         const int* const hi_of_pair = pair_hi.data();
-        auto lookup = [=](float x, float y) -> Float4 {
+        // Magnified, neighbouring output pixels fall in the same cell of four texels: its bilinear form
+        // v = a + fx (b - a) + fy ((c - a) + fx (a - b - c + d)) is set up once per cell.
+        int cell_x = -2, cell_y = -2;
+        bool cell_empty = true;
+        Float4 base{}, along_x{}, along_y{}, cross{};
+        auto lookup = [&, w, h, lo_of_pair, hi_of_pair](float x, float y) -> Float4 {
             if (!(x > lo_x && y > lo_y && x < hi_x && y < hi_y)) return Float4{0, 0, 0, 0};
             const float xf = std::floor(x), yf = std::floor(y);
             const int x0 = static_cast<int>(xf), y0 = static_cast<int>(yf);  // within [-1, W - 1] x [-1, H - 1]
-            if (x0 + 1 < lo_of_pair[y0 + 1] || x0 > hi_of_pair[y0 + 1])
-                return Float4{0, 0, 0, 0};  // both rows empty around x0: nothing to fetch
-            Float4 a, b, c, d;
-            if (static_cast<unsigned>(x0) < static_cast<unsigned>(w - 1) && static_cast<unsigned>(y0) < static_cast<unsigned>(h - 1)) {
-                const Float4* p = image + static_cast<std::ptrdiff_t>(y0) * w + x0;
-                a = p[0], b = p[1], c = p[w], d = p[w + 1];
-            } else {
-                a = texel(x0, y0), b = texel(x0 + 1, y0), c = texel(x0, y0 + 1), d = texel(x0 + 1, y0 + 1);
+            if (x0 != cell_x || y0 != cell_y) {
+                cell_x = x0, cell_y = y0;
+                // Both rows empty around x0: nothing to fetch.
+                cell_empty = x0 + 1 < lo_of_pair[y0 + 1] || x0 > hi_of_pair[y0 + 1];
+                if (!cell_empty) {
+                    Float4 a, b, c, d;
+                    if (static_cast<unsigned>(x0) < static_cast<unsigned>(w - 1) &&
+                        static_cast<unsigned>(y0) < static_cast<unsigned>(h - 1)) {
+                        const Float4* p = image + static_cast<std::ptrdiff_t>(y0) * w + x0;
+                        a = p[0], b = p[1], c = p[w], d = p[w + 1];
+                    } else {
+                        a = texel(x0, y0), b = texel(x0 + 1, y0), c = texel(x0, y0 + 1), d = texel(x0 + 1, y0 + 1);
+                    }
+                    base = a, along_x = b - a, along_y = c - a, cross = d - c - along_x;
+                }
             }
+            if (cell_empty) return Float4{0, 0, 0, 0};
             const Float4 fx = splat(x - xf), fy = splat(y - yf);
-            const Float4 top = a + fx * (b - a), bottom = c + fx * (d - c);
-            return top + fy * (bottom - top);
+            return base + fx * along_x + fy * (along_y + fx * cross);
         };
         if (!f.perspective) {
             for (int px = px_begin; px < px_end; ++px)

@@ -4,36 +4,19 @@
 
 namespace hsw {
 
-ZNode* ZNodeArena::allocate() {
-    ZNode* node;
-    if (free_) {
-        node = free_;
-        free_ = free_->next;
-    } else {
-        if (chunk_ == chunks_.size()) chunks_.emplace_back(new ZNode[kChunk]);
-        node = &chunks_[chunk_][used_in_chunk_];
-        if (++used_in_chunk_ == kChunk) ++chunk_, used_in_chunk_ = 0;
-    }
-    if (++live_ > peak_) peak_ = live_;
-    return node;
-}
-
 void ZNodeArena::reset() {
     chunk_ = used_in_chunk_ = 0;
     free_ = nullptr;
     live_ = peak_ = 0;
 }
 
-void ZNodeArena::release(ZNode* node) {
-    node->next = free_;
-    free_ = node;
-    --live_;
-}
-
 ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_threshold, ZlistStorage& storage,
                          Workers& workers)
-    : width_(width), height_(height), band_rows_(band_rows > 0 ? band_rows : 1), threshold_(opacity_threshold),
+    : width_(width), height_(height), threshold_(opacity_threshold),
       store_(storage) {
+    // Bands of a power of two rows, at least `band_rows`: a row's band is then a shift away.
+    while ((1 << band_shift_) < band_rows) ++band_shift_;
+    band_rows_ = 1 << band_shift_;
     bands_ = std::max(0, (height_ + band_rows_ - 1) / band_rows_);
     if (store_.arenas.size() < static_cast<std::size_t>(bands_)) store_.arenas.resize(static_cast<std::size_t>(bands_));
     for (ZNodeArena& arena : store_.arenas) arena.reset();
@@ -51,7 +34,7 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
 
 void ZlistBuffer::insert(int x, int y, const ZNode& fragment) {
     const std::size_t pixel = static_cast<std::size_t>(y) * width_ + x;
-    const std::size_t band = static_cast<std::size_t>(y / band_rows_);
+    const std::size_t band = static_cast<std::size_t>(y >> band_shift_);
     ZlistCounts& count = counts_[band];
     ZNode* flag = store_.flags[pixel];
     // z-flag: behind the node that completed the threshold, nothing can be seen any more.

@@ -31,8 +31,25 @@ inline bool fragment_before(const ZNode& x, const ZNode& y) {
 // not share lines (that false sharing once cost an eighth of a hybrid frame).
 class alignas(64) ZNodeArena {
 public:
-    ZNode* allocate();
-    void release(ZNode* node);
+    // Inline: called for every fragment.
+    ZNode* allocate() {
+        ZNode* node;
+        if (free_) {
+            node = free_;
+            free_ = free_->next;
+        } else {
+            if (chunk_ == chunks_.size()) chunks_.emplace_back(new ZNode[kChunk]);
+            node = &chunks_[chunk_][used_in_chunk_];
+            if (++used_in_chunk_ == kChunk) ++chunk_, used_in_chunk_ = 0;
+        }
+        if (++live_ > peak_) peak_ = live_;
+        return node;
+    }
+    void release(ZNode* node) {
+        node->next = free_;
+        free_ = node;
+        --live_;
+    }
     void reset();  // forgets every node but keeps the chunks for the next render
     std::size_t live() const { return live_; }
     std::size_t peak() const { return peak_; }
@@ -58,7 +75,7 @@ struct alignas(64) ZlistCounts {  // per band, like the arenas
 
 class ZlistBuffer {
 public:
-    // `band_rows` rows of the intermediate image share one arena; bands are filled by one thread each.
+    // `band_rows` rows (rounded up to a power of two) share one arena; bands are filled by one thread each.
     ZlistBuffer(int width, int height, int band_rows, float opacity_threshold, ZlistStorage& storage,
                 Workers& workers);
 
@@ -78,7 +95,7 @@ public:
     ZlistCounts counts() const;
 
 private:
-    int width_, height_, band_rows_, bands_;
+    int width_, height_, band_shift_ = 0, band_rows_ = 1, bands_ = 0;
     float threshold_;
     ZlistStorage& store_;
     std::vector<ZlistCounts> counts_;
