@@ -32,9 +32,7 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     });
 }
 
-void ZlistBuffer::insert(int x, int y, const ZNode& fragment) {
-    const std::size_t pixel = static_cast<std::size_t>(y) * width_ + x;
-    const std::size_t band = static_cast<std::size_t>(y >> band_shift_);
+void ZlistBuffer::insert_into_list(std::size_t pixel, std::size_t band, const ZNode& fragment) {
     ZlistCounts& count = counts_[band];
     ZNode* flag = store_.flags[pixel];
     // z-flag: behind the node that completed the threshold, nothing can be seen any more.

@@ -81,8 +81,20 @@ public:
 
     int band_count() const { return bands_; }
     int band_rows() const { return band_rows_; }
-    // Inserts a fragment at pixel (x, y); only the thread owning y's band may call this.
-    void insert(int x, int y, const ZNode& fragment);
+    // Inserts a fragment at pixel (x, y); only the thread owning y's band may call this. Inline for the usual
+    // case of a pixel's first fragment; insert_into_list places the others.
+    void insert(int x, int y, const ZNode& fragment) {
+        const std::size_t pixel = static_cast<std::size_t>(y) * width_ + x;
+        const std::size_t band = static_cast<std::size_t>(y >> band_shift_);
+        ZNode*& head = store_.heads[pixel];
+        if (head) return insert_into_list(pixel, band, fragment);
+        ZNode* node = store_.arenas[band].allocate();
+        *node = fragment;
+        node->next = nullptr;
+        head = node;
+        ++counts_[band].inserted;
+        if (fragment.a >= threshold_) store_.flags[pixel] = node;  // an empty list had no z-flag
+    }
     ZNode* head(std::size_t pixel) const { return store_.heads[pixel]; }
 
     std::size_t live_nodes() const;
@@ -95,6 +107,8 @@ public:
     ZlistCounts counts() const;
 
 private:
+    void insert_into_list(std::size_t pixel, std::size_t band, const ZNode& fragment);
+
     int width_, height_, band_shift_ = 0, band_rows_ = 1, bands_ = 0;
     float threshold_;
     ZlistStorage& store_;
