@@ -73,8 +73,10 @@ struct Plane2 {
     double v0, vx, vy;
 };
 
-struct TriangleRef {
+// A triangle that covers pixel centres, and the bands of rows it does so in.
+struct DrawnTriangle {
     std::uint32_t mesh, triangle;
+    int first_band, last_band;
 };
 
 struct Setup {
@@ -346,53 +348,57 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& worke
     if (bands == 0) return 0;
     const auto& meshes = *in.meshes;
 
-    // Bucket triangles by the bands their clipped polygon spans (counting sort, deterministic).
-    std::vector<TriangleRef> refs;
-    std::vector<std::pair<int, int>> band_range;
-    for (std::size_t m = 0; m < meshes.size(); ++m)
-        for (std::size_t t = 0; t < meshes[m]->triangle_count(); ++t)
-            refs.push_back({static_cast<std::uint32_t>(m), static_cast<std::uint32_t>(t)});
-    band_range.assign(refs.size(), {0, -1});
+    // Which triangles cover pixel centres, and in which bands: in parallel over chunks of all triangles, each
+    // chunk keeping its own list (most triangles of a dense mesh cover none, so the lists are short).
+    std::vector<std::size_t> mesh_begin(meshes.size() + 1, 0);  // triangles numbered across the meshes
+    for (std::size_t m = 0; m < meshes.size(); ++m) mesh_begin[m + 1] = mesh_begin[m] + meshes[m]->triangle_count();
     std::vector<std::vector<ProjectedVertex>> projected;
     for (const MeshData* mesh : meshes) projected.push_back(project_vertices(in, *mesh, workers));
     std::vector<Setup> setups(static_cast<std::size_t>(workers.size()));
     std::vector<std::vector<ScreenVertex>> polys(static_cast<std::size_t>(workers.size()));
-    const std::size_t chunk = 4096;
-    workers.parallel_for((refs.size() + chunk - 1) / chunk, [&](std::size_t c, int worker) {
-        for (std::size_t r = c * chunk; r < std::min(refs.size(), (c + 1) * chunk); ++r) {
+    const std::size_t total = mesh_begin.back(), chunk = 4096;
+    std::vector<std::vector<DrawnTriangle>> found((total + chunk - 1) / chunk);
+    workers.parallel_for(found.size(), [&](std::size_t c, int worker) {
+        const std::size_t end = std::min(total, (c + 1) * chunk);
+        std::size_t m = static_cast<std::size_t>(std::upper_bound(mesh_begin.begin(), mesh_begin.end(), c * chunk) -
+                                                 mesh_begin.begin()) - 1;
+        for (std::size_t g = c * chunk; g < end; ++g) {
+            while (g >= mesh_begin[m + 1]) ++m;
+            const std::size_t t = g - mesh_begin[m];
             int first = 0, last = -1;
-            if (covered_rows(in, *meshes[refs[r].mesh], projected[refs[r].mesh], refs[r].triangle,
-                             setups[static_cast<std::size_t>(worker)], polys[static_cast<std::size_t>(worker)], first, last))
-                band_range[r] = {first / band_rows, last / band_rows};
+            if (covered_rows(in, *meshes[m], projected[m], t, setups[static_cast<std::size_t>(worker)],
+                             polys[static_cast<std::size_t>(worker)], first, last))
+                found[c].push_back({static_cast<std::uint32_t>(m), static_cast<std::uint32_t>(t), first / band_rows,
+                                    last / band_rows});
         }
     });
+    std::vector<DrawnTriangle> drawn;  // in mesh and triangle order, whatever the threads did
+    for (auto& list : found) drawn.insert(drawn.end(), list.begin(), list.end());
+    // Bucket them by band (counting sort, deterministic).
     std::vector<std::size_t> band_begin(static_cast<std::size_t>(bands) + 1, 0);
-    for (const auto& br : band_range)
-        for (int b = br.first; b <= br.second; ++b) ++band_begin[static_cast<std::size_t>(b) + 1];
+    for (const DrawnTriangle& d : drawn)
+        for (int b = d.first_band; b <= d.last_band; ++b) ++band_begin[static_cast<std::size_t>(b) + 1];
     for (int b = 0; b < bands; ++b) band_begin[b + 1] += band_begin[b];
     std::vector<std::uint32_t> bucket(band_begin.back());
     std::vector<std::size_t> fill(band_begin.begin(), band_begin.end() - 1);
-    std::size_t drawn = 0;
-    for (std::size_t r = 0; r < refs.size(); ++r) {
-        drawn += band_range[r].first <= band_range[r].second;
-        for (int b = band_range[r].first; b <= band_range[r].second; ++b)
-            bucket[fill[static_cast<std::size_t>(b)]++] = static_cast<std::uint32_t>(r);
-    }
+    for (std::size_t n = 0; n < drawn.size(); ++n)
+        for (int b = drawn[n].first_band; b <= drawn[n].last_band; ++b)
+            bucket[fill[static_cast<std::size_t>(b)]++] = static_cast<std::uint32_t>(n);
 
     workers.parallel_for(static_cast<std::size_t>(bands), [&](std::size_t band, int worker) {
         int row_begin = static_cast<int>(band) * band_rows;
         int row_end = std::min(f.height, row_begin + band_rows);
         auto& poly = polys[static_cast<std::size_t>(worker)];
         for (std::size_t n = band_begin[band]; n < band_begin[band + 1]; ++n) {
-            const TriangleRef& ref = refs[bucket[n]];
-            const MeshData& mesh = *meshes[ref.mesh];
-            if (!setup_polygon(in, mesh, projected[ref.mesh], ref.triangle, setups[static_cast<std::size_t>(worker)], poly))
+            const DrawnTriangle& d = drawn[bucket[n]];
+            const MeshData& mesh = *meshes[d.mesh];
+            if (!setup_polygon(in, mesh, projected[d.mesh], d.triangle, setups[static_cast<std::size_t>(worker)], poly))
                 continue;
             for (std::size_t v = 1; v + 1 < poly.size(); ++v)
                 rasterize_triangle(in, mesh.lit, poly[0], poly[v], poly[v + 1], row_begin, row_end, zlists, f.width);
         }
     });
-    return drawn;
+    return drawn.size();
 }
 
 }  // namespace hsw
