@@ -192,6 +192,11 @@ bool covered_rows(const RasterInput& in, const MeshData& mesh, const std::vector
         ymin = std::min({v[0]->y, v[1]->y, v[2]->y}), ymax = std::max({v[0]->y, v[1]->y, v[2]->y});
         const int y0 = std::max(0, static_cast<int>(std::ceil(ymin)));
         const int y1 = std::min(f.height, static_cast<int>(std::ceil(ymax)));
+        // No column of pixel centres between the extreme x: nothing to fill (half open, as in y). Widened by far
+        // more than the rounding of the fill's edge crossings, so that it never drops what the fill would draw.
+        constexpr double margin = 1e-7;
+        const double xmin = std::min({v[0]->x, v[1]->x, v[2]->x}), xmax = std::max({v[0]->x, v[1]->x, v[2]->x});
+        if (y0 >= y1 || !(std::ceil(xmin - margin) < std::ceil(xmax + margin))) return false;
         first = -1;
         for (int y = y0, x0, x1; y < y1; ++y)
             if (row_span(v, y, f.width, x0, x1)) {
