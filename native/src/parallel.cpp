@@ -66,13 +66,24 @@ void Workers::run_items(int worker) {
     }
 }
 
+void Workers::wake() {
+    if (helpers_.empty()) return;
+    {
+        std::lock_guard<std::mutex> lock(mutex_);
+        ++wakes_;
+    }
+    wake_.notify_all();
+}
+
 void Workers::help(int worker) {
-    unsigned long long seen = 0;
+    unsigned long long seen = 0, seen_wakes = 0;
     for (;;) {
         auto posted = [&] { return stop_ || generation_ != seen; };
         if (!spin_until(posted)) {
             std::unique_lock<std::mutex> lock(mutex_);
-            wake_.wait(lock, posted);
+            wake_.wait(lock, [&] { return posted() || wakes_ != seen_wakes; });
+            seen_wakes = wakes_;
+            if (!posted()) continue;  // woken ahead of the job: spin for it
         }
         if (stop_) return;
         seen = generation_;

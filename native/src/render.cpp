@@ -93,7 +93,7 @@ PreparedScene prepare(const SceneData& scene, const RenderSettings& settings) {
 
 Image render(const SceneData& scene, const RenderSettings& settings, RenderStats& stats, RenderBuffers* buffers) {
     const auto start = Clock::now();
-    PreparedScene prep = prepare(scene, settings);
+    PreparedScene prep = prepare(scene, settings);  // validates, the thread count too
     const int threads = resolve_threads(settings.threads);
     RenderBuffers local;  // used when the caller keeps none
     RenderBuffers& kept = buffers ? *buffers : local;
@@ -111,6 +111,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
         kept.owner_process = process;
     }
     Workers& workers = *kept.workers;
+    workers.wake();  // kept helpers sleep between renders; they get up while the view is factorised
     const Factorization f = factorize(scene, prep.meshes, prep.view, settings);
     stats["principal_axis"] = f.axis;
     stats["intermediate_width"] = f.width;

@@ -27,6 +27,10 @@ public:
 
     int size() const { return static_cast<int>(helpers_.size()) + 1; }
 
+    // Gets sleeping helpers up without waiting for them: they spin for the next parallel_for, which then starts
+    // on every thread at once. For the start of a render, whose first stages are short.
+    void wake();
+
     // Runs body(item, worker) for item in [0, count), items handed out in order in chunks of `grain`; worker is
     // in [0, size()). The first exception thrown by any worker is rethrown here.
     void parallel_for(std::size_t count, const std::function<void(std::size_t, int)>& body, std::size_t grain = 1);
@@ -44,6 +48,7 @@ private:
     std::atomic<unsigned long long> generation_{0};
     std::atomic<int> busy_{0};
     std::atomic<bool> stop_{false};
+    unsigned long long wakes_ = 0;  // wake() calls, under mutex_
     std::exception_ptr error_;
 };
 
