@@ -118,17 +118,46 @@ std::array<float, 4> TransferFunction::evaluate(double value) const {
             static_cast<float>((*p)[4])};
 }
 
-double TransferFunction::gradient_factor(double magnitude) const {
-    const std::size_t n = gradient.size();
-    if (n == 0) return 1.0;
-    const std::array<double, 2>* p = gradient.data();  // called per voxel: plain pointers, no iterators
-    if (magnitude <= p[0][0]) return p[0][1];
-    if (magnitude >= p[n - 1][0]) return p[n - 1][1];
-    std::size_t s = 0;  // ramps have a handful of points: a linear scan beats a binary search
-    while (p[s + 1][0] <= magnitude) ++s;
-    // p[s][0] <= magnitude < p[s + 1][0], so the segment has a length.
-    return p[s][1] + (magnitude - p[s][0]) / (p[s + 1][0] - p[s][0]) * (p[s + 1][1] - p[s][1]);
-}
+namespace {
+
+// The gradient-magnitude opacity factor, piecewise linear through the points (constant beyond the ends),
+// evaluated on squared magnitudes: most voxels fall where the ramp is flat and need neither the square root
+// nor the interpolation. Built once per classification.
+class GradientRamp {
+public:
+    explicit GradientRamp(const std::vector<std::array<double, 2>>& points) {
+        if (points.empty()) return;
+        // Magnitudes are >= 0: the ramp from 0 on, so that squaring keeps the points in order.
+        add(0.0, value_at(points, 0.0));
+        for (const auto& p : points)
+            if (p[0] > 0) add(p[0], p[1]);
+    }
+    double operator()(double magnitude_squared) const {
+        if (x_.empty()) return 1.0;
+        if (magnitude_squared >= x2_.back()) return y_.back();
+        std::size_t s = 0;  // ramps have a handful of points: a linear scan beats a binary search
+        while (x2_[s + 1] <= magnitude_squared) ++s;
+        if (y_[s] == y_[s + 1]) return y_[s];
+        return y_[s] + (std::sqrt(magnitude_squared) - x_[s]) * slope_[s];
+    }
+
+private:
+    void add(double x, double y) {
+        if (!x_.empty()) slope_.push_back(x > x_.back() ? (y - y_.back()) / (x - x_.back()) : 0.0);
+        x_.push_back(x), x2_.push_back(x * x), y_.push_back(y);
+    }
+    static double value_at(const std::vector<std::array<double, 2>>& p, double m) {
+        if (m <= p.front()[0]) return p.front()[1];
+        if (m >= p.back()[0]) return p.back()[1];
+        std::size_t s = 0;
+        while (p[s + 1][0] <= m) ++s;
+        return p[s][1] + (m - p[s][0]) / (p[s + 1][0] - p[s][0]) * (p[s + 1][1] - p[s][1]);
+    }
+
+    std::vector<double> x_, x2_, y_, slope_;
+};
+
+}  // namespace
 
 namespace {
 
@@ -148,6 +177,7 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
     cache->normal.allocate(n);
     const auto& dims = grid.dims();
     const bool use_gradient = !grid.is_rgba() && !transfer.gradient.empty();
+    const GradientRamp gradient_ramp(transfer.gradient);
     const float threshold = static_cast<float>(transfer.min_voxel_opacity);
     const Mat4& normal_matrix = grid.normal_matrix();
     std::vector<std::size_t> counts(dims[2], 0);
@@ -196,7 +226,7 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
                     std::uint16_t code = static_cast<std::uint16_t>(kNoNormal);
                     if (a > 0) {
                         const Vec3 g = gradient_at(read, dims, i, j, k, inner_row);
-                        if (use_gradient) a *= static_cast<float>(transfer.gradient_factor(length(g)));
+                        if (use_gradient) a *= static_cast<float>(gradient_ramp(dot(g, g)));
                         a = std::min(a, 1.0f);
                         if (a > threshold)
                             code = static_cast<std::uint16_t>(encode_normal(normal_matrix.vector(g)));

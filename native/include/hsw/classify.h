@@ -23,7 +23,6 @@ struct TransferFunction {
     void validate() const;
     // Colour and alpha at a value (clamped at the ends).
     std::array<float, 4> evaluate(double value) const;
-    double gradient_factor(double magnitude) const;
 };
 
 // One classified, non-transparent voxel, packed into 10 bytes because the compositor streams millions of them
