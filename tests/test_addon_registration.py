@@ -4,10 +4,12 @@ registered."""
 from __future__ import annotations
 
 import bpy
+import numpy as np
 import pytest
 
 import hybrid_shearwarp
 from hybrid_shearwarp.blender import registration
+from hybrid_shearwarp.core import render as core_render
 
 ENGINE = "HYBRID_SHEARWARP"
 
@@ -35,6 +37,8 @@ def _traces() -> dict[str, object]:
         "shared panels": sorted(p.__name__ for p in bpy.types.Panel.__subclasses__()
                                 if ENGINE in getattr(p, "COMPAT_ENGINES", ())
                                 and not p.__module__.startswith(hybrid_shearwarp.__name__)),
+        # The renderer's kept working memory and worker threads (a render while registered makes them).
+        "render buffers": getattr(core_render._per_thread, "buffers", None) is not None,
     }
 
 
@@ -56,6 +60,12 @@ def _operator_registered() -> bool:
     return True
 
 
+def _render_something() -> None:
+    volume = hybrid_shearwarp.Volume(np.ones((4, 4, 4), np.float32), np.eye(4))
+    camera = hybrid_shearwarp.Camera.look_at((0, -20, 0), (1.5, 1.5, 1.5), width=16, height=16, ortho_scale=8)
+    hybrid_shearwarp.render(hybrid_shearwarp.Scene(volume=volume), camera)
+
+
 def test_register_unregister_twice_leaves_nothing_behind(unregistered):
     clean = _traces()
     assert not any(clean.values())
@@ -65,6 +75,8 @@ def test_register_unregister_twice_leaves_nothing_behind(unregistered):
         assert all(cls.is_registered for cls in registration.CLASSES)
         assert bpy.context.scene.hybrid_shearwarp.image_name == "Hybrid Shear-Warp"
         assert "RENDER_PT_format" in _traces()["shared panels"]
+        _render_something()
+        assert _traces()["render buffers"]
         hybrid_shearwarp.unregister()
         assert _traces() == clean
         assert not _operator_registered()

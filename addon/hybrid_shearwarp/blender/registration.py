@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import bpy
 
+from ..core.render import release_render_buffers
 from ..ui import operators, panels, properties
 from .engine import ENGINE_ID, HybridShearWarpRenderEngine
 from .image import discard_pending
@@ -49,6 +50,7 @@ def unregister() -> None:
         return
     discard_pending()
     grid_cache.clear()
+    release_render_buffers()
     for panel in _shared_panels:
         panel.COMPAT_ENGINES.discard(ENGINE_ID)
     _shared_panels.clear()

@@ -89,8 +89,9 @@ def _native_scene(scene: Scene, camera: Camera) -> _core.SceneData:
     return data
 
 
-# Each rendering thread keeps the compositor's working memory between renders (fresh pages cost 10-20 % of a
-# frame), unless a render needed more than this many intermediate pixels (about 48 bytes each).
+# Each rendering thread keeps the compositor's working memory and its worker threads between renders (fresh
+# pages cost 10-20 % of a frame, starting threads 0.1 ms), unless a render needed more than this many
+# intermediate pixels (about 48 bytes each).
 _KEEP_BUFFERS_UP_TO_PIXELS = 4 * 1024 * 1024
 _per_thread = threading.local()
 
@@ -112,6 +113,12 @@ def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None,
     if stats is not None:
         stats.update(info)
     return image
+
+
+def release_render_buffers() -> None:
+    """Free the working memory and worker threads this thread keeps between renders (the next render makes
+    them again). The add-on calls it when it is unregistered."""
+    _per_thread.buffers = None
 
 
 def render_reference(scene: Scene, camera: Camera, step: float | None = None, **settings: Any) -> np.ndarray:
