@@ -157,12 +157,25 @@ private:
     std::vector<double> x_, x2_, y_, slope_;
 };
 
-}  // namespace
-
-namespace {
-
 // [0, 1] -> 0..65535, to nearest.
 std::uint16_t pack_unit(float v) { return static_cast<std::uint16_t>(std::clamp(v, 0.0f, 1.0f) * 65535.0f + 0.5f); }
+
+// The classified voxel at grid index `index` (which must be non-transparent), packed.
+ClassifiedVoxel classified_voxel(const VolumeGrid& grid, const ClassificationCache& classes, std::size_t index) {
+    ClassifiedVoxel out{};
+    if (!classes.packed_color_table.empty()) {
+        const auto& c = classes.packed_color_table[static_cast<std::size_t>(grid.value(index) + classes.color_offset)];
+        out.r = c[0], out.g = c[1], out.b = c[2];
+    } else {
+        const auto c = voxel_color(grid, classes, index);
+        const float to_unit = 1.0f / classes.color_scale;
+        out.r = pack_unit(c[0] * to_unit), out.g = pack_unit(c[1] * to_unit), out.b = pack_unit(c[2] * to_unit);
+    }
+    // A stored voxel keeps some opacity, however little.
+    out.alpha = std::max<std::uint16_t>(pack_unit(classes.alpha[index]), 1);
+    out.normal = classes.normal[index];
+    return out;
+}
 
 }  // namespace
 
@@ -183,7 +196,9 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
     std::vector<std::size_t> counts(dims[2], 0);
     std::vector<float> brightest(dims[2], 0.0f);  // per slice: the largest colour component of a kept voxel
     std::vector<std::vector<VoxelRun>> slice_runs(dims[2]);
-    cache->row_run_begin.assign(dims[1] * dims[2] + 1, 0);
+    const std::size_t grid_rows = dims[1] * dims[2];
+    cache->row_run_begin.assign(grid_rows + 1, 0);
+    cache->row_voxel_begin.assign(grid_rows + 1, 0);
 
     // Integer data: tabulate the transfer function once per possible value.
     std::vector<float> alpha_table;
@@ -205,9 +220,9 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
         float scale = 0;
         for (const auto& p : transfer.points) scale = std::max({scale, float(p[1]), float(p[2]), float(p[3])});
         cache->color_scale = scale > 0 ? scale : 1.0f;
+        const float to_unit = 1.0f / cache->color_scale;
         for (const auto& c : cache->color_table)
-            cache->packed_color_table.push_back({pack_unit(c[0] / cache->color_scale), pack_unit(c[1] / cache->color_scale),
-                                                 pack_unit(c[2] / cache->color_scale)});
+            cache->packed_color_table.push_back({pack_unit(c[0] * to_unit), pack_unit(c[1] * to_unit), pack_unit(c[2] * to_unit)});
     }
     const float offset = static_cast<float>(cache->color_offset);
     with_reader(grid, [&](auto read) {
@@ -215,7 +230,8 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
             std::size_t count = 0;
             std::vector<VoxelRun>& runs = slice_runs[k];
             for (std::size_t j = 0; j < dims[1]; ++j) {
-                const std::size_t runs_before = runs.size(), row_start = grid.linear_index(0, j, k);
+                const std::size_t runs_before = runs.size(), count_before = count;
+                const std::size_t row_start = grid.linear_index(0, j, k);
                 const bool inner_row = j > 0 && k > 0 && j + 1 < dims[1] && k + 1 < dims[2];
                 for (std::size_t i = 0; i < dims[0]; ++i) {
                     const std::size_t idx = row_start + i;
@@ -246,14 +262,18 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
                             runs.push_back({static_cast<std::uint32_t>(i), 1});
                     }
                 }
-                cache->row_run_begin[k * dims[1] + j + 1] = runs.size() - runs_before;  // a count, summed below
+                // Counts, summed into offsets below.
+                cache->row_run_begin[k * dims[1] + j + 1] = runs.size() - runs_before;
+                cache->row_voxel_begin[k * dims[1] + j + 1] = count - count_before;
             }
             counts[k] = count;
         });
     });
     for (std::size_t c : counts) cache->nontransparent += c;
-    for (std::size_t row = 0; row + 1 < cache->row_run_begin.size(); ++row)
+    for (std::size_t row = 0; row < grid_rows; ++row) {
         cache->row_run_begin[row + 1] += cache->row_run_begin[row];
+        cache->row_voxel_begin[row + 1] += cache->row_voxel_begin[row];
+    }
     cache->runs.reserve(cache->row_run_begin.back());
     for (auto& runs : slice_runs) {
         cache->runs.insert(cache->runs.end(), runs.begin(), runs.end());
@@ -266,13 +286,6 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
     }
     require_memory(static_cast<double>(cache->nontransparent) * sizeof(ClassifiedVoxel) * 2.5 + 6.0 * n,
                    "the run-length encoded volume");
-    const std::size_t grid_rows = dims[1] * dims[2];
-    cache->row_voxel_begin.assign(grid_rows + 1, 0);
-    for (std::size_t row = 0; row < grid_rows; ++row) {
-        std::size_t voxels = 0;
-        for (std::size_t r = cache->row_run_begin[row]; r < cache->row_run_begin[row + 1]; ++r) voxels += cache->runs[r].length;
-        cache->row_voxel_begin[row + 1] = cache->row_voxel_begin[row] + voxels;
-    }
     cache->packed.resize(cache->row_voxel_begin.back());
     workers.parallel_for(grid_rows, [&](std::size_t row, int) {
         std::size_t out = cache->row_voxel_begin[row];
@@ -294,21 +307,6 @@ std::array<float, 3> voxel_color(const VolumeGrid& grid, const ClassificationCac
     return {std::max(c[0], 0.0f), std::max(c[1], 0.0f), std::max(c[2], 0.0f)};
 }
 
-ClassifiedVoxel classified_voxel(const VolumeGrid& grid, const ClassificationCache& classes, std::size_t index) {
-    ClassifiedVoxel out{};
-    if (!classes.packed_color_table.empty()) {
-        const auto& c = classes.packed_color_table[static_cast<std::size_t>(grid.value(index) + classes.color_offset)];
-        out.r = c[0], out.g = c[1], out.b = c[2];
-    } else {
-        const auto c = voxel_color(grid, classes, index);
-        const float to_unit = 1.0f / classes.color_scale;
-        out.r = pack_unit(c[0] * to_unit), out.g = pack_unit(c[1] * to_unit), out.b = pack_unit(c[2] * to_unit);
-    }
-    // A stored voxel keeps some opacity, however little.
-    out.alpha = std::max<std::uint16_t>(pack_unit(classes.alpha[index]), 1);
-    out.normal = classes.normal[index];
-    return out;
-}
 
 std::shared_ptr<const RleVolume> classified_rle(const VolumeGrid& grid, const TransferFunction& transfer, int axis,
                                                 Workers& workers, double* seconds_spent) {

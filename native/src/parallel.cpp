@@ -20,8 +20,8 @@ inline void cpu_relax() {
 }
 
 // A render's stages follow each other within microseconds, and a sleeping thread takes tens of microseconds to
-// wake on a shared machine: so both sides spin this long before they sleep. Short enough that an idle pool
-// (between renders it is destroyed anyway) costs nothing measurable.
+// wake on a shared machine: so both sides spin this long before they sleep. Short enough that a pool kept
+// between renders costs nothing measurable while it waits (it sleeps after the spin).
 constexpr auto kSpin = std::chrono::microseconds(50);
 
 // Spins until done() or kSpin has passed; true when done() held.

@@ -324,7 +324,8 @@ void rasterize_triangle(const RasterInput& in, bool lit, const ScreenVertex& a, 
     // The one dispatch point of the fill kernels.
     switch (kind) {
         case Varying::Key:
-            return perspective ? fill_triangle<true, Varying::Key>(t, zlists) : fill_triangle<false, Varying::Key>(t, zlists);
+            return perspective ? fill_triangle<true, Varying::Key>(t, zlists)
+                               : fill_triangle<false, Varying::Key>(t, zlists);
         case Varying::KeyAndColour:
             return perspective ? fill_triangle<true, Varying::KeyAndColour>(t, zlists)
                                : fill_triangle<false, Varying::KeyAndColour>(t, zlists);

@@ -137,7 +137,8 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
         rle = classified_rle(*scene.volume, prep.transfer, f.axis, workers, &classify_seconds);
         stats["classify_seconds"] = classify_seconds;
         auto t = Clock::now();
-        shading = std::make_unique<VoxelShading>(prep.volume_shader, prep.view.forward * -1.0, rle->color_scale, workers);
+        shading = std::make_unique<VoxelShading>(prep.volume_shader, prep.view.forward * -1.0, rle->color_scale,
+                                                 workers);
         stats["shade_seconds"] = seconds_since(t);
         stats["stored_voxels"] = double(rle->voxels.size());
     }

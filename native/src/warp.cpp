@@ -65,9 +65,12 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
     std::vector<int> pair_lo(static_cast<std::size_t>(H) + 1), pair_hi(static_cast<std::size_t>(H) + 1);
     for (long long y0 = -1; y0 < H; ++y0) {
         long long lo = W, hi = -1;
-        for (long long y = std::max(y0, 0LL); y <= std::min(y0 + 1, H - 1); ++y)
-            lo = std::min(lo, row_lo[static_cast<std::size_t>(y)]), hi = std::max(hi, row_hi[static_cast<std::size_t>(y)]);
-        pair_lo[static_cast<std::size_t>(y0 + 1)] = static_cast<int>(lo), pair_hi[static_cast<std::size_t>(y0 + 1)] = static_cast<int>(hi);
+        for (long long y = std::max(y0, 0LL); y <= std::min(y0 + 1, H - 1); ++y) {
+            const auto row = static_cast<std::size_t>(y);
+            lo = std::min(lo, row_lo[row]), hi = std::max(hi, row_hi[row]);
+        }
+        const auto pair = static_cast<std::size_t>(y0 + 1);
+        pair_lo[pair] = static_cast<int>(lo), pair_hi[pair] = static_cast<int>(hi);
     }
     // Bilinear lookups reach one pixel beyond: the open box (lo - 1, hi + 1) in intermediate coordinates.
     const float lo_x = float(bx0 - 1), hi_x = float(bx1 + 1), lo_y = float(by0 - 1), hi_y = float(by1 + 1);
@@ -111,7 +114,6 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
         row.zeros(0, px_begin);
         row.zeros(px_end, width);
         ni += di * px_begin, nj += dj * px_begin, nw += dw * px_begin, nv += dv * px_begin;
-        // The bilinear lookup of intermediate point (x, y); zero outside what holds anything.
         // Copies of what the lookup reads, so that the compiler need not reload them after every store.
         const int w = static_cast<int>(W), h = static_cast<int>(H);
         const int* const lo_of_pair = pair_lo.data();
@@ -121,6 +123,7 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
         int cell_x = -2, cell_y = -2;
         bool cell_empty = true;
         Float4 base{}, along_x{}, along_y{}, cross{};
+        // The bilinear lookup of intermediate point (x, y); zero outside what holds anything.
         auto lookup = [&, w, h, lo_of_pair, hi_of_pair](float x, float y) -> Float4 {
             if (!(x > lo_x && y > lo_y && x < hi_x && y < hi_y)) return Float4{0, 0, 0, 0};
             const float xf = std::floor(x), yf = std::floor(y);

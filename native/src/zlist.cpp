@@ -25,10 +25,9 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     store_.heads.resize(pixels);
     store_.flags.resize(pixels);
     workers.parallel_for(static_cast<std::size_t>(bands_), [&](std::size_t band, int) {
-        const std::size_t begin = band * static_cast<std::size_t>(band_rows_) * width_;
-        const std::size_t count = std::min(pixels, begin + static_cast<std::size_t>(band_rows_) * width_) - begin;
-        std::fill_n(store_.heads.begin() + static_cast<std::ptrdiff_t>(begin), count, nullptr);
-        std::fill_n(store_.flags.begin() + static_cast<std::ptrdiff_t>(begin), count, nullptr);
+        const auto [begin, end] = band_pixels(band);
+        std::fill_n(store_.heads.begin() + static_cast<std::ptrdiff_t>(begin), end - begin, nullptr);
+        std::fill_n(store_.flags.begin() + static_cast<std::ptrdiff_t>(begin), end - begin, nullptr);
     });
 }
 
@@ -78,8 +77,7 @@ std::size_t ZlistBuffer::live_nodes() const {
 ZlistBuffer::Coverage ZlistBuffer::coverage(Workers& workers) const {
     std::vector<Coverage> per_band(static_cast<std::size_t>(bands_));
     workers.parallel_for(static_cast<std::size_t>(bands_), [&](std::size_t band, int) {
-        const std::size_t begin = band * static_cast<std::size_t>(band_rows_) * width_;
-        const std::size_t end = std::min(store_.heads.size(), begin + static_cast<std::size_t>(band_rows_) * width_);
+        const auto [begin, end] = band_pixels(band);
         Coverage& c = per_band[band];
         for (std::size_t p = begin; p < end; ++p) {
             std::size_t length = 0;

@@ -11,23 +11,21 @@ from __future__ import annotations
 import numpy as np
 
 
-def _rows_and_cofactors(linear: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _cofactors_and_determinant(linear: np.ndarray) -> tuple[np.ndarray, float]:
     rows = np.asarray(linear, dtype=np.float64)[:3, :3]
     cofactors = np.array([np.cross(rows[1], rows[2]), np.cross(rows[2], rows[0]), np.cross(rows[0], rows[1])])
-    return rows, cofactors
+    return cofactors, float((rows[0] * cofactors[0]).sum())
 
 
 def determinant3(linear: np.ndarray) -> float:
     """The determinant of the upper-left 3x3 block."""
-    rows, cofactors = _rows_and_cofactors(linear)
-    return float((rows[0] * cofactors[0]).sum())
+    return _cofactors_and_determinant(linear)[1]
 
 
 def inverse_transpose3(linear: np.ndarray) -> np.ndarray:
     """``inv(linear).T`` of the upper-left 3x3 block (how normals transform). Raises ``ValueError`` when the
     block is singular."""
-    rows, cofactors = _rows_and_cofactors(linear)
-    det = float((rows[0] * cofactors[0]).sum())
+    cofactors, det = _cofactors_and_determinant(linear)
     if det == 0 or not np.isfinite(det):
         raise ValueError("singular 3x3 matrix")
     return cofactors / det

@@ -43,14 +43,12 @@ struct RleVolume;  // rle.h
 template <class T>
 class DenseArray {
 public:
-    void allocate(std::size_t n) { data_.reset(new T[n]), size_ = n; }
+    void allocate(std::size_t n) { data_.reset(new T[n]); }
     T& operator[](std::size_t i) { return data_[i]; }
     const T& operator[](std::size_t i) const { return data_[i]; }
-    std::size_t size() const { return size_; }
 
 private:
     std::unique_ptr<T[]> data_;
-    std::size_t size_ = 0;
 };
 
 struct VoxelRun {
@@ -84,8 +82,6 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
 
 // The straight colour of the voxel at grid index `index`, unquantised.
 std::array<float, 3> voxel_color(const VolumeGrid& grid, const ClassificationCache& classes, std::size_t index);
-// The classified voxel at grid index `index` (which must be non-transparent), packed.
-ClassifiedVoxel classified_voxel(const VolumeGrid& grid, const ClassificationCache& classes, std::size_t index);
 
 // The cached run-length volume for `axis` under `transfer`, building what is missing (thread safe).
 std::shared_ptr<const RleVolume> classified_rle(const VolumeGrid& grid, const TransferFunction& transfer, int axis,

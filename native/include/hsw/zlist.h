@@ -4,7 +4,9 @@
 // list stops growing and the nodes behind are freed. Nodes live in per-band arenas with free lists.
 #include <cstddef>
 #include <cstdint>
+#include <algorithm>
 #include <memory>
+#include <utility>
 #include <vector>
 
 #include "hsw/parallel.h"
@@ -108,6 +110,12 @@ public:
 
 private:
     void insert_into_list(std::size_t pixel, std::size_t band, const ZNode& fragment);
+    // The pixels [first, last) of a band's rows.
+    std::pair<std::size_t, std::size_t> band_pixels(std::size_t band) const {
+        const std::size_t rows = static_cast<std::size_t>(band_rows_), w = static_cast<std::size_t>(width_);
+        const std::size_t first = band * rows * w;
+        return {first, std::min(static_cast<std::size_t>(height_) * w, first + rows * w)};
+    }
 
     int width_, height_, band_shift_ = 0, band_rows_ = 1, bands_ = 0;
     float threshold_;
