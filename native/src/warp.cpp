@@ -91,6 +91,12 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
         const float x_start = static_cast<float>(f.scale_i * ni / nw - f.origin_x);
         const float y_start = static_cast<float>(f.scale_j * nj / nw - f.origin_y);
         const float x_step = static_cast<float>(f.scale_i * di / nw), y_step = static_cast<float>(f.scale_j * dj / nw);
+        // Orthographic: the intermediate point of pixel px of this row (monotonic in px on each axis).
+        auto at = [&](int px, float& x, float& y) {
+            x = x_start + x_step * float(px);
+            y = y_start + y_step * float(px);
+        };
+        auto in_box = [&](float x, float y) { return x > lo_x && y > lo_y && x < hi_x && y < hi_y; };
         int px_begin = 0, px_end = width;
         if (!f.perspective) {
             // Pixels of this row whose lookup lands inside the box: an interval of px per axis.
@@ -110,6 +116,11 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
                 return;
             }
             px_begin = static_cast<int>(first), px_end = static_cast<int>(last) + 1;
+            // Made exact with the lookup's own arithmetic (the box test passes on an interval of px, as x and y
+            // are monotonic in px), so that the loop below needs no test.
+            float x, y;
+            while (px_begin < px_end && (at(px_begin, x, y), !in_box(x, y))) ++px_begin;
+            while (px_end > px_begin && (at(px_end - 1, x, y), !in_box(x, y))) --px_end;
         }
         row.zeros(0, px_begin);
         row.zeros(px_end, width);
@@ -119,17 +130,15 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
         const int* const lo_of_pair = pair_lo.data();
         const int* const hi_of_pair = pair_hi.data();
         // Magnified, neighbouring output pixels fall in the same cell of four texels: its bilinear form
-        // v = a + fx (b - a) + fy ((c - a) + fx (a - b - c + d)) is set up once per cell.
-        int cell_x = -2, cell_y = -2;
+        // v = a + fx (b - a) + fy ((c - a) + fx (a - b - c + d)) is set up once per cell, at (cell_x, cell_y).
+        float cell_x = -2, cell_y = -2;
         bool cell_empty = true;
         Float4 base{}, along_x{}, along_y{}, cross{};
-        // The bilinear lookup of intermediate point (x, y); zero outside what holds anything.
-        auto lookup = [&, w, h, lo_of_pair, hi_of_pair](float x, float y) -> Float4 {
-            if (!(x > lo_x && y > lo_y && x < hi_x && y < hi_y)) return Float4{0, 0, 0, 0};
-            const float xf = std::floor(x), yf = std::floor(y);
-            const int x0 = static_cast<int>(xf), y0 = static_cast<int>(yf);  // within [-1, W - 1] x [-1, H - 1]
-            if (x0 != cell_x || y0 != cell_y) {
-                cell_x = x0, cell_y = y0;
+        // Bilinear lookup of a point (x, y) in the box, whose cell corner is (xf, yf) = floor(x, y).
+        auto lookup = [&, w, h, lo_of_pair, hi_of_pair](float x, float y, float xf, float yf) -> Float4 {
+            if (xf != cell_x || yf != cell_y) {
+                cell_x = xf, cell_y = yf;
+                const int x0 = static_cast<int>(xf), y0 = static_cast<int>(yf);  // in [-1, W - 1] x [-1, H - 1]
                 // Both rows empty around x0: nothing to fetch.
                 cell_empty = x0 + 1 < lo_of_pair[y0 + 1] || x0 > hi_of_pair[y0 + 1];
                 if (!cell_empty) {
@@ -149,8 +158,11 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
             return base + fx * along_x + fy * (along_y + fx * cross);
         };
         if (!f.perspective) {
-            for (int px = px_begin; px < px_end; ++px)
-                row.put(px, lookup(x_start + x_step * float(px), y_start + y_step * float(px)));
+            for (int px = px_begin; px < px_end; ++px) {
+                float x, y;
+                at(px, x, y);
+                row.put(px, lookup(x, y, std::floor(x), std::floor(y)));
+            }
             return;
         }
         for (int px = px_begin; px < px_end; ++px, ni += di, nj += dj, nw += dw, nv += dv) {
@@ -159,8 +171,9 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
                 continue;
             }
             const double inv = 1.0 / nw;
-            row.put(px, lookup(static_cast<float>(f.scale_i * (ni * inv) - f.origin_x),
-                               static_cast<float>(f.scale_j * (nj * inv) - f.origin_y)));
+            const float x = static_cast<float>(f.scale_i * (ni * inv) - f.origin_x);
+            const float y = static_cast<float>(f.scale_j * (nj * inv) - f.origin_y);
+            row.put(px, in_box(x, y) ? lookup(x, y, std::floor(x), std::floor(y)) : Float4{0, 0, 0, 0});
         }
         },
         8);
