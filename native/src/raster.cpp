@@ -11,8 +11,10 @@ namespace hsw {
 
 namespace {
 
-// Per-vertex values interpolated across a triangle: key, straight RGBA, world normal, world position.
-constexpr int kAttrs = 11;
+// Values interpolated across a (clipped) triangle: the key and the barycentric coordinates (b1, b2) of the mesh
+// triangle, from which every other vertex value is blended per fragment (b0 = 1 - b1 - b2). Three planes per
+// triangle, whatever it carries: most triangles of a dense mesh draw a pixel or two.
+constexpr int kAttrs = 3;
 using Attrs = std::array<double, kAttrs>;
 
 struct ClipVertex {
@@ -55,16 +57,32 @@ void clip_polygon(std::vector<ClipVertex>& poly, const std::vector<ClipPlane>& p
     }
 }
 
-// Each mesh vertex once: its intermediate-image position, and whether every clip plane keeps it. Every
-// triangle takes its unclipped vertices from here, so coverage tests and fills see the very same numbers.
+// Each mesh vertex once: its intermediate-image position and key. Every triangle takes its unclipped vertices
+// from here, so coverage tests and fills see the very same numbers.
 struct ProjectedVertex {
-    double x, y, w;
-    bool kept;
+    double x, y, w, key;
+};
+
+// Pixel-centre columns and row around a vertex, clamped to the image: ceil(x -+ margin), ceil(y); row -1 where a
+// clip plane removes the vertex. A triangle whose corners share a row value, or whose lowest column below exceeds
+// no highest column above, covers no pixel centre; most of a dense mesh's triangles end there, so this test
+// reads a compact array of its own.
+struct PixelCell {
+    std::int32_t column_lo, column_hi, row;
+    bool kept() const { return row >= 0; }
+};
+
+struct ProjectedMesh {
+    std::vector<ProjectedVertex> vertices;
+    std::vector<PixelCell> cells;
+    bool kept(const std::int32_t* triangle) const {
+        return cells[static_cast<std::size_t>(triangle[0])].kept() && cells[static_cast<std::size_t>(triangle[1])].kept() &&
+               cells[static_cast<std::size_t>(triangle[2])].kept();
+    }
 };
 
 struct ScreenVertex {
     double x, y, w;
-    Attrs attr;    // the vertex's attributes
     Attrs attr_w;  // attributes times w (perspective-correct interpolation)
 };
 
@@ -84,63 +102,75 @@ struct Setup {
 };
 
 // Clipped polygon of one triangle in intermediate coordinates; false when nothing is left.
-bool setup_polygon(const RasterInput& in, const MeshData& mesh, const std::vector<ProjectedVertex>& projected,
-                   std::size_t t, Setup& s, std::vector<ScreenVertex>& out) {
+bool setup_polygon(const RasterInput& in, const MeshData& mesh, const ProjectedMesh& projected, std::size_t t,
+                   Setup& s, std::vector<ScreenVertex>& out) {
     const Factorization& f = *in.factor;
     const std::int32_t* idx = &mesh.triangles[3 * t];
-    Vec3 world[3];
-    for (int c = 0; c < 3; ++c) world[c] = mesh.vertex(static_cast<std::size_t>(idx[c]));
-    const bool smooth = !mesh.normals.empty();
-    const Vec3 face = smooth ? Vec3{} : normalized(cross(world[1] - world[0], world[2] - world[0]));
-    bool all_kept = true;
+    constexpr double corner[3][2] = {{0, 0}, {1, 0}, {0, 1}};
+    out.clear();
+    const ProjectedVertex* pv[3];
+    for (int c = 0; c < 3; ++c) pv[c] = &projected.vertices[static_cast<std::size_t>(idx[c])];
+    if (projected.kept(idx)) {
+        for (int c = 0; c < 3; ++c) {
+            const ProjectedVertex& v = *pv[c];
+            out.push_back({v.x, v.y, v.w, {v.key * v.w, corner[c][0] * v.w, corner[c][1] * v.w}});
+        }
+        return true;
+    }
     s.poly.clear();
     for (int c = 0; c < 3; ++c) {
         ClipVertex v;
-        v.p = f.world_to_perm.point(world[c]);
-        v.attr[0] = f.key(v.p.z);
-        const float* col = mesh.per_vertex_colors ? &mesh.colors[4 * static_cast<std::size_t>(idx[c])]
-                                                  : &mesh.colors[4 * t];
-        for (int q = 0; q < 4; ++q) v.attr[1 + q] = col[q];
-        Vec3 n = face;
-        if (smooth) {
-            const float* nn = &mesh.normals[3 * static_cast<std::size_t>(idx[c])];
-            n = {nn[0], nn[1], nn[2]};
-        }
-        for (int q = 0; q < 3; ++q) v.attr[5 + q] = n[q], v.attr[8 + q] = world[c][q];
+        v.p = f.world_to_perm.point(mesh.vertex(static_cast<std::size_t>(idx[c])));
+        v.attr = {pv[c]->key, corner[c][0], corner[c][1]};
         v.source = idx[c];
-        all_kept = all_kept && projected[static_cast<std::size_t>(idx[c])].kept;
         s.poly.push_back(v);
     }
-    if (!all_kept) clip_polygon(s.poly, in.clip_planes, s.tmp);
+    clip_polygon(s.poly, in.clip_planes, s.tmp);
     if (s.poly.size() < 3) return false;
-    out.clear();
     for (const ClipVertex& v : s.poly) {
         ScreenVertex sv;
-        if (v.source >= 0) {
-            const ProjectedVertex& pv = projected[static_cast<std::size_t>(v.source)];
-            sv.x = pv.x, sv.y = pv.y, sv.w = pv.w;
+        if (v.source >= 0) {  // as in the neighbouring triangles that no plane cuts
+            const ProjectedVertex& kept = projected.vertices[static_cast<std::size_t>(v.source)];
+            sv.x = kept.x, sv.y = kept.y, sv.w = kept.w;
         } else {
             f.to_intermediate(v.p, sv.x, sv.y, sv.w);
         }
-        sv.attr = v.attr;
         for (int q = 0; q < kAttrs; ++q) sv.attr_w[q] = v.attr[q] * sv.w;
         out.push_back(sv);
     }
     return true;
 }
 
-std::vector<ProjectedVertex> project_vertices(const RasterInput& in, const MeshData& mesh, Workers& workers) {
+// ceil(v) clamped to [0, limit] (NaN: 0).
+std::int32_t clamped_ceil(double v, int limit) {
+    const double c = std::ceil(v);
+    return c > 0 ? (c < limit ? static_cast<std::int32_t>(c) : limit) : 0;
+}
+
+// No column of pixel centres between a triangle's extreme x means nothing to fill (half open, as in y). Widened by
+// far more than the rounding of the fill's edge crossings, so that the test never drops what the fill would draw.
+constexpr double kColumnMargin = 1e-7;
+
+ProjectedMesh project_vertices(const RasterInput& in, const MeshData& mesh, Workers& workers) {
     const Factorization& f = *in.factor;
-    std::vector<ProjectedVertex> out(mesh.vertex_count());
-    const std::size_t chunk = 8192;
-    workers.parallel_for((out.size() + chunk - 1) / chunk, [&](std::size_t c, int) {
-        for (std::size_t v = c * chunk; v < std::min(out.size(), (c + 1) * chunk); ++v) {
+    ProjectedMesh out;
+    const std::size_t n = mesh.vertex_count(), chunk = 8192;
+    out.vertices.resize(n);
+    out.cells.resize(n);
+    workers.parallel_for((n + chunk - 1) / chunk, [&](std::size_t c, int) {
+        for (std::size_t v = c * chunk; v < std::min(n, (c + 1) * chunk); ++v) {
             const Vec3 p = f.world_to_perm.point(mesh.vertex(v));
             bool kept = true;
             for (const ClipPlane& plane : in.clip_planes) kept = kept && plane.signed_distance(p) <= 0;
-            double x = 0, y = 0, w = 0;
-            if (kept) f.to_intermediate(p, x, y, w);
-            out[v] = {x, y, w, kept};
+            ProjectedVertex& pv = out.vertices[v];
+            pv = {0, 0, 0, f.key(p.z)};
+            if (!kept) {
+                out.cells[v] = {0, 0, -1};
+                continue;
+            }
+            f.to_intermediate(p, pv.x, pv.y, pv.w);
+            out.cells[v] = {clamped_ceil(pv.x - kColumnMargin, f.width), clamped_ceil(pv.x + kColumnMargin, f.width),
+                            clamped_ceil(pv.y, f.height)};
         }
     });
     return out;
@@ -182,21 +212,23 @@ bool row_span(const Vertex* const v[3], int y, int width, int& x0, int& x1) {
 // Rows [first, last] of the intermediate image where the triangle covers pixel centres; false when it covers
 // none. Exact for triangles no clip plane touches (the usual case: most triangles of a dense mesh cover no
 // pixel centre and are dropped here); others are bounded by their clipped polygon.
-bool covered_rows(const RasterInput& in, const MeshData& mesh, const std::vector<ProjectedVertex>& projected,
-                  std::size_t t, Setup& s, std::vector<ScreenVertex>& poly, int& first, int& last) {
+bool covered_rows(const RasterInput& in, const MeshData& mesh, const ProjectedMesh& projected, std::size_t t,
+                  Setup& s, std::vector<ScreenVertex>& poly, int& first, int& last) {
     const Factorization& f = *in.factor;
     const std::int32_t* idx = &mesh.triangles[3 * t];
-    const ProjectedVertex* v[3] = {&projected[idx[0]], &projected[idx[1]], &projected[idx[2]]};
-    double ymin, ymax;
-    if (v[0]->kept && v[1]->kept && v[2]->kept) {
-        ymin = std::min({v[0]->y, v[1]->y, v[2]->y}), ymax = std::max({v[0]->y, v[1]->y, v[2]->y});
-        const int y0 = std::max(0, static_cast<int>(std::ceil(ymin)));
-        const int y1 = std::min(f.height, static_cast<int>(std::ceil(ymax)));
-        // No column of pixel centres between the extreme x: nothing to fill (half open, as in y). Widened by far
-        // more than the rounding of the fill's edge crossings, so that it never drops what the fill would draw.
-        constexpr double margin = 1e-7;
-        const double xmin = std::min({v[0]->x, v[1]->x, v[2]->x}), xmax = std::max({v[0]->x, v[1]->x, v[2]->x});
-        if (y0 >= y1 || !(std::ceil(xmin - margin) < std::ceil(xmax + margin))) return false;
+    const PixelCell& c0 = projected.cells[static_cast<std::size_t>(idx[0])];
+    const PixelCell& c1 = projected.cells[static_cast<std::size_t>(idx[1])];
+    const PixelCell& c2 = projected.cells[static_cast<std::size_t>(idx[2])];
+    if (c0.kept() && c1.kept() && c2.kept()) {
+        // The corners' clamped pixel-centre rows and columns bound what the fill reaches.
+        const int y0 = std::min(c0.row, std::min(c1.row, c2.row)), y1 = std::max(c0.row, std::max(c1.row, c2.row));
+        if (y0 >= y1) return false;
+        if (std::min(c0.column_lo, std::min(c1.column_lo, c2.column_lo)) >=
+            std::max(c0.column_hi, std::max(c1.column_hi, c2.column_hi)))
+            return false;
+        const ProjectedVertex* v[3] = {&projected.vertices[static_cast<std::size_t>(idx[0])],
+                                       &projected.vertices[static_cast<std::size_t>(idx[1])],
+                                       &projected.vertices[static_cast<std::size_t>(idx[2])]};
         first = -1;
         for (int y = y0, x0, x1; y < y1; ++y)
             if (row_span(v, y, f.width, x0, x1)) {
@@ -206,7 +238,7 @@ bool covered_rows(const RasterInput& in, const MeshData& mesh, const std::vector
         return first >= 0;
     }
     if (!setup_polygon(in, mesh, projected, t, s, poly)) return false;
-    ymin = std::numeric_limits<double>::infinity(), ymax = -ymin;
+    double ymin = std::numeric_limits<double>::infinity(), ymax = -ymin;
     double xmin = ymin, xmax = ymax;
     for (const auto& p : poly)
         xmin = std::min(xmin, p.x), xmax = std::max(xmax, p.x), ymin = std::min(ymin, p.y), ymax = std::max(ymax, p.y);
@@ -227,31 +259,75 @@ struct AffineShading {
     float gain[3] = {1, 1, 1}, highlight[3] = {0, 0, 0};
 };
 
-AffineShading constant_shading(const RasterInput& in, bool lit, Vec3 normal) {
-    AffineShading s;
-    if (lit) in.shader->affine(normal, in.view->to_eye({0, 0, 0}), s.gain, s.highlight);
-    return s;
-}
+// A value at the mesh triangle's corners, blended by barycentric coordinates: v0 + b1 (v1 - v0) + b2 (v2 - v0).
+template <int N>
+struct Blend {
+    double v0[N], d1[N], d2[N];
+    void set(const double v[3][N]) {
+        for (int q = 0; q < N; ++q) v0[q] = v[0][q], d1[q] = v[1][q] - v[0][q], d2[q] = v[2][q] - v[0][q];
+    }
+    bool constant() const {
+        for (int q = 0; q < N; ++q)
+            if (d1[q] != 0 || d2[q] != 0) return false;
+        return true;
+    }
+    double at(int q, double b1, double b2) const { return v0[q] + b1 * d1[q] + b2 * d2[q]; }
+};
 
-bool same_attributes(const ScreenVertex& a, const ScreenVertex& b, const ScreenVertex& c, int first, int count) {
-    for (int q = first; q < first + count; ++q)
-        if (a.attr[q] != b.attr[q] || a.attr[q] != c.attr[q]) return false;
-    return true;
+// What a mesh triangle's fragments are made from, set up once per triangle and band.
+struct TriangleShading {
+    bool lit = false;
+    Varying kind = Varying::Everything;
+    Blend<4> rgba;      // straight colour
+    Blend<3> normal;    // world normal (the face normal for flat meshes)
+    Blend<3> position;  // world position (perspective: it sets the view direction)
+    AffineShading shading;  // kinds Key and KeyAndColour
+};
+
+TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, std::size_t t) {
+    TriangleShading ts;
+    ts.lit = mesh.lit;
+    const std::int32_t* idx = &mesh.triangles[3 * t];
+    double rgba[3][4], normal[3][3], position[3][3];
+    for (int c = 0; c < 3; ++c) {
+        const std::size_t v = static_cast<std::size_t>(idx[c]);
+        const float* col = mesh.per_vertex_colors ? &mesh.colors[4 * v] : &mesh.colors[4 * t];
+        for (int q = 0; q < 4; ++q) rgba[c][q] = col[q];
+        for (int q = 0; q < 3; ++q) position[c][q] = mesh.vertices[3 * v + q];
+    }
+    const bool smooth = !mesh.normals.empty();
+    const Vec3 face = smooth ? Vec3{} : normalized(cross(mesh.vertex(idx[1]) - mesh.vertex(idx[0]),
+                                                        mesh.vertex(idx[2]) - mesh.vertex(idx[0])));
+    for (int c = 0; c < 3; ++c)
+        for (int q = 0; q < 3; ++q)
+            normal[c][q] = smooth ? double(mesh.normals[3 * static_cast<std::size_t>(idx[c]) + q]) : face[q];
+    ts.rgba.set(rgba);
+    ts.normal.set(normal);
+    ts.position.set(position);
+    if (!ts.lit || (!in.view->perspective && ts.normal.constant())) {
+        if (ts.lit) {
+            const Vec3 n = normalized({ts.normal.v0[0], ts.normal.v0[1], ts.normal.v0[2]});
+            in.shader->affine(n, in.view->to_eye({0, 0, 0}), ts.shading.gain, ts.shading.highlight);
+        }
+        ts.kind = ts.rgba.constant() ? Varying::Key : Varying::KeyAndColour;
+    }
+    return ts;
 }
 
 struct TriangleFill {
     const RasterInput* in;
-    bool lit;
+    const TriangleShading* shading;
     const ScreenVertex* v[3];
     Plane2 w;
-    std::array<Plane2, kAttrs> attr;
-    int used;  // attributes interpolated (a prefix of Attrs)
-    AffineShading shading;
+    std::array<Plane2, kAttrs> attr;  // key * w, b1 * w, b2 * w
     int row_begin, row_end, width;
 };
 
 template <bool Perspective, Varying Kind>
 void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
+    // Kind Key needs the key alone; the others the barycentrics too.
+    constexpr int used = Kind == Varying::Key ? 1 : kAttrs;
+    const TriangleShading& ts = *t.shading;
     const ScreenVertex& a = *t.v[0];
     const ScreenVertex& b = *t.v[1];
     const ScreenVertex& c = *t.v[2];
@@ -260,69 +336,71 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
     int y1 = std::min(t.row_end, static_cast<int>(std::ceil(ymax)));
     ZNode flat{};  // the fragment's colour when it does not vary
     if constexpr (Kind == Varying::Key) {
-        flat.a = static_cast<float>(std::min(a.attr[4], 1.0));
+        flat.a = static_cast<float>(std::min(ts.rgba.v0[3], 1.0));
         if (!(flat.a > 0)) return;  // a fully transparent triangle has nothing to composite
         for (int ch = 0; ch < 3; ++ch)
-            (&flat.r)[ch] = static_cast<float>(a.attr[1 + ch]) * t.shading.gain[ch] + t.shading.highlight[ch];
+            (&flat.r)[ch] = static_cast<float>(ts.rgba.v0[ch]) * ts.shading.gain[ch] + ts.shading.highlight[ch];
     }
     for (int y = y0, x0, x1; y < y1; ++y) {
         if (!row_span(t.v, y, t.width, x0, x1)) continue;
-        // Step the interpolants along the span (attributes are premultiplied by w, see ScreenVertex).
+        // Step the interpolants along the span (premultiplied by w, see ScreenVertex).
         const double dx0 = x0 - a.x, dy = y - a.y;
         double ww = t.w.v0 + t.w.vx * dx0 + t.w.vy * dy;
-        double val[kAttrs] = {};
-        for (int q = 0; q < t.used; ++q) val[q] = t.attr[q].v0 + t.attr[q].vx * dx0 + t.attr[q].vy * dy;
+        double val[used];
+        for (int q = 0; q < used; ++q) val[q] = t.attr[q].v0 + t.attr[q].vx * dx0 + t.attr[q].vy * dy;
         for (int x = x0; x < x1; ++x) {
             if (!Perspective || ww > 0) {
                 const double inv = Perspective ? 1.0 / ww : 1.0;
+                const float key = static_cast<float>(val[0] * inv);
                 if constexpr (Kind == Varying::Key) {
-                    flat.key = static_cast<float>(val[0] * inv);
+                    flat.key = key;
                     zlists.insert(x, y, flat);
-                } else if (val[4] * inv > 0) {  // a fully transparent fragment has nothing to composite
-                    float rgba[4] = {static_cast<float>(val[1] * inv), static_cast<float>(val[2] * inv),
-                                     static_cast<float>(val[3] * inv), static_cast<float>(std::min(val[4] * inv, 1.0))};
-                    ZNode node;
-                    if constexpr (Kind == Varying::KeyAndColour) {
-                        node.key = static_cast<float>(val[0] * inv);
-                        node.a = rgba[3];
-                        for (int ch = 0; ch < 3; ++ch)
-                            (&node.r)[ch] = rgba[ch] * t.shading.gain[ch] + t.shading.highlight[ch];
-                    } else {
-                        Vec3 normal = t.lit ? normalized({val[5], val[6], val[7]}) : Vec3{};
-                        Vec3 position{val[8] * inv, val[9] * inv, val[10] * inv};
-                        node = shade_fragment(*t.in->shader, t.lit, rgba, normal, position, *t.in->view,
-                                              static_cast<float>(val[0] * inv));
+                } else {
+                    const double b1 = val[1] * inv, b2 = val[2] * inv;
+                    const double alpha = ts.rgba.at(3, b1, b2);
+                    if (alpha > 0) {  // a fully transparent fragment has nothing to composite
+                        const float rgba[4] = {static_cast<float>(ts.rgba.at(0, b1, b2)),
+                                               static_cast<float>(ts.rgba.at(1, b1, b2)),
+                                               static_cast<float>(ts.rgba.at(2, b1, b2)),
+                                               static_cast<float>(std::min(alpha, 1.0))};
+                        ZNode node;
+                        if constexpr (Kind == Varying::KeyAndColour) {
+                            node.key = key;
+                            node.a = rgba[3];
+                            for (int ch = 0; ch < 3; ++ch)
+                                (&node.r)[ch] = rgba[ch] * ts.shading.gain[ch] + ts.shading.highlight[ch];
+                        } else {
+                            // Kind Everything is lit.
+                            const Vec3 normal = normalized({ts.normal.at(0, b1, b2), ts.normal.at(1, b1, b2),
+                                                            ts.normal.at(2, b1, b2)});
+                            const Vec3 position = Perspective ? Vec3{ts.position.at(0, b1, b2), ts.position.at(1, b1, b2),
+                                                                     ts.position.at(2, b1, b2)}
+                                                              : Vec3{};
+                            node = shade_fragment(*t.in->shader, true, rgba, normal, position, *t.in->view, key);
+                        }
+                        zlists.insert(x, y, node);
                     }
-                    zlists.insert(x, y, node);
                 }
             }
             if constexpr (Perspective) ww += t.w.vx;
-            for (int q = 0; q < t.used; ++q) val[q] += t.attr[q].vx;
+            for (int q = 0; q < used; ++q) val[q] += t.attr[q].vx;
         }
     }
 }
 
-void rasterize_triangle(const RasterInput& in, bool lit, const ScreenVertex& a, const ScreenVertex& b,
-                        const ScreenVertex& c, int row_begin, int row_end, ZlistBuffer& zlists, int width) {
+void rasterize_triangle(const RasterInput& in, const TriangleShading& ts, const ScreenVertex& a,
+                        const ScreenVertex& b, const ScreenVertex& c, int row_begin, int row_end, ZlistBuffer& zlists,
+                        int width) {
     double det = (b.x - a.x) * (c.y - a.y) - (c.x - a.x) * (b.y - a.y);
     if (!(std::fabs(det) > 1e-300)) return;  // degenerate: covers no pixel centre
     const bool perspective = in.view->perspective;
-    const bool flat_normal = same_attributes(a, b, c, 5, 3);
-    Varying kind = Varying::Everything;
-    TriangleFill t{&in, lit, {&a, &b, &c}, {}, {}, 0, {}, row_begin, row_end, width};
-    if (!lit || (!perspective && flat_normal)) {
-        t.shading = constant_shading(in, lit, normalized({a.attr[5], a.attr[6], a.attr[7]}));
-        kind = same_attributes(a, b, c, 1, 4) ? Varying::Key : Varying::KeyAndColour;
-    }
-    // Interpolated: the key always, RGBA unless constant, the normal when lit per fragment, the position when
-    // lit per fragment in perspective (where it sets the view direction).
-    t.used = kind == Varying::Key ? 1 : kind == Varying::KeyAndColour || !lit ? 5 : perspective ? kAttrs : 8;
+    TriangleFill t{&in, &ts, {&a, &b, &c}, {}, {}, row_begin, row_end, width};
     const double inv_det = 1.0 / det;
     t.w = plane_through(a, b, c, a.w, b.w, c.w, inv_det);
-    for (int q = 0; q < t.used; ++q)
+    for (int q = 0; q < (ts.kind == Varying::Key ? 1 : kAttrs); ++q)
         t.attr[q] = plane_through(a, b, c, a.attr_w[q], b.attr_w[q], c.attr_w[q], inv_det);
     // The one dispatch point of the fill kernels.
-    switch (kind) {
+    switch (ts.kind) {
         case Varying::Key:
             return perspective ? fill_triangle<true, Varying::Key>(t, zlists)
                                : fill_triangle<false, Varying::Key>(t, zlists);
@@ -358,7 +436,7 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& worke
     // chunk keeping its own list (most triangles of a dense mesh cover none, so the lists are short).
     std::vector<std::size_t> mesh_begin(meshes.size() + 1, 0);  // triangles numbered across the meshes
     for (std::size_t m = 0; m < meshes.size(); ++m) mesh_begin[m + 1] = mesh_begin[m] + meshes[m]->triangle_count();
-    std::vector<std::vector<ProjectedVertex>> projected;
+    std::vector<ProjectedMesh> projected;
     for (const MeshData* mesh : meshes) projected.push_back(project_vertices(in, *mesh, workers));
     std::vector<Setup> setups(static_cast<std::size_t>(workers.size()));
     std::vector<std::vector<ScreenVertex>> polys(static_cast<std::size_t>(workers.size()));
@@ -400,8 +478,9 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& worke
             const MeshData& mesh = *meshes[d.mesh];
             if (!setup_polygon(in, mesh, projected[d.mesh], d.triangle, setups[static_cast<std::size_t>(worker)], poly))
                 continue;
+            const TriangleShading ts = triangle_shading(in, mesh, d.triangle);
             for (std::size_t v = 1; v + 1 < poly.size(); ++v)
-                rasterize_triangle(in, mesh.lit, poly[0], poly[v], poly[v + 1], row_begin, row_end, zlists, f.width);
+                rasterize_triangle(in, ts, poly[0], poly[v], poly[v + 1], row_begin, row_end, zlists, f.width);
         }
     });
     return drawn.size();
