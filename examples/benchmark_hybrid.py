@@ -1,7 +1,7 @@
 """What props cost: brainsmall alone vs with the paper's Fig. 4 props vs with a 100k-triangle translucent prop
 inside (not a test; prints a side-by-side table with ratios measured in one run).
 
-    python examples/benchmark_hybrid.py [--size 512] [--frames 24] [--threads 1] [--repeats 3]
+    python examples/benchmark_hybrid.py [--size 512] [--frames 24] [--threads 1] [--repeats 3] [--chunk 8]
 """
 
 from __future__ import annotations
@@ -20,21 +20,35 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import paper_figures  # noqa: E402  (the Fig. 4 scene and brainsmall's orientation)
 
 
-def median_ms(scenes: dict[str, hsw.Scene], cameras: list[hsw.Camera], repeats: int,
-              **settings: object) -> tuple[dict[str, float], dict[str, dict]]:
-    """Median ms per scene over the views, the scenes interleaved view by view (so that a slow spell of a shared
-    machine hits them alike and the ratios hold), after a warm-up render of each."""
+def median_ms(scenes: dict[str, hsw.Scene], cameras: list[hsw.Camera], repeats: int, chunk: int,
+              **settings: object) -> tuple[dict[str, float], dict[str, float], dict[str, dict]]:
+    """Median ms per scene, and each scene's ratio to the first, measured in rounds: each scene renders a run of
+    `chunk` consecutive views in turn (as a turntable or a viewport does, so each scene's data stays in the
+    caches it would have), a fraction of a second apart. A ratio is the median of the rounds' own ratios, so
+    that a slow spell of a shared machine, which hits the scenes of a round alike, does not move it."""
     times: dict[str, list[float]] = {name: [] for name in scenes}
+    round_ratios: dict[str, list[float]] = {name: [] for name in scenes}
     stats: dict[str, dict] = {name: {} for name in scenes}
     for scene in scenes.values():
         hsw.render(scene, cameras[0], **settings)  # warm-up: classification and run-length encoding
     for _ in range(repeats):
-        for camera in cameras:
+        for first in range(0, len(cameras), chunk):
+            run = cameras[first:first + chunk]
+            medians = {}
             for name, scene in scenes.items():
-                start = time.perf_counter()
-                hsw.render(scene, camera, stats=stats[name], **settings)
-                times[name].append((time.perf_counter() - start) * 1000)
-    return {name: float(np.median(t)) for name, t in times.items()}, stats
+                hsw.render(scene, run[0], **settings)  # untimed: brings the scene's data back into the caches
+                ms = []
+                for camera in run:
+                    start = time.perf_counter()
+                    hsw.render(scene, camera, stats=stats[name], **settings)
+                    ms.append((time.perf_counter() - start) * 1000)
+                times[name] += ms
+                medians[name] = float(np.median(ms))
+            reference = next(iter(medians.values()))
+            for name in scenes:
+                round_ratios[name].append(medians[name] / reference)
+    return ({name: float(np.median(t)) for name, t in times.items()},
+            {name: float(np.median(r)) for name, r in round_ratios.items()}, stats)
 
 
 def main() -> int:
@@ -43,6 +57,7 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=24)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=3, help="passes over the views (default 3)")
+    parser.add_argument("--chunk", type=int, default=8, help="views per scene in a round (default 8)")
     args = parser.parse_args()
     if not paper_figures.BRAINSMALL.exists():
         print(f"brainsmall.den not found at {paper_figures.BRAINSMALL}: nothing to benchmark")
@@ -61,7 +76,8 @@ def main() -> int:
         cameras.append(hsw.Camera.look_at(eye, (0, 0, 0), width=args.size, height=args.size, ortho_scale=extent))
     print(f"brainsmall at {args.size}x{args.size}, {args.frames} views around the head, threads={args.threads}, "
           "VolPack's classification (min voxel opacity 0.05, max ray opacity 0.95);\n"
-          f"median ms per frame over {args.repeats} passes, the scenes interleaved view by view")
+          f"median ms per frame over {args.repeats} passes; rounds of {args.chunk} views per scene in turn, ratio ="
+          " median of the rounds' ratios")
     print(f"{'scene':34} {'triangles':>9} | {'sampling_rate=1':>15} {'ratio':>6} | {'default':>8} {'ratio':>6} |"
           f" {'zlist nodes':>11}")
     scenes = {"volume alone": volume_only, "Fig. 4 props (2 planes + sphere)": figure4,
@@ -69,10 +85,10 @@ def main() -> int:
     rows: dict[str, list[float]] = {name: [] for name in scenes}
     nodes = dict.fromkeys(scenes, 0)
     for rate in (1.0, None):
-        ms, stats = median_ms(scenes, cameras, args.repeats, threads=args.threads, sampling_rate=rate,
-                              min_voxel_opacity=0.05, max_ray_opacity=0.95)
+        ms, ratio, stats = median_ms(scenes, cameras, args.repeats, args.chunk, threads=args.threads,
+                                     sampling_rate=rate, min_voxel_opacity=0.05, max_ray_opacity=0.95)
         for name in scenes:
-            rows[name] += [ms[name], ms[name] / ms["volume alone"]]
+            rows[name] += [ms[name], ratio[name]]
             nodes[name] = max(nodes[name], int(stats[name].get("zlist_nodes", 0)))
     for name, scene in scenes.items():
         row = rows[name]
