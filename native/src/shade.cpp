@@ -6,56 +6,25 @@
 
 namespace hsw {
 
-namespace {
-
-// x ** e, by squaring for the usual whole exponents (the shading tables evaluate thousands per render).
-double power(double x, double e) {
-    if (e >= 0 && e <= 256 && e == std::floor(e)) {
-        double result = 1, base = x;
-        for (unsigned n = static_cast<unsigned>(e); n; n >>= 1, base *= base)
-            if (n & 1) result *= base;
-        return result;
-    }
-    return std::pow(x, e);
-}
-
-}  // namespace
-
-void Shader::affine(Vec3 n, Vec3 to_eye, float gain[3], float highlight[3]) const {
-    if (!enabled) {
-        for (int ch = 0; ch < 3; ++ch) gain[ch] = 1, highlight[ch] = 0;
-        return;
-    }
-    const bool oriented = dot(n, n) > 0.25;
-    const bool usual = to_eye.x == usual_to_eye.x && to_eye.y == usual_to_eye.y && to_eye.z == usual_to_eye.z;
-    double diffuse[3] = {0, 0, 0}, specular[3] = {0, 0, 0};
-    for (std::size_t l = 0; l < lights.size(); ++l) {
-        const LightData& light = lights[l];
-        double lambert = oriented ? std::fabs(dot(n, light.to_light)) : 1.0;
-        double highlight = 0;
-        if (oriented && material.specular > 0) {
-            Vec3 half = usual ? usual_half[l] : normalized(light.to_light + to_eye);
-            highlight = power(std::fabs(dot(n, half)), material.shininess);
-        }
-        for (int ch = 0; ch < 3; ++ch) {
-            diffuse[ch] += light.color[ch] * lambert;
-            specular[ch] += light.color[ch] * highlight;
-        }
-    }
-    for (int ch = 0; ch < 3; ++ch) {
-        gain[ch] = static_cast<float>(material.ambient + material.diffuse * diffuse[ch]);
-        highlight[ch] = static_cast<float>(material.specular * specular[ch]);
-    }
-}
-
 Shader make_shader(const SceneData& scene, bool enabled, Vec3 camera_forward) {
     Shader s;
     s.enabled = enabled;
-    s.material = scene.material;
-    s.lights = scene.lights;
-    if (s.lights.empty()) s.lights.push_back({normalized(camera_forward * -1.0), {1, 1, 1}});
+    std::vector<LightData> lights = scene.lights;
+    if (lights.empty()) lights.push_back({normalized(camera_forward * -1.0), {1, 1, 1}});
     s.usual_to_eye = camera_forward * -1.0;  // exactly what CameraView::to_eye gives orthographic cameras
-    for (const LightData& light : s.lights) s.usual_half.push_back(normalized(light.to_light + s.usual_to_eye));
+    for (const LightData& light : lights) {
+        const Vec3 half = normalized(light.to_light + s.usual_to_eye);
+        Shader::Light terms;
+        for (int q = 0; q < 3; ++q)
+            terms.to_light[q] = static_cast<float>(light.to_light[q]), terms.color[q] = static_cast<float>(light.color[q]),
+            terms.usual_half[q] = static_cast<float>(half[q]);
+        s.light_terms.push_back(terms);
+    }
+    const MaterialData& m = scene.material;
+    s.ambient = static_cast<float>(m.ambient), s.diffuse = static_cast<float>(m.diffuse);
+    s.specular = static_cast<float>(m.specular), s.shininess = static_cast<float>(m.shininess);
+    if (m.shininess >= 0 && m.shininess <= 256 && m.shininess == std::floor(m.shininess))
+        s.whole_shininess = static_cast<int>(m.shininess);
     return s;
 }
 

@@ -2,6 +2,7 @@
 // Lighting shared by the volume (gradient normals, per voxel) and lit meshes (per fragment), and by both
 // renderers: two-sided Blinn-Phong with directional lights.
 #include <array>
+#include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <vector>
@@ -13,20 +14,67 @@ namespace hsw {
 
 struct Shader {
     bool enabled = true;
-    MaterialData material;
-    std::vector<LightData> lights;
-    // Half vectors of the lights for the camera's own view direction (every orthographic fragment uses it).
-    Vec3 usual_to_eye;
-    std::vector<Vec3> usual_half;
+    Vec3 usual_to_eye;  // the camera's own view direction (every orthographic fragment uses it)
+    // What lighting reads, in single precision like the image: per light its direction, colour and half vector
+    // for usual_to_eye; the material; its shininess when a whole number up to 256 (raised by squaring), else -1.
+    struct Light {
+        float to_light[3], color[3], usual_half[3];
+    };
+    std::vector<Light> light_terms;
+    float ambient = 0, diffuse = 0, specular = 0, shininess = 0;
+    int whole_shininess = -1;
 
     // Lighting is affine in the colour: lit = c * gain + highlight, per channel, for a unit normal `n` (zero: no
-    // orientation, lit as if facing each light) seen from the unit direction `to_eye`.
-    void affine(Vec3 n, Vec3 to_eye, float gain[3], float highlight[3]) const;
+    // orientation, lit as if facing each light) seen from the unit direction `to_eye`. Inline: the voxel shading
+    // table and every lit fragment call it.
+    void affine(Vec3 n, Vec3 to_eye, float gain[3], float highlight[3]) const {
+        if (!enabled) {
+            for (int ch = 0; ch < 3; ++ch) gain[ch] = 1, highlight[ch] = 0;
+            return;
+        }
+        const float nv[3] = {static_cast<float>(n.x), static_cast<float>(n.y), static_cast<float>(n.z)};
+        const bool oriented = nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2] > 0.25f;
+        const bool usual = to_eye.x == usual_to_eye.x && to_eye.y == usual_to_eye.y && to_eye.z == usual_to_eye.z;
+        const float eye[3] = {static_cast<float>(to_eye.x), static_cast<float>(to_eye.y), static_cast<float>(to_eye.z)};
+        float diffuse_sum[3] = {0, 0, 0}, specular_sum[3] = {0, 0, 0};
+        for (const Light& light : light_terms) {
+            const float lambert = oriented ? std::fabs(dot3(nv, light.to_light)) : 1.0f;
+            float shine = 0;
+            if (oriented && specular > 0) {
+                float half[3];
+                for (int q = 0; q < 3; ++q) half[q] = usual ? light.usual_half[q] : light.to_light[q] + eye[q];
+                if (!usual) {
+                    const float length = std::sqrt(dot3(half, half));
+                    for (float& h : half) h = length > 0 ? h / length : 0.0f;
+                }
+                shine = raised(std::fabs(dot3(nv, half)));
+            }
+            for (int ch = 0; ch < 3; ++ch) {
+                diffuse_sum[ch] += light.color[ch] * lambert;
+                specular_sum[ch] += light.color[ch] * shine;
+            }
+        }
+        for (int ch = 0; ch < 3; ++ch) {
+            gain[ch] = ambient + diffuse * diffuse_sum[ch];
+            highlight[ch] = specular * specular_sum[ch];
+        }
+    }
     // Lights the straight colour `c`.
     void shade(const float c[3], Vec3 n, Vec3 to_eye, float out[3]) const {
         float gain[3], highlight[3];
         affine(n, to_eye, gain, highlight);
         for (int ch = 0; ch < 3; ++ch) out[ch] = c[ch] * gain[ch] + highlight[ch];
+    }
+
+private:
+    static float dot3(const float a[3], const float b[3]) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+    // x ** shininess, by squaring for the usual whole exponents.
+    float raised(float x) const {
+        if (whole_shininess < 0) return std::pow(x, shininess);
+        float result = 1, base = x;
+        for (unsigned e = static_cast<unsigned>(whole_shininess); e; e >>= 1, base *= base)
+            if (e & 1) result *= base;
+        return result;
     }
 };
 
