@@ -20,9 +20,10 @@ inline void cpu_relax() {
 }
 
 // A render's stages follow each other within microseconds, and a sleeping thread takes tens of microseconds to
-// wake on a shared machine: so both sides spin this long before they sleep. Short enough that a pool kept
-// between renders costs nothing measurable while it waits (it sleeps after the spin).
-constexpr auto kSpin = std::chrono::microseconds(50);
+// wake on a shared machine: so both sides spin this long before they sleep. Long enough to bridge the gap
+// between back-to-back renders (a turntable's frames are a tenth of a millisecond of Python apart), short
+// enough that a pool kept between renders costs nothing measurable while it waits (it sleeps after the spin).
+constexpr auto kSpin = std::chrono::microseconds(500);
 
 // Spins until done() or kSpin has passed; true when done() held.
 template <class Done>
