@@ -92,21 +92,25 @@ def test_threads_change_nothing_with_props():
         assert np.array_equal(one, hsw.render(scene, camera, threads=threads))
 
 
-def test_translucent_polygons_alone_match_sorted_reference():
+@pytest.mark.parametrize("merged", [False, True], ids=["one mesh each", "one mesh of all"])
+def test_translucent_polygons_alone_match_sorted_reference(merged):
     rng = np.random.default_rng(4)
     quads = []
     for n in range(12):
         centre = rng.uniform(-1, 1, 3)
         u, v = rng.normal(size=3), rng.normal(size=3)
-        quads.append(shapes.quad(centre, 2 * u / np.linalg.norm(u), 2 * v / np.linalg.norm(v),
-                                 (*rng.uniform(0, 1, 3), rng.uniform(0.2, 0.7)), lit=False, name=f"q{n}"))
-    scene = hsw.Scene(meshes=quads)
+        # Merged, every quad but the last shares one colour: per-triangle colours that differ only at the end.
+        color = (0.2, 0.5, 0.9, 0.4) if merged and n < 11 else (*rng.uniform(0, 1, 3), rng.uniform(0.2, 0.7))
+        quads.append(shapes.quad(centre, 2 * u / np.linalg.norm(u), 2 * v / np.linalg.norm(v), color, lit=False,
+                                 name=f"q{n}"))
+    scene = hsw.Scene(meshes=[shapes.merge(quads)] if merged else quads)
     for perspective in (False, True):
         camera = orbit_camera(np.zeros(3), 8.0, (0.3, -1.0, 0.4), perspective, 96, 6.0)
         image, reference = hsw.render(scene, camera), hsw.render_reference(scene, camera)
         # Away from polygon edges (where the reference's 5x5 neighbourhood is constant: the bilinear warp reaches
-        # about one intermediate pixel) the image is the per-pixel sorted composite, up to float rounding.
-        pad = np.pad(reference, ((2, 2), (2, 2), (0, 0)), mode="edge")
+        # about one intermediate pixel) the image is the per-pixel sorted composite, up to float rounding. The
+        # frame's outer two pixels never count: an edge just outside the frame is not in the reference.
+        pad = np.pad(reference, ((2, 2), (2, 2), (0, 0)), constant_values=np.nan)
         neighbours = np.stack([pad[dy:dy + 96, dx:dx + 96] for dy in range(5) for dx in range(5)])
         interior = np.all(np.abs(neighbours - reference) < 1e-7, axis=(0, 3))
         covered = interior & (reference[..., 3] > 0)

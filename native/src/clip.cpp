@@ -106,6 +106,7 @@ std::vector<MeshData> cutting_plane_polygons(const SceneData& scene, const Camer
             mesh.triangles.insert(mesh.triangles.end(), {0, int(n), int(n + 1)});
             mesh.colors.insert(mesh.colors.end(), color.begin(), color.end());
         }
+        mesh.validate();  // finite by construction; records the bounding box
         meshes.push_back(std::move(mesh));
     }
     return meshes;

@@ -37,14 +37,7 @@ std::vector<Vec3> content_corners(const SceneData& scene, const std::vector<cons
         add_box({0, 0, 0}, {double(d[0] - 1), double(d[1] - 1), double(d[2] - 1)}, scene.volume->index_to_world());
     }
     for (const MeshData* m : meshes) {
-        const MeshData& mesh = *m;
-        if (!mesh.triangle_count()) continue;
-        Vec3 lo{kInf, kInf, kInf}, hi{-kInf, -kInf, -kInf};
-        for (std::size_t v = 0; v < mesh.vertex_count(); ++v) {
-            Vec3 p = mesh.vertex(v);
-            for (int a = 0; a < 3; ++a) lo[a] = std::min(lo[a], p[a]), hi[a] = std::max(hi[a], p[a]);
-        }
-        add_box(lo, hi, Mat4::identity());
+        if (m->triangle_count()) add_box(m->lower, m->upper, Mat4::identity());
     }
     return corners;
 }

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <limits>
 
+#include "hsw/dense_array.h"
 #include "hsw/parallel.h"
 
 namespace hsw {
@@ -73,8 +74,8 @@ struct PixelCell {
 };
 
 struct ProjectedMesh {
-    std::vector<ProjectedVertex> vertices;
-    std::vector<PixelCell> cells;
+    DenseArray<ProjectedVertex> vertices;  // every element written by project_vertices
+    DenseArray<PixelCell> cells;
     bool kept(const std::int32_t* triangle) const {
         return cells[static_cast<std::size_t>(triangle[0])].kept() && cells[static_cast<std::size_t>(triangle[1])].kept() &&
                cells[static_cast<std::size_t>(triangle[2])].kept();
@@ -112,8 +113,12 @@ bool setup_polygon(const RasterInput& in, const MeshData& mesh, const ProjectedM
     for (int c = 0; c < 3; ++c) pv[c] = &projected.vertices[static_cast<std::size_t>(idx[c])];
     if (projected.kept(idx)) {
         for (int c = 0; c < 3; ++c) {
+            // Written in place: a vertex built on the stack and copied whole is read back in wider pieces than
+            // it was written, which stalls every load (a third of this function's time).
             const ProjectedVertex& v = *pv[c];
-            out.push_back({v.x, v.y, v.w, {v.key * v.w, corner[c][0] * v.w, corner[c][1] * v.w}});
+            ScreenVertex& sv = out.emplace_back();
+            sv.x = v.x, sv.y = v.y, sv.w = v.w;
+            sv.attr_w = {v.key * v.w, corner[c][0] * v.w, corner[c][1] * v.w};
         }
         return true;
     }
@@ -128,7 +133,7 @@ bool setup_polygon(const RasterInput& in, const MeshData& mesh, const ProjectedM
     clip_polygon(s.poly, in.clip_planes, s.tmp);
     if (s.poly.size() < 3) return false;
     for (const ClipVertex& v : s.poly) {
-        ScreenVertex sv;
+        ScreenVertex& sv = out.emplace_back();
         if (v.source >= 0) {  // as in the neighbouring triangles that no plane cuts
             const ProjectedVertex& kept = projected.vertices[static_cast<std::size_t>(v.source)];
             sv.x = kept.x, sv.y = kept.y, sv.w = kept.w;
@@ -136,7 +141,6 @@ bool setup_polygon(const RasterInput& in, const MeshData& mesh, const ProjectedM
             f.to_intermediate(v.p, sv.x, sv.y, sv.w);
         }
         for (int q = 0; q < kAttrs; ++q) sv.attr_w[q] = v.attr[q] * sv.w;
-        out.push_back(sv);
     }
     return true;
 }
@@ -155,8 +159,8 @@ ProjectedMesh project_vertices(const RasterInput& in, const MeshData& mesh, Work
     const Factorization& f = *in.factor;
     ProjectedMesh out;
     const std::size_t n = mesh.vertex_count(), chunk = 8192;
-    out.vertices.resize(n);
-    out.cells.resize(n);
+    out.vertices.allocate(n);
+    out.cells.allocate(n);
     workers.parallel_for((n + chunk - 1) / chunk, [&](std::size_t c, int) {
         for (std::size_t v = c * chunk; v < std::min(n, (c + 1) * chunk); ++v) {
             const Vec3 p = f.world_to_perm.point(mesh.vertex(v));
@@ -291,7 +295,7 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
     double rgba[3][4], normal[3][3], position[3][3];
     for (int c = 0; c < 3; ++c) {
         const std::size_t v = static_cast<std::size_t>(idx[c]);
-        const float* col = mesh.per_vertex_colors ? &mesh.colors[4 * v] : &mesh.colors[4 * t];
+        const float* col = mesh.color(t, v);
         for (int q = 0; q < 4; ++q) rgba[c][q] = col[q];
         for (int q = 0; q < 3; ++q) position[c][q] = mesh.vertices[3 * v + q];
     }
@@ -394,7 +398,9 @@ void rasterize_triangle(const RasterInput& in, const TriangleShading& ts, const 
     double det = (b.x - a.x) * (c.y - a.y) - (c.x - a.x) * (b.y - a.y);
     if (!(std::fabs(det) > 1e-300)) return;  // degenerate: covers no pixel centre
     const bool perspective = in.view->perspective;
-    TriangleFill t{&in, &ts, {&a, &b, &c}, {}, {}, row_begin, row_end, width};
+    TriangleFill t;  // every field set below (no clearing pass first: most triangles draw a pixel or two)
+    t.in = &in, t.shading = &ts, t.v[0] = &a, t.v[1] = &b, t.v[2] = &c;
+    t.row_begin = row_begin, t.row_end = row_end, t.width = width;
     const double inv_det = 1.0 / det;
     t.w = plane_through(a, b, c, a.w, b.w, c.w, inv_det);
     for (int q = 0; q < (ts.kind == Varying::Key ? 1 : kAttrs); ++q)
@@ -410,6 +416,26 @@ void rasterize_triangle(const RasterInput& in, const TriangleShading& ts, const 
         case Varying::Everything:
             return perspective ? fill_triangle<true, Varying::Everything>(t, zlists)
                                : fill_triangle<false, Varying::Everything>(t, zlists);
+    }
+}
+
+// How many drawn triangles ahead the fill asks for data (see rasterize).
+constexpr std::size_t kAhead = 4;
+
+void prefetch_indices(const std::vector<const MeshData*>& meshes, const DrawnTriangle& d) {
+    __builtin_prefetch(&meshes[d.mesh]->triangles[3 * static_cast<std::size_t>(d.triangle)]);
+}
+
+void prefetch_vertices(const std::vector<const MeshData*>& meshes, const std::vector<ProjectedMesh>& projected,
+                       const DrawnTriangle& d) {
+    const MeshData& mesh = *meshes[d.mesh];
+    const std::int32_t* idx = &mesh.triangles[3 * static_cast<std::size_t>(d.triangle)];
+    for (int c = 0; c < 3; ++c) {
+        const std::size_t v = static_cast<std::size_t>(idx[c]);
+        __builtin_prefetch(&projected[d.mesh].vertices[v]);
+        __builtin_prefetch(&mesh.vertices[3 * v]);
+        if (!mesh.normals.empty()) __builtin_prefetch(&mesh.normals[3 * v]);
+        if (!mesh.uniform_color) __builtin_prefetch(mesh.color(d.triangle, v));
     }
 }
 
@@ -473,7 +499,13 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& worke
         int row_begin = static_cast<int>(band) * band_rows;
         int row_end = std::min(f.height, row_begin + band_rows);
         auto& poly = polys[static_cast<std::size_t>(worker)];
-        for (std::size_t n = band_begin[band]; n < band_begin[band + 1]; ++n) {
+        const std::size_t end = band_begin[band + 1];
+        for (std::size_t n = band_begin[band]; n < end; ++n) {
+            // The drawn triangles of a dense mesh lie scattered through its arrays: ask for what triangles a
+            // few places ahead will read (their indices first, then their vertices' data) so that it arrives
+            // while this one is filled.
+            if (n + 2 * kAhead < end) prefetch_indices(meshes, drawn[bucket[n + 2 * kAhead]]);
+            if (n + kAhead < end) prefetch_vertices(meshes, projected, drawn[bucket[n + kAhead]]);
             const DrawnTriangle& d = drawn[bucket[n]];
             const MeshData& mesh = *meshes[d.mesh];
             if (!setup_polygon(in, mesh, projected[d.mesh], d.triangle, setups[static_cast<std::size_t>(worker)], poly))

@@ -7,6 +7,7 @@
 #include <memory>
 #include <vector>
 
+#include "hsw/dense_array.h"
 #include "hsw/parallel.h"
 #include "hsw/volume.h"
 
@@ -37,19 +38,6 @@ struct ClassifiedVoxel {
 constexpr float kPackedUnit = 1.0f / 65535.0f;
 
 struct RleVolume;  // rle.h
-
-// A per-voxel array that is not zeroed when made: its owner writes every element (in parallel, so that the
-// pages are first touched by the threads that fill them rather than by one clearing pass).
-template <class T>
-class DenseArray {
-public:
-    void allocate(std::size_t n) { data_.reset(new T[n]); }
-    T& operator[](std::size_t i) { return data_[i]; }
-    const T& operator[](std::size_t i) const { return data_[i]; }
-
-private:
-    std::unique_ptr<T[]> data_;
-};
 
 struct VoxelRun {
     std::uint32_t start, length;  // a run of non-transparent voxels along a row

@@ -19,11 +19,19 @@ struct MeshData {
     bool per_vertex_colors = false;
     std::vector<float> normals;        // N * 3 or empty (flat shading)
     bool lit = true;
+    // Set by validate(): the bounding box of the vertices; whether every colour is the first (most props have one
+    // colour, and a drawn triangle then reads no colour of its own).
+    Vec3 lower, upper;
+    bool uniform_color = false;
 
     std::size_t vertex_count() const { return vertices.size() / 3; }
     std::size_t triangle_count() const { return triangles.size() / 3; }
     Vec3 vertex(std::size_t v) const { return {vertices[3 * v], vertices[3 * v + 1], vertices[3 * v + 2]}; }
-    void validate() const;  // throws std::invalid_argument naming the problem
+    // Throws std::invalid_argument naming the problem; records what renders need of the mesh every frame.
+    void validate();
+    const float* color(std::size_t triangle, std::size_t vertex) const {
+        return uniform_color ? colors.data() : per_vertex_colors ? &colors[4 * vertex] : &colors[4 * triangle];
+    }
 };
 
 struct LightData {
