@@ -58,8 +58,8 @@ Vec3 decode_normal(std::uint32_t code) {
 }
 
 VoxelShading::VoxelShading(const Shader& shader, Vec3 to_eye, float color_scale, Workers& workers)
-    : table(kNoNormal + 1),
-      unpack{color_scale * kPackedUnit, color_scale * kPackedUnit, color_scale * kPackedUnit, kPackedUnit} {
+    : unpack{color_scale * kPackedUnit, color_scale * kPackedUnit, color_scale * kPackedUnit, kPackedUnit} {
+    table.allocate(kNoNormal + 1);
     workers.parallel_for(kNoNormal + 1, [&](std::size_t index, int) {
         float gain[3], highlight[3];
         shader.affine(decode_normal(static_cast<std::uint32_t>(index)), to_eye, gain, highlight);

@@ -27,7 +27,6 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     workers.parallel_for(static_cast<std::size_t>(bands_), [&](std::size_t band, int) {
         const auto [begin, end] = band_pixels(band);
         std::fill_n(store_.heads.begin() + static_cast<std::ptrdiff_t>(begin), end - begin, nullptr);
-        std::fill_n(store_.flags.begin() + static_cast<std::ptrdiff_t>(begin), end - begin, nullptr);
     });
 }
 

@@ -7,6 +7,7 @@
 #include <cstring>
 #include <vector>
 
+#include "hsw/dense_array.h"
 #include "hsw/parallel.h"
 #include "hsw/scene.h"
 
@@ -102,7 +103,7 @@ struct VoxelShading {
     struct Entry {
         Float4 gain, highlight;  // rgb; fourth lanes 0 and 1, so that the lit colour's fourth lane is 1
     };
-    std::vector<Entry> table;
+    DenseArray<Entry> table;  // every entry written by the constructor
     Float4 unpack;  // packed (r, g, b, alpha) -> straight colour and opacity, see ClassifiedVoxel
 
     // `color_scale`: that of the packed voxels to be shaded (RleVolume::color_scale).

@@ -67,7 +67,9 @@ private:
 // The zlist-buffer's memory, which a caller may keep between renders.
 struct ZlistStorage {
     std::vector<ZNode*> heads;  // per pixel: the nearest fragment
-    std::vector<ZNode*> flags;  // z-flag: the node where the threshold was reached (nullptr: +infinity)
+    // z-flag: the node where the threshold was reached (nullptr: +infinity). Valid only where heads is not null
+    // (a pixel's first fragment sets it), so it needs no clearing between renders.
+    std::vector<ZNode*> flags;
     std::vector<ZNodeArena> arenas;  // one per band of rows
 };
 
@@ -95,7 +97,7 @@ public:
         node->next = nullptr;
         head = node;
         ++counts_[band].inserted;
-        if (fragment.a >= threshold_) store_.flags[pixel] = node;  // an empty list had no z-flag
+        store_.flags[pixel] = fragment.a >= threshold_ ? node : nullptr;
     }
     ZNode* head(std::size_t pixel) const { return store_.heads[pixel]; }
 
