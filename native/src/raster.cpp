@@ -77,8 +77,9 @@ struct ProjectedMesh {
     DenseArray<ProjectedVertex> vertices;  // every element written by project_vertices
     DenseArray<PixelCell> cells;
     bool kept(const std::int32_t* triangle) const {
-        return cells[static_cast<std::size_t>(triangle[0])].kept() && cells[static_cast<std::size_t>(triangle[1])].kept() &&
-               cells[static_cast<std::size_t>(triangle[2])].kept();
+        for (int c = 0; c < 3; ++c)
+            if (!cells[static_cast<std::size_t>(triangle[c])].kept()) return false;
+        return true;
     }
 };
 
@@ -223,7 +224,7 @@ bool covered_rows(const RasterInput& in, const MeshData& mesh, const ProjectedMe
     const PixelCell& c0 = projected.cells[static_cast<std::size_t>(idx[0])];
     const PixelCell& c1 = projected.cells[static_cast<std::size_t>(idx[1])];
     const PixelCell& c2 = projected.cells[static_cast<std::size_t>(idx[2])];
-    if (c0.kept() && c1.kept() && c2.kept()) {
+    if (projected.kept(idx)) {
         // The corners' clamped pixel-centre rows and columns bound what the fill reaches.
         const int y0 = std::min(c0.row, std::min(c1.row, c2.row)), y1 = std::max(c0.row, std::max(c1.row, c2.row));
         if (y0 >= y1) return false;
