@@ -113,20 +113,31 @@ public:
     }
     // The voxels at columns c and c + 1 (a bilinear sample's two taps); c must not decrease between rewinds
     // (one scanline reads left to right).
-    void rewind() { cursor_ = 0, cursor_voxel_ = 0; }
+    void rewind() {
+        cursor_ = 0, cursor_voxel_ = 0;
+        enter_run();
+    }
     void taps(std::size_t c, Float4& left, Float4& right) {
         const long long i = static_cast<long long>(c) - 1;
-        while (cursor_ < span_count_ && static_cast<long long>(spans_[cursor_].start + spans_[cursor_].length) <= i)
+        while (run_end_ <= i) {
             cursor_voxel_ += spans_[cursor_++].length;
-        left = right = Float4{0, 0, 0, 0};
-        if (cursor_ == span_count_) return;
+            enter_run();
+        }
         // Runs are maximal, so voxel i + 1 is either in the run at the cursor or transparent.
-        const long long start = spans_[cursor_].start, end = start + spans_[cursor_].length;
-        if (i >= start) left = lit(c, static_cast<std::size_t>(i - start));
-        if (i + 1 >= start && i + 1 < end) right = lit(c + 1, static_cast<std::size_t>(i + 1 - start));
+        left = i >= run_start_ ? lit(c, static_cast<std::size_t>(i - run_start_)) : Float4{0, 0, 0, 0};
+        right = i + 1 >= run_start_ && i + 1 < run_end_ ? lit(c + 1, static_cast<std::size_t>(i + 1 - run_start_))
+                                                         : Float4{0, 0, 0, 0};
     }
 
 private:
+    // The bounds of the run at the cursor, kept at hand for the taps; past the row's last run, beyond any column.
+    void enter_run() {
+        if (cursor_ < span_count_) {
+            run_start_ = spans_[cursor_].start, run_end_ = run_start_ + spans_[cursor_].length;
+        } else {
+            run_start_ = run_end_ = std::numeric_limits<long long>::max();
+        }
+    }
     Float4 lit(std::size_t c, std::size_t index_in_run) {
         if (stamp_[c] != now_) {
             value_[c] = shading_->shade(voxels_[cursor_voxel_ + index_in_run]);
@@ -140,6 +151,7 @@ private:
     std::uint32_t now_ = 0;
     const RleSpan* spans_ = nullptr;
     std::size_t span_count_ = 0, cursor_ = 0, cursor_voxel_ = 0;
+    long long run_start_ = 0, run_end_ = 0;
     const ClassifiedVoxel* voxels_ = nullptr;
     const VoxelShading* shading_ = nullptr;
 };
