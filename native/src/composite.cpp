@@ -111,22 +111,25 @@ public:
         const char* end = reinterpret_cast<const char*>(rle.voxels.data() + rle.row_voxel_begin[row + 1]);
         for (const char* line = begin; line < end; line += 64) __builtin_prefetch(line);
     }
-    // The voxels at columns c and c + 1 (a bilinear sample's two taps); c must not decrease between rewinds
-    // (one scanline reads left to right).
+    // Voxels are read by column, and the column must not decrease between rewinds (one scanline reads left to
+    // right).
     void rewind() {
         cursor_ = 0, cursor_voxel_ = 0;
         enter_run();
     }
-    void taps(std::size_t c, Float4& left, Float4& right) {
+    // The lit voxel at column c, zero where transparent.
+    Float4 voxel(std::size_t c) {
         const long long i = static_cast<long long>(c) - 1;
         while (run_end_ <= i) {
             cursor_voxel_ += spans_[cursor_++].length;
             enter_run();
         }
-        // Runs are maximal, so voxel i + 1 is either in the run at the cursor or transparent.
-        left = i >= run_start_ ? lit(c, static_cast<std::size_t>(i - run_start_)) : Float4{0, 0, 0, 0};
-        right = i + 1 >= run_start_ && i + 1 < run_end_ ? lit(c + 1, static_cast<std::size_t>(i + 1 - run_start_))
-                                                         : Float4{0, 0, 0, 0};
+        return i >= run_start_ ? lit(c, static_cast<std::size_t>(i - run_start_)) : Float4{0, 0, 0, 0};
+    }
+    // A bilinear sample's two taps, the voxels at columns c and c + 1.
+    void taps(std::size_t c, Float4& left, Float4& right) {
+        left = voxel(c);
+        right = voxel(c + 1);
     }
 
 private:
@@ -384,11 +387,18 @@ private:
         for (const Interval& iv : intervals) {
             const int lo = static_cast<int>(std::max<long long>(iv.lo, x_first));
             const int hi = static_cast<int>(std::min<long long>(iv.hi, x_last));
+            // Pixel x's right-hand taps are pixel x + 1's left-hand ones: carried over while x steps by one.
+            int carried = lo - 2;
+            Float4 a0{}, a1{}, b0{}, b1{};
             for (int x = st_.find(y, lo); x <= hi; x = st_.find(y, x + 1)) {
                 const std::size_t c = static_cast<std::size_t>(x + offset + 1);
-                Float4 a0, a1, b0, b1;
-                row0.taps(c, a0, a1);
-                row1.taps(c, b0, b1);
+                if (x == carried + 1) {
+                    a0 = a1, b0 = b1;
+                } else {
+                    a0 = row0.voxel(c), b0 = row1.voxel(c);
+                }
+                a1 = row0.voxel(c + 1), b1 = row1.voxel(c + 1);
+                carried = x;
                 const Float4 sample = c00 * a0 + c01 * a1 + c10 * b0 + c11 * b1;
                 if (!(sample[3] > 0)) continue;
                 Float4& acc = image_row[x];
