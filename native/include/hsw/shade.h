@@ -115,9 +115,12 @@ struct VoxelShading {
     }
     Float4 shade(const ClassifiedVoxel& v) const {
         typedef std::uint16_t Packed4 __attribute__((vector_size(8)));
+        typedef std::int32_t Int4 __attribute__((vector_size(16)));
         Packed4 packed;
         std::memcpy(&packed, &v, sizeof packed);  // r, g, b, alpha
-        const Float4 rgba = __builtin_convertvector(packed, Float4) * unpack;
+        // Through signed 32-bit lanes: two vector instructions (unsigned 16-bit to float has none, and was
+        // converted lane by lane).
+        const Float4 rgba = __builtin_convertvector(__builtin_convertvector(packed, Int4), Float4) * unpack;
         return shade(rgba, v.normal, rgba[3]);
     }
 };
