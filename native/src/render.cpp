@@ -161,7 +161,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
         in.clip_planes.push_back(to_permuted(prep.view.near_plane, f));
         if (f.perspective) in.clip_planes.push_back({{0, 0, -f.sign}, -f.sign * f.eye.z - 1e-6});
         stats["triangles_drawn"] = double(rasterize(in, *zlists, workers));
-        ZlistCounts counts = zlists->counts();
+        const ZlistBuffer::Totals counts = zlists->counts();
         stats["zlist_nodes"] = double(zlists->live_nodes());
         stats["zlist_peak_nodes"] = double(zlists->peak_nodes());
         const ZlistBuffer::Coverage coverage = zlists->coverage(workers);

@@ -45,7 +45,6 @@ void ZlistBuffer::insert_into_list(std::size_t pixel, std::size_t band, const ZN
     while (*link && !fragment_before(fragment, **link)) link = &(*link)->next;
     node->next = *link;
     *link = node;
-    ++count.inserted;
 
     float accumulated = 0;
     ZNode* last = store_.heads[pixel];
@@ -97,11 +96,10 @@ std::size_t ZlistBuffer::peak_nodes() const {
     return n;
 }
 
-ZlistCounts ZlistBuffer::counts() const {
-    ZlistCounts total;
-    for (const auto& c : counts_) {
-        total.inserted += c.inserted, total.rejected += c.rejected, total.freed += c.freed;
-    }
+ZlistBuffer::Totals ZlistBuffer::counts() const {
+    Totals total;
+    for (const auto& c : counts_) total.rejected += c.rejected, total.freed += c.freed;
+    total.inserted = live_nodes() + total.freed;
     return total;
 }
 

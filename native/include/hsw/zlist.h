@@ -44,17 +44,18 @@ public:
             node = &chunks_[chunk_][used_in_chunk_];
             if (++used_in_chunk_ == kChunk) ++chunk_, used_in_chunk_ = 0;
         }
-        if (++live_ > peak_) peak_ = live_;
+        ++live_;
         return node;
     }
     void release(ZNode* node) {
+        peak_ = std::max(peak_, live_);  // live only grows between releases: its peaks come before them
         node->next = free_;
         free_ = node;
         --live_;
     }
     void reset();  // forgets every node but keeps the chunks for the next render
     std::size_t live() const { return live_; }
-    std::size_t peak() const { return peak_; }
+    std::size_t peak() const { return std::max(peak_, live_); }
 
 private:
     static constexpr std::size_t kChunk = 4096;
@@ -74,7 +75,7 @@ struct ZlistStorage {
 };
 
 struct alignas(64) ZlistCounts {  // per band, like the arenas
-    std::size_t inserted = 0, rejected = 0, freed = 0;
+    std::size_t rejected = 0, freed = 0;
 };
 
 class ZlistBuffer {
@@ -96,7 +97,6 @@ public:
         *node = fragment;
         node->next = nullptr;
         head = node;
-        ++counts_[band].inserted;
         store_.flags[pixel] = fragment.a >= threshold_ ? node : nullptr;
     }
     ZNode* head(std::size_t pixel) const { return store_.heads[pixel]; }
@@ -108,7 +108,10 @@ public:
     };
     Coverage coverage(Workers& workers) const;
     std::size_t peak_nodes() const;
-    ZlistCounts counts() const;
+    struct Totals {
+        std::size_t inserted = 0, rejected = 0, freed = 0;
+    };
+    Totals counts() const;  // every inserted node is live or freed
 
 private:
     void insert_into_list(std::size_t pixel, std::size_t band, const ZNode& fragment);
