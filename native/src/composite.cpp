@@ -62,8 +62,8 @@ public:
             factor_[n] = n == 0 ? e : fast_opacity(a, e) / a;
         }
     }
+    // Exactly 1 for e == 1 (every entry is, and fast_opacity(a, 1) is a), with no test for it.
     float factor(float a) const {
-        if (e_ == 1.0f) return 1.0f;
         if (a > 0.99f) return fast_opacity(a, e_) / a;
         const float x = a * kSize;
         const int n = static_cast<int>(x);
