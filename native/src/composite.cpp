@@ -288,6 +288,7 @@ private:
                 yb = std::max(yb, std::min(y_end - 1, static_cast<int>(std::ceil(sm->a_j * double(rle.nj) + sm->c_j)) - 1));
             }
             for (int y = ya; y <= yb; ++y) {
+                int* const skip = st_.skip_row(y);
                 long long r0 = -1, r1 = -1, q0 = -1, q1 = -1;
                 float wj = 0, unused;
                 const bool here = current && slice_rows(k, m, y, r0, r1, wj);
@@ -301,7 +302,7 @@ private:
                 // skip the decoding too.
                 bool open = false;
                 for (const Interval& iv : s.merged)
-                    if (st_.find(y, iv.lo) <= iv.hi) {
+                    if (st_.find(skip, iv.lo) <= iv.hi) {
                         open = true;
                         break;
                     }
@@ -319,7 +320,7 @@ private:
                 long long cached_i0 = -2;
                 Float4 left{0, 0, 0, 0}, right{0, 0, 0, 0};
                 for (const Interval& iv : s.merged) {
-                    for (int x = st_.find(y, iv.lo); x <= iv.hi; x = st_.find(y, x + 1)) {
+                    for (int x = st_.find(skip, iv.lo); x <= iv.hi; x = st_.find(skip, x + 1)) {
                         Float4 sample{0, 0, 0, 0};
                         double fi = (x - m.c_i) * inv_ai;
                         long long i0 = static_cast<long long>(std::floor(fi));
@@ -361,7 +362,7 @@ private:
                         } else if (acc[3] < max_opacity) {
                             composite_sample<Split>(acc, sample, key, step, key_lo, key_hi, p, max_opacity);
                         }
-                        if (acc[3] >= max_opacity) st_.mark_opaque(y, x);
+                        if (acc[3] >= max_opacity) st_.mark_opaque(skip, x);
                     }
                 }
             }
@@ -375,6 +376,7 @@ private:
                              Float4* image_row, const std::vector<Interval>& intervals, float key, float max_opacity) {
         const float s0 = key - 0.5f, s1 = key + 0.5f;
         const std::size_t row_start = static_cast<std::size_t>(y) * f_.width;
+        int* const skip = st_.skip_row(y);
         const double shift = std::floor(-m.c_i);
         const long long offset = static_cast<long long>(shift);  // voxel i0 = x + offset
         const float wi = static_cast<float>(-m.c_i - shift);
@@ -390,7 +392,7 @@ private:
             // Pixel x's right-hand taps are pixel x + 1's left-hand ones: carried over while x steps by one.
             int carried = lo - 2;
             Float4 a0{}, a1{}, b0{}, b1{};
-            for (int x = st_.find(y, lo); x <= hi; x = st_.find(y, x + 1)) {
+            for (int x = st_.find(skip, lo); x <= hi; x = st_.find(skip, x + 1)) {
                 const std::size_t c = static_cast<std::size_t>(x + offset + 1);
                 if (x == carried + 1) {
                     a0 = a1, b0 = b1;
@@ -409,12 +411,12 @@ private:
                     const bool clipped = clip_ && (clip_->lo[p] > s0 || clip_->hi[p] < s1);
                     if (fragment || clipped) {
                         split_sample(acc, sample, s0, s1, 1.0f, exponent_, p, max_opacity);
-                        if (acc[3] >= max_opacity) st_.mark_opaque(y, x);
+                        if (acc[3] >= max_opacity) st_.mark_opaque(skip, x);
                         continue;
                     }
                 }
                 composite_over(acc, sample * splat(table.factor(sample[3])));
-                if (acc[3] >= max_opacity) st_.mark_opaque(y, x);
+                if (acc[3] >= max_opacity) st_.mark_opaque(skip, x);
             }
         }
     }

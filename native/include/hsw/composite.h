@@ -40,15 +40,16 @@ struct CompositeBuffers {
     std::vector<std::size_t> last_slice;  // ...and that slice's position in compositing order
     int width = 0;
 
-    int find(int row, int x) {
-        int* s = &skip[static_cast<std::size_t>(row) * (width + 1)];
+    // Row `row` of the skip lists: s[x] == x where pixel x may still take samples, else a later pixel to try.
+    int* skip_row(int row) { return skip.data() + static_cast<std::size_t>(row) * (width + 1); }
+    static int find(int* s, int x) {
         while (s[x] != x) {
             s[x] = s[s[x]];
             x = s[x];
         }
         return x;
     }
-    void mark_opaque(int row, int x) { skip[static_cast<std::size_t>(row) * (width + 1) + x] = x + 1; }
+    static void mark_opaque(int* s, int x) { s[x] = x + 1; }
 };
 
 // Returns the intermediate image (premultiplied RGBA, factor->width x factor->height), held in `buffers`.
