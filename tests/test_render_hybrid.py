@@ -99,10 +99,13 @@ def test_translucent_polygons_alone_match_sorted_reference(merged):
     for n in range(12):
         centre = rng.uniform(-1, 1, 3)
         u, v = rng.normal(size=3), rng.normal(size=3)
-        # Merged, every quad but the last shares one colour: per-triangle colours that differ only at the end.
-        color = (0.2, 0.5, 0.9, 0.4) if merged and n < 11 else (*rng.uniform(0, 1, 3), rng.uniform(0.2, 0.7))
+        # Merged, every quad but one shares a colour, and that one (among the largest in view) is merged last:
+        # per-triangle colours that differ only at the end of the mesh.
+        color = (0.2, 0.5, 0.9, 0.4) if merged and n != 6 else (*rng.uniform(0, 1, 3), rng.uniform(0.2, 0.7))
         quads.append(shapes.quad(centre, 2 * u / np.linalg.norm(u), 2 * v / np.linalg.norm(v), color, lit=False,
                                  name=f"q{n}"))
+    if merged:
+        quads.append(quads.pop(6))
     scene = hsw.Scene(meshes=[shapes.merge(quads)] if merged else quads)
     for perspective in (False, True):
         camera = orbit_camera(np.zeros(3), 8.0, (0.3, -1.0, 0.4), perspective, 96, 6.0)
