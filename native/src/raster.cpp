@@ -281,7 +281,6 @@ struct Blend {
 
 // What a mesh triangle's fragments are made from, set up once per triangle and band.
 struct TriangleShading {
-    bool lit = false;
     Varying kind = Varying::Everything;
     Blend<4> rgba;      // straight colour
     Blend<3> normal;    // world normal (the face normal for flat meshes)
@@ -291,7 +290,6 @@ struct TriangleShading {
 
 TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, std::size_t t) {
     TriangleShading ts;
-    ts.lit = mesh.lit;
     const std::int32_t* idx = &mesh.triangles[3 * t];
     double rgba[3][4], normal[3][3], position[3][3];
     for (int c = 0; c < 3; ++c) {
@@ -309,8 +307,8 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
     ts.rgba.set(rgba);
     ts.normal.set(normal);
     ts.position.set(position);
-    if (!ts.lit || (!in.view->perspective && ts.normal.constant())) {
-        if (ts.lit) {
+    if (!mesh.lit || (!in.view->perspective && ts.normal.constant())) {
+        if (mesh.lit) {
             const Vec3 n = normalized({ts.normal.v0[0], ts.normal.v0[1], ts.normal.v0[2]});
             in.shader->affine(n, in.view->to_eye({0, 0, 0}), ts.shading.gain, ts.shading.highlight);
         }

@@ -134,8 +134,9 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
         float cell_x = -2, cell_y = -2;
         bool cell_empty = true;
         Float4 base{}, along_x{}, along_y{}, cross{};
-        // Bilinear lookup of a point (x, y) in the box, whose cell corner is (xf, yf) = floor(x, y).
-        auto lookup = [&, w, h, lo_of_pair, hi_of_pair](float x, float y, float xf, float yf) -> Float4 {
+        // Bilinear lookup of a point (x, y) in the box.
+        auto lookup = [&, w, h, lo_of_pair, hi_of_pair](float x, float y) -> Float4 {
+            const float xf = std::floor(x), yf = std::floor(y);
             if (xf != cell_x || yf != cell_y) {
                 cell_x = xf, cell_y = yf;
                 const int x0 = static_cast<int>(xf), y0 = static_cast<int>(yf);  // in [-1, W - 1] x [-1, H - 1]
@@ -161,7 +162,7 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
             for (int px = px_begin; px < px_end; ++px) {
                 float x, y;
                 at(px, x, y);
-                row.put(px, lookup(x, y, std::floor(x), std::floor(y)));
+                row.put(px, lookup(x, y));
             }
             return;
         }
@@ -173,7 +174,7 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
             const double inv = 1.0 / nw;
             const float x = static_cast<float>(f.scale_i * (ni * inv) - f.origin_x);
             const float y = static_cast<float>(f.scale_j * (nj * inv) - f.origin_y);
-            row.put(px, in_box(x, y) ? lookup(x, y, std::floor(x), std::floor(y)) : Float4{0, 0, 0, 0});
+            row.put(px, in_box(x, y) ? lookup(x, y) : Float4{0, 0, 0, 0});
         }
         },
         8);
