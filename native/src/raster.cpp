@@ -337,12 +337,13 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
     double ymin = std::min({a.y, b.y, c.y}), ymax = std::max({a.y, b.y, c.y});
     int y0 = std::max(t.row_begin, static_cast<int>(std::ceil(ymin)));
     int y1 = std::min(t.row_end, static_cast<int>(std::ceil(ymax)));
-    ZNode flat{};  // the fragment's colour when it does not vary
+    Float4 flat{};  // the fragment's lit colour and opacity when they do not vary
     if constexpr (Kind == Varying::Key) {
-        flat.a = static_cast<float>(std::min(ts.rgba.v0[3], 1.0));
-        if (!(flat.a > 0)) return;  // a fully transparent triangle has nothing to composite
+        const float alpha = static_cast<float>(std::min(ts.rgba.v0[3], 1.0));
+        if (!(alpha > 0)) return;  // a fully transparent triangle has nothing to composite
         for (int ch = 0; ch < 3; ++ch)
-            (&flat.r)[ch] = static_cast<float>(ts.rgba.v0[ch]) * ts.shading.gain[ch] + ts.shading.highlight[ch];
+            flat[ch] = static_cast<float>(ts.rgba.v0[ch]) * ts.shading.gain[ch] + ts.shading.highlight[ch];
+        flat[3] = alpha;
     }
     for (int y = y0, x0, x1; y < y1; ++y) {
         if (!row_span(t.v, y, t.width, x0, x1)) continue;
@@ -356,8 +357,7 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                 const double inv = Perspective ? 1.0 / ww : 1.0;
                 const float key = static_cast<float>(val[0] * inv);
                 if constexpr (Kind == Varying::Key) {
-                    flat.key = key;
-                    zlists.insert(x, y, flat);
+                    zlists.insert(x, y, key, flat);
                 } else {
                     const double b1 = val[1] * inv, b2 = val[2] * inv;
                     const double alpha = ts.rgba.at(3, b1, b2);
@@ -366,12 +366,10 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                                                static_cast<float>(ts.rgba.at(1, b1, b2)),
                                                static_cast<float>(ts.rgba.at(2, b1, b2)),
                                                static_cast<float>(std::min(alpha, 1.0))};
-                        ZNode node;
+                        Float4 lit;
                         if constexpr (Kind == Varying::KeyAndColour) {
-                            node.key = key;
-                            node.a = rgba[3];
-                            for (int ch = 0; ch < 3; ++ch)
-                                (&node.r)[ch] = rgba[ch] * ts.shading.gain[ch] + ts.shading.highlight[ch];
+                            for (int ch = 0; ch < 3; ++ch) lit[ch] = rgba[ch] * ts.shading.gain[ch] + ts.shading.highlight[ch];
+                            lit[3] = rgba[3];
                         } else {
                             // Kind Everything is lit.
                             const Vec3 normal = normalized({ts.normal.at(0, b1, b2), ts.normal.at(1, b1, b2),
@@ -379,9 +377,9 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                             const Vec3 position = Perspective ? Vec3{ts.position.at(0, b1, b2), ts.position.at(1, b1, b2),
                                                                      ts.position.at(2, b1, b2)}
                                                               : Vec3{};
-                            node = shade_fragment(*t.in->shader, true, rgba, normal, position, *t.in->view, key);
+                            lit = shade_fragment(*t.in->shader, true, rgba, normal, position, *t.in->view);
                         }
-                        zlists.insert(x, y, node);
+                        zlists.insert(x, y, key, lit);
                     }
                 }
             }
@@ -440,15 +438,11 @@ void prefetch_vertices(const std::vector<const MeshData*>& meshes, const std::ve
 
 }  // namespace
 
-ZNode shade_fragment(const Shader& shader, bool lit, const float rgba[4], Vec3 normal, Vec3 position,
-                     const CameraView& view, float key) {
-    ZNode node{};
-    node.key = key;
-    node.a = rgba[3];
+Float4 shade_fragment(const Shader& shader, bool lit, const float rgba[4], Vec3 normal, Vec3 position,
+                      const CameraView& view) {
     float out[3] = {rgba[0], rgba[1], rgba[2]};
     if (lit) shader.shade(rgba, normal, view.to_eye(position), out);
-    node.r = out[0], node.g = out[1], node.b = out[2];
-    return node;
+    return Float4{out[0], out[1], out[2], rgba[3]};
 }
 
 std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& workers) {

@@ -66,7 +66,8 @@ void mesh_hits(const PreparedScene& prep, Vec3 o, Vec3 d, double t_min, std::vec
                 }
                 n = normalized(s);
             }
-            hits.push_back({t, shade_fragment(prep.mesh_shader, mesh.lit, rgba, n, o + d * t, prep.view, float(t))});
+            const Float4 c = shade_fragment(prep.mesh_shader, mesh.lit, rgba, n, o + d * t, prep.view);
+            hits.push_back({t, ZNode{float(t), c[0], c[1], c[2], c[3], nullptr}});
         }
     }
     std::sort(hits.begin(), hits.end(), [](const Hit& a, const Hit& b) {

@@ -164,9 +164,8 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
         const ZlistBuffer::Totals counts = zlists->counts();
         stats["zlist_nodes"] = double(zlists->live_nodes());
         stats["zlist_peak_nodes"] = double(zlists->peak_nodes());
-        const ZlistBuffer::Coverage coverage = zlists->coverage(workers);
-        stats["zlist_covered_pixels"] = double(coverage.covered_pixels);
-        stats["zlist_longest_list"] = double(coverage.longest_list);
+        stats["zlist_covered_pixels"] = double(counts.covered_pixels);
+        stats["zlist_longest_list"] = double(counts.longest_list);
         stats["zlist_inserted"] = double(counts.inserted);
         stats["zlist_rejected"] = double(counts.rejected);
         stats["zlist_freed"] = double(counts.freed);

@@ -7,7 +7,7 @@ namespace hsw {
 void ZNodeArena::reset() {
     chunk_ = used_in_chunk_ = 0;
     free_ = nullptr;
-    live_ = peak_ = 0;
+    free_count_ = peak_ = 0;
 }
 
 ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_threshold, ZlistStorage& storage,
@@ -38,6 +38,7 @@ void ZlistBuffer::insert_into_list(std::size_t pixel, std::size_t band, const ZN
         ++count.rejected;
         return;
     }
+    ++count.joined;
     ZNodeArena& arena = store_.arenas[band];
     ZNode* node = arena.allocate();
     *node = fragment;
@@ -47,13 +48,15 @@ void ZlistBuffer::insert_into_list(std::size_t pixel, std::size_t band, const ZN
     *link = node;
 
     float accumulated = 0;
+    std::size_t length = 1;
     ZNode* last = store_.heads[pixel];
-    for (; last; last = last->next) {
+    for (; last; last = last->next, ++length) {
         accumulated += (1.0f - accumulated) * last->a;
         if (accumulated >= threshold_) break;
     }
     if (!last) {
         store_.flags[pixel] = nullptr;
+        count.longest = std::max(count.longest, length - 1);
         return;
     }
     for (ZNode* dead = last->next; dead;) {
@@ -64,30 +67,13 @@ void ZlistBuffer::insert_into_list(std::size_t pixel, std::size_t band, const ZN
     }
     last->next = nullptr;
     store_.flags[pixel] = last;
+    count.longest = std::max(count.longest, length);
 }
 
 std::size_t ZlistBuffer::live_nodes() const {
     std::size_t n = 0;
     for (int b = 0; b < bands_; ++b) n += store_.arenas[static_cast<std::size_t>(b)].live();
     return n;
-}
-
-ZlistBuffer::Coverage ZlistBuffer::coverage(Workers& workers) const {
-    std::vector<Coverage> per_band(static_cast<std::size_t>(bands_));
-    workers.parallel_for(static_cast<std::size_t>(bands_), [&](std::size_t band, int) {
-        const auto [begin, end] = band_pixels(band);
-        Coverage& c = per_band[band];
-        for (std::size_t p = begin; p < end; ++p) {
-            std::size_t length = 0;
-            for (const ZNode* node = store_.heads[p]; node; node = node->next) ++length;
-            c.covered_pixels += length > 0;
-            c.longest_list = std::max(c.longest_list, length);
-        }
-    });
-    Coverage total;
-    for (const Coverage& c : per_band)
-        total.covered_pixels += c.covered_pixels, total.longest_list = std::max(total.longest_list, c.longest_list);
-    return total;
 }
 
 std::size_t ZlistBuffer::peak_nodes() const {
@@ -98,8 +84,15 @@ std::size_t ZlistBuffer::peak_nodes() const {
 
 ZlistBuffer::Totals ZlistBuffer::counts() const {
     Totals total;
-    for (const auto& c : counts_) total.rejected += c.rejected, total.freed += c.freed;
+    std::size_t joined = 0;
+    for (const auto& c : counts_) {
+        total.rejected += c.rejected, total.freed += c.freed, joined += c.joined;
+        total.longest_list = std::max(total.longest_list, c.longest);
+    }
     total.inserted = live_nodes() + total.freed;
+    // Every other inserted fragment was the first of its pixel (a list never empties once it has a node).
+    total.covered_pixels = total.inserted - joined;
+    if (total.covered_pixels > 0) total.longest_list = std::max<std::size_t>(total.longest_list, 1);
     return total;
 }
 

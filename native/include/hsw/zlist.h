@@ -5,10 +5,12 @@
 #include <cstddef>
 #include <cstdint>
 #include <algorithm>
+#include <cstring>
 #include <memory>
 #include <utility>
 #include <vector>
 
+#include "hsw/math.h"
 #include "hsw/parallel.h"
 
 namespace hsw {
@@ -33,36 +35,36 @@ inline bool fragment_before(const ZNode& x, const ZNode& y) {
 // not share lines (that false sharing once cost an eighth of a hybrid frame).
 class alignas(64) ZNodeArena {
 public:
-    // Inline: called for every fragment.
+    // Inline: called for every fragment; no counter on the usual path (live nodes are the chunk nodes handed
+    // out less those on the free list).
     ZNode* allocate() {
-        ZNode* node;
         if (free_) {
-            node = free_;
+            ZNode* node = free_;
             free_ = free_->next;
-        } else {
-            if (chunk_ == chunks_.size()) chunks_.emplace_back(new ZNode[kChunk]);
-            node = &chunks_[chunk_][used_in_chunk_];
-            if (++used_in_chunk_ == kChunk) ++chunk_, used_in_chunk_ = 0;
+            --free_count_;
+            return node;
         }
-        ++live_;
+        if (chunk_ == chunks_.size()) chunks_.emplace_back(new ZNode[kChunk]);
+        ZNode* node = &chunks_[chunk_][used_in_chunk_];
+        if (++used_in_chunk_ == kChunk) ++chunk_, used_in_chunk_ = 0;
         return node;
     }
     void release(ZNode* node) {
-        peak_ = std::max(peak_, live_);  // live only grows between releases: its peaks come before them
+        peak_ = std::max(peak_, live());  // live only grows between releases: its peaks come before them
         node->next = free_;
         free_ = node;
-        --live_;
+        ++free_count_;
     }
     void reset();  // forgets every node but keeps the chunks for the next render
-    std::size_t live() const { return live_; }
-    std::size_t peak() const { return std::max(peak_, live_); }
+    std::size_t live() const { return chunk_ * kChunk + used_in_chunk_ - free_count_; }
+    std::size_t peak() const { return std::max(peak_, live()); }
 
 private:
     static constexpr std::size_t kChunk = 4096;
     std::vector<std::unique_ptr<ZNode[]>> chunks_;
     std::size_t chunk_ = 0, used_in_chunk_ = 0;  // the next unused node is chunks_[chunk_][used_in_chunk_]
     ZNode* free_ = nullptr;
-    std::size_t live_ = 0, peak_ = 0;
+    std::size_t free_count_ = 0, peak_ = 0;
 };
 
 // The zlist-buffer's memory, which a caller may keep between renders.
@@ -76,6 +78,8 @@ struct ZlistStorage {
 
 struct alignas(64) ZlistCounts {  // per band, like the arenas
     std::size_t rejected = 0, freed = 0;
+    std::size_t joined = 0;   // fragments placed in a list that had nodes already
+    std::size_t longest = 0;  // the most nodes a list of the band held after an insertion
 };
 
 class ZlistBuffer {
@@ -86,30 +90,32 @@ public:
 
     int band_count() const { return bands_; }
     int band_rows() const { return band_rows_; }
-    // Inserts a fragment at pixel (x, y); only the thread owning y's band may call this. Inline for the usual
-    // case of a pixel's first fragment; insert_into_list places the others.
-    void insert(int x, int y, const ZNode& fragment) {
+    // Inserts a fragment of depth `key` and straight colour and opacity `colour` at pixel (x, y); only the thread
+    // owning y's band may call this. Inline for the usual case of a pixel's first fragment; insert_into_list
+    // places the others. The colour comes in a register and is stored whole: a node assembled field by field
+    // on the stack and copied was read back wider than written, which stalled every fragment.
+    void insert(int x, int y, float key, Float4 colour) {
         const std::size_t pixel = static_cast<std::size_t>(y) * width_ + x;
         const std::size_t band = static_cast<std::size_t>(y >> band_shift_);
         ZNode*& head = store_.heads[pixel];
-        if (head) return insert_into_list(pixel, band, fragment);
+        if (head) return insert_into_list(pixel, band, ZNode{key, colour[0], colour[1], colour[2], colour[3], nullptr});
         ZNode* node = store_.arenas[band].allocate();
-        *node = fragment;
+        node->key = key;
+        std::memcpy(&node->r, &colour, sizeof colour);
         node->next = nullptr;
         head = node;
-        store_.flags[pixel] = fragment.a >= threshold_ ? node : nullptr;
+        store_.flags[pixel] = colour[3] >= threshold_ ? node : nullptr;
     }
     ZNode* head(std::size_t pixel) const { return store_.heads[pixel]; }
 
     std::size_t live_nodes() const;
-    // Pixels holding at least one fragment, and the longest list (one parallel pass over the rows).
-    struct Coverage {
-        std::size_t covered_pixels = 0, longest_list = 0;
-    };
-    Coverage coverage(Workers& workers) const;
     std::size_t peak_nodes() const;
     struct Totals {
         std::size_t inserted = 0, rejected = 0, freed = 0;
+        std::size_t covered_pixels = 0;  // pixels holding at least one fragment
+        // The most fragments a pixel's list held (after the z-flag rule trimmed it): lists change only when a
+        // fragment comes, so this is counted there rather than in a pass over the lists afterwards.
+        std::size_t longest_list = 0;
     };
     Totals counts() const;  // every inserted node is live or freed
 
