@@ -2,13 +2,38 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <cstring>
+
+#if defined(__SSE4_1__)
+#include <smmintrin.h>
+#endif
 
 #include "hsw/parallel.h"
 
 namespace hsw {
 
 namespace {
+
+typedef std::int32_t Int4 __attribute__((vector_size(16)));
+
+// Lane-wise floor: one instruction with SSE4.1 (x86-64-v2, which Blender itself requires on x86).
+inline Float4 floor4(Float4 p) {
+#if defined(__SSE4_1__)
+    return _mm_floor_ps(p);
+#else
+    return Float4{std::floor(p[0]), std::floor(p[1]), std::floor(p[2]), std::floor(p[3])};
+#endif
+}
+
+// Whether any lane differs.
+inline bool differ(Float4 a, Float4 b) {
+#if defined(__SSE4_1__)
+    return _mm_movemask_ps(_mm_cmpneq_ps(a, b)) != 0;
+#else
+    return a[0] != b[0] || a[1] != b[1] || a[2] != b[2] || a[3] != b[3];
+#endif
+}
 
 // One output row, each pixel written exactly once (no clearing pass first: the frame is large and the
 // memory traffic is what a warp costs).
@@ -87,16 +112,14 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
         // constant for orthographic cameras).
         double ni = f.warp_i(0, py), nj = f.warp_j(0, py), nw = f.warp_w(0, py), nv = f.warp_valid(0, py);
         const double di = f.warp_i.cx, dj = f.warp_j.cx, dw = f.warp_w.cx, dv = f.warp_valid.cx;
-        // Orthographic: x and y are affine in px, so step them directly.
-        const float x_start = static_cast<float>(f.scale_i * ni / nw - f.origin_x);
-        const float y_start = static_cast<float>(f.scale_j * nj / nw - f.origin_y);
-        const float x_step = static_cast<float>(f.scale_i * di / nw), y_step = static_cast<float>(f.scale_j * dj / nw);
+        // Orthographic: x and y are affine in px, so step them directly. A point is held as (x, y, 0, 0) in one
+        // register: both coordinates are stepped, floored and compared with one instruction each.
+        const Float4 start{static_cast<float>(f.scale_i * ni / nw - f.origin_x),
+                           static_cast<float>(f.scale_j * nj / nw - f.origin_y), 0, 0};
+        const Float4 step{static_cast<float>(f.scale_i * di / nw), static_cast<float>(f.scale_j * dj / nw), 0, 0};
         // Orthographic: the intermediate point of pixel px of this row (monotonic in px on each axis).
-        auto at = [&](int px, float& x, float& y) {
-            x = x_start + x_step * float(px);
-            y = y_start + y_step * float(px);
-        };
-        auto in_box = [&](float x, float y) { return x > lo_x && y > lo_y && x < hi_x && y < hi_y; };
+        auto at = [&](int px) { return start + step * splat(float(px)); };
+        auto in_box = [&](Float4 p) { return p[0] > lo_x && p[1] > lo_y && p[0] < hi_x && p[1] < hi_y; };
         int px_begin = 0, px_end = width;
         if (!f.perspective) {
             // Pixels of this row whose lookup lands inside the box: an interval of px per axis.
@@ -109,8 +132,8 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
                 double a = (lo - start) / step, b = (hi - start) / step;
                 first = std::max(first, std::floor(std::min(a, b))), last = std::min(last, std::ceil(std::max(a, b)));
             };
-            clip(x_start, x_step, lo_x, hi_x);
-            clip(y_start, y_step, lo_y, hi_y);
+            clip(start[0], step[0], lo_x, hi_x);
+            clip(start[1], step[1], lo_y, hi_y);
             if (last < first) {
                 row.zeros(0, width);
                 return;
@@ -118,9 +141,8 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
             px_begin = static_cast<int>(first), px_end = static_cast<int>(last) + 1;
             // Made exact with the lookup's own arithmetic (the box test passes on an interval of px, as x and y
             // are monotonic in px), so that the loop below needs no test.
-            float x, y;
-            while (px_begin < px_end && (at(px_begin, x, y), !in_box(x, y))) ++px_begin;
-            while (px_end > px_begin && (at(px_end - 1, x, y), !in_box(x, y))) --px_end;
+            while (px_begin < px_end && !in_box(at(px_begin))) ++px_begin;
+            while (px_end > px_begin && !in_box(at(px_end - 1))) --px_end;
         }
         row.zeros(0, px_begin);
         row.zeros(px_end, width);
@@ -130,16 +152,16 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
         const int* const lo_of_pair = pair_lo.data();
         const int* const hi_of_pair = pair_hi.data();
         // Magnified, neighbouring output pixels fall in the same cell of four texels: its bilinear form
-        // v = a + fx (b - a) + fy ((c - a) + fx (a - b - c + d)) is set up once per cell, at (cell_x, cell_y).
-        float cell_x = -2, cell_y = -2;
+        // v = a + fx (b - a) + fy ((c - a) + fx (a - b - c + d)) is set up once per cell (at `cell`).
+        Float4 cell{-2, -2, 0, 0};  // the floor of the point it was set up for
         bool cell_empty = true;
         Float4 base{}, along_x{}, along_y{}, cross{};
-        // Bilinear lookup of a point (x, y) in the box.
-        auto lookup = [&, w, h, lo_of_pair, hi_of_pair](float x, float y) -> Float4 {
-            const float xf = std::floor(x), yf = std::floor(y);
-            if (xf != cell_x || yf != cell_y) {
-                cell_x = xf, cell_y = yf;
-                const int x0 = static_cast<int>(xf), y0 = static_cast<int>(yf);  // in [-1, W - 1] x [-1, H - 1]
+        // Bilinear lookup of a point (x, y, 0, 0) in the box.
+        auto lookup = [&, w, h, lo_of_pair, hi_of_pair](Float4 point) -> Float4 {
+            const Float4 floor = floor4(point);
+            if (differ(floor, cell)) {
+                cell = floor;
+                const int x0 = static_cast<int>(floor[0]), y0 = static_cast<int>(floor[1]);  // in [-1, W - 1] x [-1, H - 1]
                 // Both rows empty around x0: nothing to fetch.
                 cell_empty = x0 + 1 < lo_of_pair[y0 + 1] || x0 > hi_of_pair[y0 + 1];
                 if (!cell_empty) {
@@ -155,15 +177,13 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
                 }
             }
             if (cell_empty) return Float4{0, 0, 0, 0};
-            const Float4 fx = splat(x - xf), fy = splat(y - yf);
+            const Float4 fraction = point - floor;
+            const Float4 fx = __builtin_shuffle(fraction, Int4{0, 0, 0, 0});
+            const Float4 fy = __builtin_shuffle(fraction, Int4{1, 1, 1, 1});
             return base + fx * along_x + fy * (along_y + fx * cross);
         };
         if (!f.perspective) {
-            for (int px = px_begin; px < px_end; ++px) {
-                float x, y;
-                at(px, x, y);
-                row.put(px, lookup(x, y));
-            }
+            for (int px = px_begin; px < px_end; ++px) row.put(px, lookup(at(px)));
             return;
         }
         for (int px = px_begin; px < px_end; ++px, ni += di, nj += dj, nw += dw, nv += dv) {
@@ -172,9 +192,9 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
                 continue;
             }
             const double inv = 1.0 / nw;
-            const float x = static_cast<float>(f.scale_i * (ni * inv) - f.origin_x);
-            const float y = static_cast<float>(f.scale_j * (nj * inv) - f.origin_y);
-            row.put(px, in_box(x, y) ? lookup(x, y) : Float4{0, 0, 0, 0});
+            const Float4 point{static_cast<float>(f.scale_i * (ni * inv) - f.origin_x),
+                               static_cast<float>(f.scale_j * (nj * inv) - f.origin_y), 0, 0};
+            row.put(px, in_box(point) ? lookup(point) : Float4{0, 0, 0, 0});
         }
         },
         8);
