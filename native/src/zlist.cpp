@@ -30,20 +30,20 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     });
 }
 
-void ZlistBuffer::insert_into_list(std::size_t pixel, std::size_t band, const ZNode& fragment) {
+void ZlistBuffer::insert_into_list(std::size_t pixel, std::size_t band, float key, Float4 colour) {
     ZlistCounts& count = counts_[band];
     ZNode* flag = store_.flags[pixel];
     // z-flag: behind the node that completed the threshold, nothing can be seen any more.
-    if (flag && !fragment_before(fragment, *flag)) {
+    if (flag && !fragment_before(ZNode{key, colour[0], colour[1], colour[2], colour[3], nullptr}, *flag)) {
         ++count.rejected;
         return;
     }
     ++count.joined;
     ZNodeArena& arena = store_.arenas[band];
     ZNode* node = arena.allocate();
-    *node = fragment;
+    write(*node, key, colour);
     ZNode** link = &store_.heads[pixel];
-    while (*link && !fragment_before(fragment, **link)) link = &(*link)->next;
+    while (*link && !fragment_before(*node, **link)) link = &(*link)->next;
     node->next = *link;
     *link = node;
 

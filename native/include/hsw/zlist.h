@@ -92,17 +92,14 @@ public:
     int band_rows() const { return band_rows_; }
     // Inserts a fragment of depth `key` and straight colour and opacity `colour` at pixel (x, y); only the thread
     // owning y's band may call this. Inline for the usual case of a pixel's first fragment; insert_into_list
-    // places the others. The colour comes in a register and is stored whole: a node assembled field by field
-    // on the stack and copied was read back wider than written, which stalled every fragment.
+    // places the others.
     void insert(int x, int y, float key, Float4 colour) {
         const std::size_t pixel = static_cast<std::size_t>(y) * width_ + x;
         const std::size_t band = static_cast<std::size_t>(y >> band_shift_);
         ZNode*& head = store_.heads[pixel];
-        if (head) return insert_into_list(pixel, band, ZNode{key, colour[0], colour[1], colour[2], colour[3], nullptr});
+        if (head) return insert_into_list(pixel, band, key, colour);
         ZNode* node = store_.arenas[band].allocate();
-        node->key = key;
-        std::memcpy(&node->r, &colour, sizeof colour);
-        node->next = nullptr;
+        write(*node, key, colour);
         head = node;
         store_.flags[pixel] = colour[3] >= threshold_ ? node : nullptr;
     }
@@ -120,7 +117,14 @@ public:
     Totals counts() const;  // every inserted node is live or freed
 
 private:
-    void insert_into_list(std::size_t pixel, std::size_t band, const ZNode& fragment);
+    void insert_into_list(std::size_t pixel, std::size_t band, float key, Float4 colour);
+    // The colour comes in a register and is stored whole: a node assembled field by field on the stack and
+    // copied was read back wider than written, which stalled every fragment.
+    static void write(ZNode& node, float key, Float4 colour) {
+        node.key = key;
+        std::memcpy(&node.r, &colour, sizeof colour);
+        node.next = nullptr;
+    }
     // The pixels [first, last) of a band's rows.
     std::pair<std::size_t, std::size_t> band_pixels(std::size_t band) const {
         const std::size_t rows = static_cast<std::size_t>(band_rows_), w = static_cast<std::size_t>(width_);
