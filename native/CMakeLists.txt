@@ -16,6 +16,9 @@ add_library(hsw_core STATIC
 target_include_directories(hsw_core PUBLIC include)
 target_link_libraries(hsw_core PUBLIC Threads::Threads)
 target_compile_options(hsw_core PRIVATE -Wall -Wextra $<$<CONFIG:Release>:-O3>)
+# Nothing of the core is exported from the module: hidden symbols are called directly (not through the PLT) and
+# may be inlined within their file, which default visibility under -fPIC forbids.
+set_target_properties(hsw_core PROPERTIES CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
 # x86-64-v2 (SSE4.2) is what Blender 4.2+ itself requires on x86: rounding instructions for the inner loops.
 if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
   target_compile_options(hsw_core PRIVATE -march=x86-64-v2)
