@@ -493,12 +493,15 @@ const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers,
     workers.parallel_for(static_cast<std::size_t>(f.height), [&](std::size_t y, int) {
         const std::size_t row = y * static_cast<std::size_t>(f.width);
         std::fill_n(st.image.begin() + static_cast<std::ptrdiff_t>(row), f.width, Float4{0, 0, 0, 0});
-        if (in.rle)
-            for (int x = 0; x <= f.width; ++x) st.skip[y * static_cast<std::size_t>(f.width + 1) + x] = x;
+        const int width = f.width;  // a local: the stores below could alias f.width for the compiler
+        if (in.rle) {
+            int* const skip = st.skip_row(static_cast<int>(y));
+            for (int x = 0; x <= width; ++x) skip[x] = x;
+        }
         if (in.zlists)
-            for (std::size_t p = row; p < row + static_cast<std::size_t>(f.width); ++p) {
+            for (std::size_t p = row; p < row + static_cast<std::size_t>(width); ++p) {
                 st.cursor[p] = in.zlists->head(p);
-                st.next_key[p] = st.cursor[p] ? st.cursor[p]->key : kInf;
+                st.next_key[p] = st.cursor[p] ? in.zlists->head_key(p) : kInf;
             }
     }, 8);
     if (in.rle && f.perspective) {

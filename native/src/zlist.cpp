@@ -24,6 +24,7 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     std::size_t pixels = static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_);
     store_.heads.resize(pixels);
     store_.flags.resize(pixels);
+    store_.head_keys.resize(pixels);
     workers.parallel_for(static_cast<std::size_t>(bands_), [&](std::size_t band, int) {
         const auto [begin, end] = band_pixels(band);
         std::fill_n(store_.heads.begin() + static_cast<std::ptrdiff_t>(begin), end - begin, nullptr);
@@ -46,6 +47,7 @@ void ZlistBuffer::insert_into_list(std::size_t pixel, std::size_t band, float ke
     while (*link && !fragment_before(*node, **link)) link = &(*link)->next;
     node->next = *link;
     *link = node;
+    if (link == &store_.heads[pixel]) store_.head_keys[pixel] = key;
 
     float accumulated = 0;
     std::size_t length = 1;

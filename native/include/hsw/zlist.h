@@ -73,6 +73,7 @@ struct ZlistStorage {
     // z-flag: the node where the threshold was reached (nullptr: +infinity). Valid only where heads is not null
     // (a pixel's first fragment sets it), so it needs no clearing between renders.
     std::vector<ZNode*> flags;
+    std::vector<float> head_keys;  // the nearest fragment's key, likewise valid only where heads is not null
     std::vector<ZNodeArena> arenas;  // one per band of rows
 };
 
@@ -101,9 +102,13 @@ public:
         ZNode* node = store_.arenas[band].allocate();
         write(*node, key, colour);
         head = node;
+        store_.head_keys[pixel] = key;
         store_.flags[pixel] = colour[3] >= threshold_ ? node : nullptr;
     }
     ZNode* head(std::size_t pixel) const { return store_.heads[pixel]; }
+    // The head's key, stored beside it: the compositor reads every pixel's first key, and the nodes themselves
+    // lie scattered through the arenas.
+    float head_key(std::size_t pixel) const { return store_.head_keys[pixel]; }
 
     std::size_t live_nodes() const;
     std::size_t peak_nodes() const;
