@@ -183,7 +183,8 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
             return base + fx * along_x + fy * (along_y + fx * cross);
         };
         if (!f.perspective) {
-            // px as a float, stepped by adding one (exact): at(px) without a conversion per pixel.
+            // px as a float, stepped by adding one (exact: images are at most 16384 wide): at(px) without a
+            // conversion per pixel.
             Float4 column = splat(float(px_begin));
             for (int px = px_begin; px < px_end; ++px, column += splat(1.0f)) row.put(px, lookup(start + step * column));
             return;
