@@ -7,6 +7,7 @@
 #include <cstring>
 #include <limits>
 #include <memory>
+#include <type_traits>
 
 #include "hsw/parallel.h"
 
@@ -311,60 +312,71 @@ private:
                 rows_for(here ? r0 : -1, here ? r1 : -1, s, row0, row1);
                 const Float4 w0 = splat(1.0f - wj), w1 = splat(wj);
                 Float4* image_row = &st_.image[static_cast<std::size_t>(y) * W];
-                if (samples == 1 && st_.exponent.empty() && m.a_i == 1.0 && here && key - 0.5f >= key_lo &&
-                    key + 0.5f <= key_hi) {
-                    unit_scale_scanline<Split>(y, m, *row0, *row1, w0, w1, image_row, s.merged, key, max_opacity);
-                    continue;
-                }
-                // Magnified slices put many pixels between the same two voxels: blend their rows once per voxel.
-                long long cached_i0 = -2;
-                Float4 left{0, 0, 0, 0}, right{0, 0, 0, 0};
-                for (const Interval& iv : s.merged) {
-                    for (int x = st_.find(skip, iv.lo); x <= iv.hi; x = st_.find(skip, x + 1)) {
-                        Float4 sample{0, 0, 0, 0};
-                        double fi = (x - m.c_i) * inv_ai;
-                        long long i0 = static_cast<long long>(std::floor(fi));
-                        if (here && fi >= 0.0 && fi <= double(rle.ni - 1)) {
-                            if (i0 != cached_i0) {
-                                const std::size_t c = static_cast<std::size_t>(i0 + 1);
-                                Float4 a0, a1, b0, b1;
-                                row0->taps(c, a0, a1);
-                                row1->taps(c, b0, b1);
-                                left = w0 * a0 + w1 * b0, right = w0 * a1 + w1 * b1;
-                                cached_i0 = i0;
-                            }
-                            const Float4 wi = splat(static_cast<float>(fi - double(i0)));
-                            sample = left + wi * (right - left);
-                        }
-                        const std::size_t p = static_cast<std::size_t>(y) * W + x;
-                        Float4& acc = image_row[x];
-                        if (samples > 1) {
-                            // Between the previous slice and this one: interpolate the two along the ray.
-                            const Float4 before = st_.last_slice[p] == n - 1 && n > 0 ? st_.last_sample[p] : Float4{0, 0, 0, 0};
-                            st_.last_sample[p] = sample;
-                            st_.last_slice[p] = n;
-                            for (int q = 1; q < samples && acc[3] < max_opacity; ++q) {
-                                const float t = q * step;
-                                composite_sample<Split>(acc, before + (sample - before) * splat(t), key - 1.0f + t, step,
-                                                        key_lo, key_hi, p, max_opacity);
-                            }
-                        }
-                        if (whole_slice && samples == 1) {
-                            // The usual sample: the slice's whole unit segment, so no segment bounds to work out.
-                            if (!(sample[3] > 0)) continue;
-                            const bool plain = !Split || ((st_.next_key.empty() || st_.next_key[p] >= key + 0.5f) &&
-                                                          (!clip_ || (clip_->lo[p] <= key - 0.5f && clip_->hi[p] >= key + 0.5f)));
-                            if (plain)
-                                composite_over(acc, st_.exponent.empty() ? sample * splat(table_->factor(sample[3]))
-                                                                         : corrected(sample, st_.exponent[p]));
-                            else
-                                composite_sample<Split>(acc, sample, key, step, key_lo, key_hi, p, max_opacity);
-                        } else if (acc[3] < max_opacity) {
-                            composite_sample<Split>(acc, sample, key, step, key_lo, key_hi, p, max_opacity);
-                        }
-                        if (acc[3] >= max_opacity) st_.mark_opaque(skip, x);
+                // Composites this scanline of the slice, splitting samples at fragments and clipping bounds or not.
+                auto composite_row = [&](auto split) {
+                    constexpr bool S = decltype(split)::value;
+                    if (samples == 1 && st_.exponent.empty() && m.a_i == 1.0 && here && key - 0.5f >= key_lo &&
+                        key + 0.5f <= key_hi) {
+                        unit_scale_scanline<S>(y, m, *row0, *row1, w0, w1, image_row, s.merged, key, max_opacity);
+                        return;
                     }
-                }
+                    // Magnified slices put many pixels between the same two voxels: blend their rows once per voxel.
+                    long long cached_i0 = -2;
+                    Float4 left{0, 0, 0, 0}, right{0, 0, 0, 0};
+                    for (const Interval& iv : s.merged) {
+                        for (int x = st_.find(skip, iv.lo); x <= iv.hi; x = st_.find(skip, x + 1)) {
+                            Float4 sample{0, 0, 0, 0};
+                            double fi = (x - m.c_i) * inv_ai;
+                            long long i0 = static_cast<long long>(std::floor(fi));
+                            if (here && fi >= 0.0 && fi <= double(rle.ni - 1)) {
+                                if (i0 != cached_i0) {
+                                    const std::size_t c = static_cast<std::size_t>(i0 + 1);
+                                    Float4 a0, a1, b0, b1;
+                                    row0->taps(c, a0, a1);
+                                    row1->taps(c, b0, b1);
+                                    left = w0 * a0 + w1 * b0, right = w0 * a1 + w1 * b1;
+                                    cached_i0 = i0;
+                                }
+                                const Float4 wi = splat(static_cast<float>(fi - double(i0)));
+                                sample = left + wi * (right - left);
+                            }
+                            const std::size_t p = static_cast<std::size_t>(y) * W + x;
+                            Float4& acc = image_row[x];
+                            if (samples > 1) {
+                                // Between the previous slice and this one: interpolate the two along the ray.
+                                const Float4 before = st_.last_slice[p] == n - 1 && n > 0 ? st_.last_sample[p] : Float4{0, 0, 0, 0};
+                                st_.last_sample[p] = sample;
+                                st_.last_slice[p] = n;
+                                for (int q = 1; q < samples && acc[3] < max_opacity; ++q) {
+                                    const float t = q * step;
+                                    composite_sample<S>(acc, before + (sample - before) * splat(t), key - 1.0f + t, step,
+                                                            key_lo, key_hi, p, max_opacity);
+                                }
+                            }
+                            if (whole_slice && samples == 1) {
+                                // The usual sample: the slice's whole unit segment, so no segment bounds to work out.
+                                if (!(sample[3] > 0)) continue;
+                                const bool plain = !S || ((st_.next_key.empty() || st_.next_key[p] >= key + 0.5f) &&
+                                                              (!clip_ || (clip_->lo[p] <= key - 0.5f && clip_->hi[p] >= key + 0.5f)));
+                                if (plain)
+                                    composite_over(acc, st_.exponent.empty() ? sample * splat(table_->factor(sample[3]))
+                                                                             : corrected(sample, st_.exponent[p]));
+                                else
+                                    composite_sample<S>(acc, sample, key, step, key_lo, key_hi, p, max_opacity);
+                            } else if (acc[3] < max_opacity) {
+                                composite_sample<S>(acc, sample, key, step, key_lo, key_hi, p, max_opacity);
+                            }
+                            if (acc[3] >= max_opacity) st_.mark_opaque(skip, x);
+                        }
+                    }
+                };
+                // A row whose fragments all lie beyond this slice's samples, and no clipping: composited as if
+                // there were no fragments (every sample of slice k ends at or before key + 0.5, and the keys
+                // along a list only grow), so that its samples need no test.
+                if (Split && !clip_ && !(st_.row_first_key[static_cast<std::size_t>(y)] < key + 0.5f))
+                    composite_row(std::false_type{});
+                else
+                    composite_row(std::bool_constant<Split>{});
             }
         }
     }
@@ -466,13 +478,15 @@ private:
 
     // Fragments behind the last volume sample of their pixel (or in pixels the volume never reached).
     void remaining_fragments(int y_begin, int y_end) {
-        for (int y = y_begin; y < y_end; ++y)
+        for (int y = y_begin; y < y_end; ++y) {
+            if (!(st_.row_first_key[static_cast<std::size_t>(y)] < kInf)) continue;  // a row without fragments
             for (int x = 0; x < f_.width; ++x) {
                 std::size_t p = static_cast<std::size_t>(y) * f_.width + x;
                 Float4& acc = st_.image[p];
                 for (const ZNode* node = st_.cursor[p]; node && acc[3] < in_.max_ray_opacity; node = node->next)
                     fragment_over(acc, *node);
             }
+        }
     }
 };
 
@@ -488,7 +502,7 @@ const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers,
     st.skip.clear(), st.cursor.clear(), st.last_sample.clear(), st.last_slice.clear();
     if (pixels == 0) return st.image;
     if (in.rle) st.skip.resize(static_cast<std::size_t>(f.width + 1) * f.height);
-    if (in.zlists) st.cursor.resize(pixels), st.next_key.resize(pixels);
+    if (in.zlists) st.cursor.resize(pixels), st.next_key.resize(pixels), st.row_first_key.resize(f.height);
     // Per-pixel state, row by row in parallel: a hybrid frame's intermediate image is the output's size.
     workers.parallel_for(static_cast<std::size_t>(f.height), [&](std::size_t y, int) {
         const std::size_t row = y * static_cast<std::size_t>(f.width);
@@ -498,11 +512,15 @@ const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers,
             int* const skip = st.skip_row(static_cast<int>(y));
             for (int x = 0; x <= width; ++x) skip[x] = x;
         }
-        if (in.zlists)
+        if (in.zlists) {
+            float first = kInf;
             for (std::size_t p = row; p < row + static_cast<std::size_t>(width); ++p) {
                 st.cursor[p] = in.zlists->head(p);
                 st.next_key[p] = st.cursor[p] ? in.zlists->head_key(p) : kInf;
+                first = std::min(first, st.next_key[p]);
             }
+            st.row_first_key[y] = first;
+        }
     }, 8);
     if (in.rle && f.perspective) {
         st.exponent.resize(pixels);

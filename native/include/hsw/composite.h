@@ -35,6 +35,7 @@ struct CompositeBuffers {
     std::vector<int> skip;  // per row (width + 1 entries): next pixel that may still be non-opaque
     std::vector<const ZNode*> cursor;  // next fragment to composite
     std::vector<float> next_key;       // its key (+inf: none), checked first on the fast path
+    std::vector<float> row_first_key;  // per row: the nearest key of its fragments (+inf: none)
     std::vector<float> exponent;       // perspective: unit lengths one sample stands for, per pixel
     std::vector<Float4> last_sample;   // depth samples: the pixel's sample of the slice last composited...
     std::vector<std::size_t> last_slice;  // ...and that slice's position in compositing order
