@@ -187,32 +187,38 @@ Plane2 plane_through(const ScreenVertex& a, const ScreenVertex& b, const ScreenV
     return {va, ((vb - va) * d2y - (vc - va) * d1y) * inv_det, ((vc - va) * d1x - (vb - va) * d2x) * inv_det};
 }
 
-// x where the edge crosses row y, computed from the endpoint with smaller (y, x) so shared edges agree.
-template <class Vertex>
-double edge_x(const Vertex& a, const Vertex& b, double y) {
-    bool a_first = a.y < b.y || (a.y == b.y && a.x < b.x);
-    const Vertex& u = a_first ? a : b;
-    const Vertex& v = a_first ? b : a;
-    return u.x + (y - u.y) * (v.x - u.x) / (v.y - u.y);
-}
+// A triangle's three edges, set up once so that each row costs a multiply per edge crossed: an edge crosses row y
+// at x = x0 + (y - y0) * slope, from its endpoint with the smaller (y, x), so that the two triangles sharing an
+// edge compute the very same crossings.
+struct EdgeTable {
+    double lo[3], hi[3], x0[3], y0[3], slope[3];  // rows lo <= y < hi cross edge e
 
-// The pixel centres [x0, x1) of row y inside the triangle: the half-open fill rule, in one place for the fill
-// and for the coverage test. False when the row holds none.
-template <class Vertex>
-bool row_span(const Vertex* const v[3], int y, int width, int& x0, int& x1) {
-    double xs[2];
-    int found = 0;
-    for (int e = 0; e < 3 && found < 2; ++e) {
-        const Vertex& p = *v[e];
-        const Vertex& q = *v[(e + 1) % 3];
-        double lo = std::min(p.y, q.y), hi = std::max(p.y, q.y);
-        if (lo <= y && y < hi) xs[found++] = edge_x(p, q, y);
+    template <class Vertex>
+    explicit EdgeTable(const Vertex* const v[3]) {
+        for (int e = 0; e < 3; ++e) {
+            const Vertex& a = *v[e];
+            const Vertex& b = *v[(e + 1) % 3];
+            const bool a_first = a.y < b.y || (a.y == b.y && a.x < b.x);
+            const Vertex& u = a_first ? a : b;
+            const Vertex& w = a_first ? b : a;
+            lo[e] = u.y, hi[e] = w.y, x0[e] = u.x, y0[e] = u.y;
+            slope[e] = w.y > u.y ? (w.x - u.x) / (w.y - u.y) : 0.0;  // horizontal edges cross no row
+        }
     }
-    if (found < 2) return false;
-    x0 = std::max(0, static_cast<int>(std::ceil(std::min(xs[0], xs[1]))));
-    x1 = std::min(width, static_cast<int>(std::ceil(std::max(xs[0], xs[1]))));
-    return x0 < x1;
-}
+
+    // The pixel centres [x_begin, x_end) of row y inside the triangle: the half-open fill rule, in one place for
+    // the fill and for the coverage test. False when the row holds none.
+    bool row_span(int y, int width, int& x_begin, int& x_end) const {
+        double xs[2];
+        int found = 0;
+        for (int e = 0; e < 3 && found < 2; ++e)
+            if (lo[e] <= y && y < hi[e]) xs[found++] = x0[e] + (y - y0[e]) * slope[e];
+        if (found < 2) return false;
+        x_begin = std::max(0, static_cast<int>(std::ceil(std::min(xs[0], xs[1]))));
+        x_end = std::min(width, static_cast<int>(std::ceil(std::max(xs[0], xs[1]))));
+        return x_begin < x_end;
+    }
+};
 
 // Rows [first, last] of the intermediate image where the triangle covers pixel centres; false when it covers
 // none. Exact for triangles no clip plane touches (the usual case: most triangles of a dense mesh cover no
@@ -234,13 +240,14 @@ bool covered_rows(const RasterInput& in, const MeshData& mesh, const ProjectedMe
         const ProjectedVertex* v[3] = {&projected.vertices[static_cast<std::size_t>(idx[0])],
                                        &projected.vertices[static_cast<std::size_t>(idx[1])],
                                        &projected.vertices[static_cast<std::size_t>(idx[2])]};
-        first = -1;
-        for (int y = y0, x0, x1; y < y1; ++y)
-            if (row_span(v, y, f.width, x0, x1)) {
-                if (first < 0) first = y;
-                last = y;
-            }
-        return first >= 0;
+        // The first and last rows that hold pixel centres, searched from either end (rows between them may hold
+        // none, as in a sliver: the fill finds that out again).
+        const EdgeTable edges(v);
+        int x0, x1;
+        for (first = y0; first < y1 && !edges.row_span(first, f.width, x0, x1);) ++first;
+        if (first == y1) return false;
+        for (last = y1 - 1; !edges.row_span(last, f.width, x0, x1);) --last;
+        return true;
     }
     if (!setup_polygon(in, mesh, projected, t, s, poly)) return false;
     double ymin = std::numeric_limits<double>::infinity(), ymax = -ymin;
@@ -345,8 +352,9 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
             flat[ch] = static_cast<float>(ts.rgba.v0[ch]) * ts.shading.gain[ch] + ts.shading.highlight[ch];
         flat[3] = alpha;
     }
+    const EdgeTable edges(t.v);
     for (int y = y0, x0, x1; y < y1; ++y) {
-        if (!row_span(t.v, y, t.width, x0, x1)) continue;
+        if (!edges.row_span(y, t.width, x0, x1)) continue;
         // Step the interpolants along the span (premultiplied by w, see ScreenVertex).
         const double dx0 = x0 - a.x, dy = y - a.y;
         double ww = t.w.v0 + t.w.vx * dx0 + t.w.vy * dy;
@@ -371,13 +379,28 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                             for (int ch = 0; ch < 3; ++ch) lit[ch] = rgba[ch] * ts.shading.gain[ch] + ts.shading.highlight[ch];
                             lit[3] = rgba[3];
                         } else {
-                            // Kind Everything is lit.
-                            const Vec3 normal = normalized({ts.normal.at(0, b1, b2), ts.normal.at(1, b1, b2),
-                                                            ts.normal.at(2, b1, b2)});
-                            const Vec3 position = Perspective ? Vec3{ts.position.at(0, b1, b2), ts.position.at(1, b1, b2),
-                                                                     ts.position.at(2, b1, b2)}
-                                                              : Vec3{};
-                            lit = shade_fragment(*t.in->shader, true, rgba, normal, position, *t.in->view);
+                            // Kind Everything is lit, in single precision like the image (a fragment's latency
+                            // is mostly this: the normal's square root and division, then the light loop).
+                            float normal[3] = {static_cast<float>(ts.normal.at(0, b1, b2)),
+                                               static_cast<float>(ts.normal.at(1, b1, b2)),
+                                               static_cast<float>(ts.normal.at(2, b1, b2))};
+                            const float length2 = normal[0] * normal[0] + normal[1] * normal[1] + normal[2] * normal[2];
+                            if (length2 > 0) {
+                                const float inverse = 1.0f / std::sqrt(length2);
+                                for (float& q : normal) q *= inverse;
+                            }
+                            float gain[3], highlight[3];
+                            if constexpr (Perspective) {
+                                const Vec3 e = t.in->view->to_eye({ts.position.at(0, b1, b2), ts.position.at(1, b1, b2),
+                                                                   ts.position.at(2, b1, b2)});
+                                const float to_eye[3] = {static_cast<float>(e.x), static_cast<float>(e.y),
+                                                         static_cast<float>(e.z)};
+                                t.in->shader->affine(normal, to_eye, gain, highlight);
+                            } else {
+                                t.in->shader->affine(normal, nullptr, gain, highlight);  // the camera's direction
+                            }
+                            for (int ch = 0; ch < 3; ++ch) lit[ch] = rgba[ch] * gain[ch] + highlight[ch];
+                            lit[3] = rgba[3];
                         }
                         zlists.insert(x, y, key, lit);
                     }

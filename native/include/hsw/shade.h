@@ -29,22 +29,26 @@ struct Shader {
     // orientation, lit as if facing each light) seen from the unit direction `to_eye`. Inline: the voxel shading
     // table and every lit fragment call it.
     void affine(Vec3 n, Vec3 to_eye, float gain[3], float highlight[3]) const {
+        const float nv[3] = {static_cast<float>(n.x), static_cast<float>(n.y), static_cast<float>(n.z)};
+        const bool usual = to_eye.x == usual_to_eye.x && to_eye.y == usual_to_eye.y && to_eye.z == usual_to_eye.z;
+        const float eye[3] = {static_cast<float>(to_eye.x), static_cast<float>(to_eye.y), static_cast<float>(to_eye.z)};
+        affine(nv, usual ? nullptr : eye, gain, highlight);
+    }
+    // The same in single precision, as the fill of lit fragments calls it: `to_eye` null for usual_to_eye.
+    void affine(const float nv[3], const float* to_eye, float gain[3], float highlight[3]) const {
         if (!enabled) {
             for (int ch = 0; ch < 3; ++ch) gain[ch] = 1, highlight[ch] = 0;
             return;
         }
-        const float nv[3] = {static_cast<float>(n.x), static_cast<float>(n.y), static_cast<float>(n.z)};
         const bool oriented = nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2] > 0.25f;
-        const bool usual = to_eye.x == usual_to_eye.x && to_eye.y == usual_to_eye.y && to_eye.z == usual_to_eye.z;
-        const float eye[3] = {static_cast<float>(to_eye.x), static_cast<float>(to_eye.y), static_cast<float>(to_eye.z)};
         float diffuse_sum[3] = {0, 0, 0}, specular_sum[3] = {0, 0, 0};
         for (const Light& light : light_terms) {
             const float lambert = oriented ? std::fabs(dot3(nv, light.to_light)) : 1.0f;
             float shine = 0;
             if (oriented && specular > 0) {
                 float half[3];
-                for (int q = 0; q < 3; ++q) half[q] = usual ? light.usual_half[q] : light.to_light[q] + eye[q];
-                if (!usual) {
+                for (int q = 0; q < 3; ++q) half[q] = to_eye ? light.to_light[q] + to_eye[q] : light.usual_half[q];
+                if (to_eye) {
                     const float length = std::sqrt(dot3(half, half));
                     for (float& h : half) h = length > 0 ? h / length : 0.0f;
                 }
