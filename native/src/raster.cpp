@@ -461,13 +461,6 @@ void prefetch_vertices(const std::vector<const MeshData*>& meshes, const std::ve
 
 }  // namespace
 
-Float4 shade_fragment(const Shader& shader, bool lit, const float rgba[4], Vec3 normal, Vec3 position,
-                      const CameraView& view) {
-    float out[3] = {rgba[0], rgba[1], rgba[2]};
-    if (lit) shader.shade(rgba, normal, view.to_eye(position), out);
-    return Float4{out[0], out[1], out[2], rgba[3]};
-}
-
 std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& workers) {
     const Factorization& f = *in.factor;
     const int bands = zlists.band_count(), band_rows = zlists.band_rows();

@@ -5,7 +5,6 @@
 #include <limits>
 
 #include "hsw/parallel.h"
-#include "hsw/raster.h"
 #include "hsw/render.h"
 #include "hsw/shade.h"
 #include "hsw/zlist.h"
@@ -18,6 +17,14 @@ struct Hit {
     double t;
     ZNode fragment;
 };
+
+// A ray-triangle hit, lit by the same model as the rasteriser's fragments: straight colour and alpha.
+Float4 shade_hit(const Shader& shader, bool lit, const float rgba[4], Vec3 normal, Vec3 position,
+                 const CameraView& view) {
+    float out[3] = {rgba[0], rgba[1], rgba[2]};
+    if (lit) shader.shade(rgba, normal, view.to_eye(position), out);
+    return Float4{out[0], out[1], out[2], rgba[3]};
+}
 
 // Moller-Trumbore; fills barycentrics (u, v) of vertices 1 and 2.
 bool intersect(Vec3 o, Vec3 d, Vec3 a, Vec3 b, Vec3 c, double& t, double& u, double& v) {
@@ -66,7 +73,7 @@ void mesh_hits(const PreparedScene& prep, Vec3 o, Vec3 d, double t_min, std::vec
                 }
                 n = normalized(s);
             }
-            const Float4 c = shade_fragment(prep.mesh_shader, mesh.lit, rgba, n, o + d * t, prep.view);
+            const Float4 c = shade_hit(prep.mesh_shader, mesh.lit, rgba, n, o + d * t, prep.view);
             hits.push_back({t, ZNode{float(t), c[0], c[1], c[2], c[3], nullptr}});
         }
     }

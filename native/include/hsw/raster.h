@@ -23,8 +23,4 @@ struct RasterInput {
 // Fills `zlists` (bands in parallel); returns the number of triangles that produced any fragment test.
 std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& workers);
 
-// Shading of a fragment (or of a ray-triangle hit in the reference): lit straight colour, and alpha.
-Float4 shade_fragment(const Shader& shader, bool lit, const float rgba[4], Vec3 normal, Vec3 position,
-                      const CameraView& view);
-
 }  // namespace hsw
