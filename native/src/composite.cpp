@@ -350,14 +350,14 @@ private:
                                 for (int q = 1; q < samples && acc[3] < max_opacity; ++q) {
                                     const float t = q * step;
                                     composite_sample<S>(acc, before + (sample - before) * splat(t), key - 1.0f + t, step,
-                                                            key_lo, key_hi, p, max_opacity);
+                                                        key_lo, key_hi, p, max_opacity);
                                 }
                             }
                             if (whole_slice && samples == 1) {
                                 // The usual sample: the slice's whole unit segment, so no segment bounds to work out.
                                 if (!(sample[3] > 0)) continue;
                                 const bool plain = !S || ((st_.next_key.empty() || st_.next_key[p] >= key + 0.5f) &&
-                                                              (!clip_ || (clip_->lo[p] <= key - 0.5f && clip_->hi[p] >= key + 0.5f)));
+                                                          (!clip_ || (clip_->lo[p] <= key - 0.5f && clip_->hi[p] >= key + 0.5f)));
                                 if (plain)
                                     composite_over(acc, st_.exponent.empty() ? sample * splat(table_->factor(sample[3]))
                                                                              : corrected(sample, st_.exponent[p]));
