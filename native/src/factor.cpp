@@ -86,21 +86,6 @@ Vec3 Factorization::ray_point(double x, double y, double k) const {
     return {bx + dir.x * shift, by + dir.y * shift, k};
 }
 
-void Factorization::to_intermediate(Vec3 p, double& x, double& y, double& w) const {
-    if (perspective) {
-        double h = sign * (p.z - eye.z);
-        double g = sign * (k_ref - eye.z) / h;
-        x = scale_i * (eye.x + (p.x - eye.x) * g) - origin_x;
-        y = scale_j * (eye.y + (p.y - eye.y) * g) - origin_y;
-        w = 1.0 / h;
-        return;
-    }
-    double shift = sign * (p.z - k_ref);
-    x = scale_i * (p.x - dir.x * shift) - origin_x;
-    y = scale_j * (p.y - dir.y * shift) - origin_y;
-    w = 1.0;
-}
-
 Vec3 Factorization::world_per_k(Vec3 p) const {
     Vec3 d = perspective ? p - eye : dir;
     if (std::fabs(d.z) < 1e-12) return {0, 0, 1};  // a ray along the slices (never composited): unit length

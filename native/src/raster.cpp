@@ -146,10 +146,10 @@ bool setup_polygon(const RasterInput& in, const MeshData& mesh, const ProjectedM
     return true;
 }
 
-// ceil(v) clamped to [0, limit] (NaN: 0).
+// ceil(v) clamped to [0, limit] (NaN: 0), without branches (three per vertex of every mesh, each render).
 std::int32_t clamped_ceil(double v, int limit) {
     const double c = std::ceil(v);
-    return c > 0 ? (c < limit ? static_cast<std::int32_t>(c) : limit) : 0;
+    return static_cast<std::int32_t>(std::min(c > 0 ? c : 0.0, static_cast<double>(limit)));
 }
 
 // No column of pixel centres between a triangle's extreme x means nothing to fill (half open, as in y). Widened by

@@ -66,7 +66,21 @@ struct Factorization {
     // Point at slice coordinate k on the ray of intermediate pixel (x, y), in permuted space.
     Vec3 ray_point(double x, double y, double k) const;
     // Intermediate coordinates of a permuted-space point: x, y and the perspective weight 1 / depth_from_eye.
-    void to_intermediate(Vec3 p, double& x, double& y, double& w) const;
+    // Inline: every mesh vertex goes through it each render.
+    void to_intermediate(Vec3 p, double& x, double& y, double& w) const {
+        if (perspective) {
+            double h = sign * (p.z - eye.z);
+            double g = sign * (k_ref - eye.z) / h;
+            x = scale_i * (eye.x + (p.x - eye.x) * g) - origin_x;
+            y = scale_j * (eye.y + (p.y - eye.y) * g) - origin_y;
+            w = 1.0 / h;
+            return;
+        }
+        double shift = sign * (p.z - k_ref);
+        x = scale_i * (p.x - dir.x * shift) - origin_x;
+        y = scale_j * (p.y - dir.y * shift) - origin_y;
+        w = 1.0;
+    }
     // World displacement along the ray through permuted point p per unit of k, and its length.
     Vec3 world_per_k(Vec3 p) const;
     double length_per_k(Vec3 p) const { return length(world_per_k(p)); }

@@ -45,8 +45,17 @@ struct Mat4 {
                 m[2][0] * v.x + m[2][1] * v.y + m[2][2] * v.z + m[2][3] * v.w,
                 m[3][0] * v.x + m[3][1] * v.y + m[3][2] * v.z + m[3][3] * v.w};
     }
-    Vec3 point(Vec3 p) const { return (*this * Vec4{p.x, p.y, p.z, 1.0}).xyz(); }
-    Vec3 vector(Vec3 v) const { return (*this * Vec4{v.x, v.y, v.z, 0.0}).xyz(); }
+    // Affine use (the fourth row is not computed): the same sums as operator* gives the first three rows.
+    Vec3 point(Vec3 p) const {
+        return {m[0][0] * p.x + m[0][1] * p.y + m[0][2] * p.z + m[0][3] * 1.0,
+                m[1][0] * p.x + m[1][1] * p.y + m[1][2] * p.z + m[1][3] * 1.0,
+                m[2][0] * p.x + m[2][1] * p.y + m[2][2] * p.z + m[2][3] * 1.0};
+    }
+    Vec3 vector(Vec3 v) const {
+        return {m[0][0] * v.x + m[0][1] * v.y + m[0][2] * v.z + m[0][3] * 0.0,
+                m[1][0] * v.x + m[1][1] * v.y + m[1][2] * v.z + m[1][3] * 0.0,
+                m[2][0] * v.x + m[2][1] * v.y + m[2][2] * v.z + m[2][3] * 0.0};
+    }
     Mat4 operator*(const Mat4& b) const {
         Mat4 r;
         for (int i = 0; i < 4; ++i)
