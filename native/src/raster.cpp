@@ -4,6 +4,7 @@
 #include <array>
 #include <cmath>
 #include <limits>
+#include <utility>
 
 #include "hsw/dense_array.h"
 #include "hsw/parallel.h"
@@ -99,13 +100,17 @@ struct DrawnTriangle {
     int first_band, last_band;
 };
 
-struct Setup {
+// Per worker: scratch for clipping, and the polygon to fill. Cache-line aligned: the polygon's vector is
+// written for every triangle, and two workers' vectors sharing a line made each thread's fill twice as slow.
+struct alignas(64) Setup {
     std::vector<ClipVertex> poly, tmp;
+    std::vector<ScreenVertex> screen;
 };
 
 // Clipped polygon of one triangle in intermediate coordinates; false when nothing is left.
 bool setup_polygon(const RasterInput& in, const MeshData& mesh, const ProjectedMesh& projected, std::size_t t,
-                   Setup& s, std::vector<ScreenVertex>& out) {
+                   Setup& s) {
+    std::vector<ScreenVertex>& out = s.screen;
     const Factorization& f = *in.factor;
     const std::int32_t* idx = &mesh.triangles[3 * t];
     constexpr double corner[3][2] = {{0, 0}, {1, 0}, {0, 1}};
@@ -224,7 +229,7 @@ struct EdgeTable {
 // none. Exact for triangles no clip plane touches (the usual case: most triangles of a dense mesh cover no
 // pixel centre and are dropped here); others are bounded by their clipped polygon.
 bool covered_rows(const RasterInput& in, const MeshData& mesh, const ProjectedMesh& projected, std::size_t t,
-                  Setup& s, std::vector<ScreenVertex>& poly, int& first, int& last) {
+                  Setup& s, int& first, int& last) {
     const Factorization& f = *in.factor;
     const std::int32_t* idx = &mesh.triangles[3 * t];
     const PixelCell& c0 = projected.cells[static_cast<std::size_t>(idx[0])];
@@ -249,10 +254,10 @@ bool covered_rows(const RasterInput& in, const MeshData& mesh, const ProjectedMe
         for (last = y1 - 1; !edges.row_span(last, f.width, x0, x1);) --last;
         return true;
     }
-    if (!setup_polygon(in, mesh, projected, t, s, poly)) return false;
+    if (!setup_polygon(in, mesh, projected, t, s)) return false;
     double ymin = std::numeric_limits<double>::infinity(), ymax = -ymin;
     double xmin = ymin, xmax = ymax;
-    for (const auto& p : poly)
+    for (const auto& p : s.screen)
         xmin = std::min(xmin, p.x), xmax = std::max(xmax, p.x), ymin = std::min(ymin, p.y), ymax = std::max(ymax, p.y);
     // Pixel centres covered lie in [ceil(lo), ceil(hi) - 1] on each axis (the fill rule is half open).
     if (!(std::max(0.0, std::ceil(xmin)) <= std::min(f.width - 1.0, std::ceil(xmax) - 1))) return false;
@@ -474,22 +479,22 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& worke
     std::vector<ProjectedMesh> projected;
     for (const MeshData* mesh : meshes) projected.push_back(project_vertices(in, *mesh, workers));
     std::vector<Setup> setups(static_cast<std::size_t>(workers.size()));
-    std::vector<std::vector<ScreenVertex>> polys(static_cast<std::size_t>(workers.size()));
     const std::size_t total = mesh_begin.back(), chunk = 4096;
     std::vector<std::vector<DrawnTriangle>> found((total + chunk - 1) / chunk);
     workers.parallel_for(found.size(), [&](std::size_t c, int worker) {
         const std::size_t end = std::min(total, (c + 1) * chunk);
         std::size_t m = static_cast<std::size_t>(std::upper_bound(mesh_begin.begin(), mesh_begin.end(), c * chunk) -
                                                  mesh_begin.begin()) - 1;
+        std::vector<DrawnTriangle> list;  // filled here, stored once: neighbouring chunks' vectors share lines
         for (std::size_t g = c * chunk; g < end; ++g) {
             while (g >= mesh_begin[m + 1]) ++m;
             const std::size_t t = g - mesh_begin[m];
             int first = 0, last = -1;
-            if (covered_rows(in, *meshes[m], projected[m], t, setups[static_cast<std::size_t>(worker)],
-                             polys[static_cast<std::size_t>(worker)], first, last))
-                found[c].push_back({static_cast<std::uint32_t>(m), static_cast<std::uint32_t>(t), first / band_rows,
-                                    last / band_rows});
+            if (covered_rows(in, *meshes[m], projected[m], t, setups[static_cast<std::size_t>(worker)], first, last))
+                list.push_back({static_cast<std::uint32_t>(m), static_cast<std::uint32_t>(t), first / band_rows,
+                                last / band_rows});
         }
+        found[c] = std::move(list);
     });
     std::vector<DrawnTriangle> drawn;  // in mesh and triangle order, whatever the threads did
     for (auto& list : found) drawn.insert(drawn.end(), list.begin(), list.end());
@@ -507,7 +512,8 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& worke
     workers.parallel_for(static_cast<std::size_t>(bands), [&](std::size_t band, int worker) {
         int row_begin = static_cast<int>(band) * band_rows;
         int row_end = std::min(f.height, row_begin + band_rows);
-        auto& poly = polys[static_cast<std::size_t>(worker)];
+        Setup& setup = setups[static_cast<std::size_t>(worker)];
+        const std::vector<ScreenVertex>& poly = setup.screen;
         const std::size_t end = band_begin[band + 1];
         for (std::size_t n = band_begin[band]; n < end; ++n) {
             // The drawn triangles of a dense mesh lie scattered through its arrays: ask for what triangles a
@@ -517,8 +523,7 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& worke
             if (n + kAhead < end) prefetch_vertices(meshes, projected, drawn[bucket[n + kAhead]]);
             const DrawnTriangle& d = drawn[bucket[n]];
             const MeshData& mesh = *meshes[d.mesh];
-            if (!setup_polygon(in, mesh, projected[d.mesh], d.triangle, setups[static_cast<std::size_t>(worker)], poly))
-                continue;
+            if (!setup_polygon(in, mesh, projected[d.mesh], d.triangle, setup)) continue;
             const TriangleShading ts = triangle_shading(in, mesh, d.triangle);
             for (std::size_t v = 1; v + 1 < poly.size(); ++v)
                 rasterize_triangle(in, ts, poly[0], poly[v], poly[v + 1], row_begin, row_end, zlists, f.width);
