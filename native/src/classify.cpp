@@ -7,6 +7,7 @@
 #include <cmath>
 #include <stdexcept>
 #include <string>
+#include <utility>
 
 #include "hsw/parallel.h"
 #include "hsw/rle.h"
@@ -228,7 +229,7 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
     with_reader(grid, [&](auto read) {
         workers.parallel_for(dims[2], [&](std::size_t k, int) {
             std::size_t count = 0;
-            std::vector<VoxelRun>& runs = slice_runs[k];
+            std::vector<VoxelRun> runs;  // stored once at the end: neighbouring slices' vectors share cache lines
             for (std::size_t j = 0; j < dims[1]; ++j) {
                 const std::size_t runs_before = runs.size(), count_before = count;
                 const std::size_t row_start = grid.linear_index(0, j, k);
@@ -267,6 +268,7 @@ std::shared_ptr<ClassificationCache> classify_volume(const VolumeGrid& grid, con
                 cache->row_voxel_begin[k * dims[1] + j + 1] = count - count_before;
             }
             counts[k] = count;
+            slice_runs[k] = std::move(runs);
         });
     });
     for (std::size_t c : counts) cache->nontransparent += c;
