@@ -298,7 +298,22 @@ struct TriangleShading {
     Blend<3> normal;    // world normal (the face normal for flat meshes)
     Blend<3> position;  // world position (perspective: it sets the view direction)
     AffineShading shading;  // kinds Key and KeyAndColour
+    // Kind Everything with one normal for the whole triangle (a flat mesh seen in perspective): its unit normal,
+    // as every fragment would compute it.
+    bool flat = false;
+    float unit_normal[3] = {0, 0, 0};
 };
+
+// A normal blended at a fragment (or a triangle's one normal), made unit length in single precision like the
+// image; zero stays zero (no orientation).
+void unit_normal(const Blend<3>& normal, double b1, double b2, float out[3]) {
+    for (int q = 0; q < 3; ++q) out[q] = static_cast<float>(normal.at(q, b1, b2));
+    const float length2 = out[0] * out[0] + out[1] * out[1] + out[2] * out[2];
+    if (length2 > 0) {
+        const float inverse = 1.0f / std::sqrt(length2);
+        for (int q = 0; q < 3; ++q) out[q] *= inverse;
+    }
+}
 
 TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, std::size_t t) {
     TriangleShading ts;
@@ -325,6 +340,9 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
             in.shader->affine(n, in.view->to_eye({0, 0, 0}), ts.shading.gain, ts.shading.highlight);
         }
         ts.kind = ts.rgba.constant() ? Varying::Key : Varying::KeyAndColour;
+    } else if (ts.normal.constant()) {
+        ts.flat = true;
+        unit_normal(ts.normal, 0, 0, ts.unit_normal);
     }
     return ts;
 }
@@ -385,21 +403,22 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                             lit[3] = rgba[3];
                         } else {
                             // Kind Everything is lit, in single precision like the image (a fragment's latency
-                            // is mostly this: the normal's square root and division, then the light loop).
-                            float normal[3] = {static_cast<float>(ts.normal.at(0, b1, b2)),
-                                               static_cast<float>(ts.normal.at(1, b1, b2)),
-                                               static_cast<float>(ts.normal.at(2, b1, b2))};
-                            const float length2 = normal[0] * normal[0] + normal[1] * normal[1] + normal[2] * normal[2];
-                            if (length2 > 0) {
-                                const float inverse = 1.0f / std::sqrt(length2);
-                                for (float& q : normal) q *= inverse;
-                            }
+                            // is mostly this: square roots and divisions, then the light loop).
+                            float normal[3];
+                            if (ts.flat)
+                                std::copy(ts.unit_normal, ts.unit_normal + 3, normal);
+                            else
+                                unit_normal(ts.normal, b1, b2, normal);
                             float gain[3], highlight[3];
                             if constexpr (Perspective) {
-                                const Vec3 e = t.in->view->to_eye({ts.position.at(0, b1, b2), ts.position.at(1, b1, b2),
-                                                                   ts.position.at(2, b1, b2)});
-                                const float to_eye[3] = {static_cast<float>(e.x), static_cast<float>(e.y),
-                                                         static_cast<float>(e.z)};
+                                // Towards the eye from the fragment, made unit length in single precision.
+                                const Vec3 eye = t.in->view->eye;
+                                float to_eye[3] = {static_cast<float>(eye.x - ts.position.at(0, b1, b2)),
+                                                   static_cast<float>(eye.y - ts.position.at(1, b1, b2)),
+                                                   static_cast<float>(eye.z - ts.position.at(2, b1, b2))};
+                                const float length2 = to_eye[0] * to_eye[0] + to_eye[1] * to_eye[1] + to_eye[2] * to_eye[2];
+                                const float inverse = length2 > 0 ? 1.0f / std::sqrt(length2) : 0.0f;
+                                for (float& q : to_eye) q *= inverse;
                                 t.in->shader->affine(normal, to_eye, gain, highlight);
                             } else {
                                 t.in->shader->affine(normal, nullptr, gain, highlight);  // the camera's direction

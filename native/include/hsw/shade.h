@@ -50,7 +50,8 @@ struct Shader {
                 for (int q = 0; q < 3; ++q) half[q] = to_eye ? light.to_light[q] + to_eye[q] : light.usual_half[q];
                 if (to_eye) {
                     const float length = std::sqrt(dot3(half, half));
-                    for (float& h : half) h = length > 0 ? h / length : 0.0f;
+                    const float inverse = length > 0 ? 1.0f / length : 0.0f;
+                    for (float& h : half) h *= inverse;
                 }
                 shine = raised(std::fabs(dot3(nv, half)));
             }
