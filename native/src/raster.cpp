@@ -383,56 +383,55 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
         double ww = t.w.v0 + t.w.vx * dx0 + t.w.vy * dy;
         double val[used];
         for (int q = 0; q < used; ++q) val[q] = t.attr[q].v0 + t.attr[q].vx * dx0 + t.attr[q].vy * dy;
-        for (int x = x0; x < x1; ++x) {
-            if (!Perspective || ww > 0) {
-                const double inv = Perspective ? 1.0 / ww : 1.0;
-                const float key = static_cast<float>(val[0] * inv);
-                if constexpr (Kind == Varying::Key) {
-                    zlists.insert(x, y, key, flat);
-                } else {
-                    const double b1 = val[1] * inv, b2 = val[2] * inv;
-                    const double alpha = ts.rgba.at(3, b1, b2);
-                    if (alpha > 0) {  // a fully transparent fragment has nothing to composite
-                        const float rgba[4] = {static_cast<float>(ts.rgba.at(0, b1, b2)),
-                                               static_cast<float>(ts.rgba.at(1, b1, b2)),
-                                               static_cast<float>(ts.rgba.at(2, b1, b2)),
-                                               static_cast<float>(std::min(alpha, 1.0))};
-                        Float4 lit;
-                        if constexpr (Kind == Varying::KeyAndColour) {
-                            for (int ch = 0; ch < 3; ++ch) lit[ch] = rgba[ch] * ts.shading.gain[ch] + ts.shading.highlight[ch];
-                            lit[3] = rgba[3];
-                        } else {
-                            // Kind Everything is lit, in single precision like the image (a fragment's latency
-                            // is mostly this: square roots and divisions, then the light loop).
-                            float normal[3];
-                            if (ts.flat)
-                                std::copy(ts.unit_normal, ts.unit_normal + 3, normal);
-                            else
-                                unit_normal(ts.normal, b1, b2, normal);
-                            float gain[3], highlight[3];
-                            if constexpr (Perspective) {
-                                // Towards the eye from the fragment, made unit length in single precision.
-                                const Vec3 eye = t.in->view->eye;
-                                float to_eye[3] = {static_cast<float>(eye.x - ts.position.at(0, b1, b2)),
-                                                   static_cast<float>(eye.y - ts.position.at(1, b1, b2)),
-                                                   static_cast<float>(eye.z - ts.position.at(2, b1, b2))};
-                                const float length2 = to_eye[0] * to_eye[0] + to_eye[1] * to_eye[1] + to_eye[2] * to_eye[2];
-                                const float inverse = length2 > 0 ? 1.0f / std::sqrt(length2) : 0.0f;
-                                for (float& q : to_eye) q *= inverse;
-                                t.in->shader->affine(normal, to_eye, gain, highlight);
-                            } else {
-                                t.in->shader->affine(normal, nullptr, gain, highlight);  // the camera's direction
-                            }
-                            for (int ch = 0; ch < 3; ++ch) lit[ch] = rgba[ch] * gain[ch] + highlight[ch];
-                            lit[3] = rgba[3];
-                        }
-                        zlists.insert(x, y, key, lit);
-                    }
-                }
-            }
+        // Fragment x of the span, in order: false where there is none (behind the eye, or fully transparent:
+        // nothing to composite). The interpolants step once per pixel, fragment or not.
+        zlists.insert_row(y, x0, x1, [&](float& key, Float4& colour) {
+            const bool in_front = !Perspective || ww > 0;
+            const double inv = Perspective && in_front ? 1.0 / ww : 1.0;
+            double here[used];  // this pixel's interpolants; the next pixel's are stepped to at once
+            for (int q = 0; q < used; ++q) here[q] = val[q], val[q] += t.attr[q].vx;
             if constexpr (Perspective) ww += t.w.vx;
-            for (int q = 0; q < used; ++q) val[q] += t.attr[q].vx;
-        }
+            if (!in_front) return false;
+            key = static_cast<float>(here[0] * inv);
+            if constexpr (Kind == Varying::Key) {
+                colour = flat;
+                return true;
+            } else {
+                const double b1 = here[1] * inv, b2 = here[2] * inv;
+                const double alpha = ts.rgba.at(3, b1, b2);
+                if (!(alpha > 0)) return false;
+                const float rgba[4] = {static_cast<float>(ts.rgba.at(0, b1, b2)), static_cast<float>(ts.rgba.at(1, b1, b2)),
+                                       static_cast<float>(ts.rgba.at(2, b1, b2)), static_cast<float>(std::min(alpha, 1.0))};
+                if constexpr (Kind == Varying::KeyAndColour) {
+                    for (int ch = 0; ch < 3; ++ch) colour[ch] = rgba[ch] * ts.shading.gain[ch] + ts.shading.highlight[ch];
+                } else {
+                    // Kind Everything is lit, in single precision like the image (a fragment's latency is mostly
+                    // this: square roots and divisions, then the light loop).
+                    float normal[3];
+                    if (ts.flat)
+                        std::copy(ts.unit_normal, ts.unit_normal + 3, normal);
+                    else
+                        unit_normal(ts.normal, b1, b2, normal);
+                    float gain[3], highlight[3];
+                    if constexpr (Perspective) {
+                        // Towards the eye from the fragment, made unit length in single precision.
+                        const Vec3 eye = t.in->view->eye;
+                        float to_eye[3] = {static_cast<float>(eye.x - ts.position.at(0, b1, b2)),
+                                           static_cast<float>(eye.y - ts.position.at(1, b1, b2)),
+                                           static_cast<float>(eye.z - ts.position.at(2, b1, b2))};
+                        const float length2 = to_eye[0] * to_eye[0] + to_eye[1] * to_eye[1] + to_eye[2] * to_eye[2];
+                        const float inverse = length2 > 0 ? 1.0f / std::sqrt(length2) : 0.0f;
+                        for (float& q : to_eye) q *= inverse;
+                        t.in->shader->affine(normal, to_eye, gain, highlight);
+                    } else {
+                        t.in->shader->affine(normal, nullptr, gain, highlight);  // the camera's direction
+                    }
+                    for (int ch = 0; ch < 3; ++ch) colour[ch] = rgba[ch] * gain[ch] + highlight[ch];
+                }
+                colour[3] = rgba[3];
+                return true;
+            }
+        });
     }
 }
 

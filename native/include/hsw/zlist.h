@@ -91,19 +91,34 @@ public:
 
     int band_count() const { return bands_; }
     int band_rows() const { return band_rows_; }
-    // Inserts a fragment of depth `key` and straight colour and opacity `colour` at pixel (x, y); only the thread
-    // owning y's band may call this. Inline for the usual case of a pixel's first fragment; insert_into_list
-    // places the others.
-    void insert(int x, int y, float key, Float4 colour) {
-        const std::size_t pixel = static_cast<std::size_t>(y) * width_ + x;
+    // Inserts the fragments of pixels [x_begin, x_end) of row y, left to right: `fragment_at(key, colour)` is
+    // called once per pixel, in order, and returns false where the pixel has none, else sets its depth and
+    // straight colour and opacity. Only the thread owning y's band may call this. A pixel's first fragment is
+    // placed here (the usual case), the others by insert_into_list.
+    template <class FragmentAt>
+    void insert_row(int y, int x_begin, int x_end, FragmentAt&& fragment_at) {
+        const std::size_t row = static_cast<std::size_t>(y) * width_;
         const std::size_t band = static_cast<std::size_t>(y >> band_shift_);
-        ZNode*& head = store_.heads[pixel];
-        if (head) return insert_into_list(pixel, band, key, colour);
-        ZNode* node = store_.arenas[band].allocate();
-        write(*node, key, colour);
-        head = node;
-        store_.head_keys[pixel] = key;
-        store_.flags[pixel] = colour[3] >= threshold_ ? node : nullptr;
+        // The row's arrays and its band's arena at hand, not reloaded after every node written.
+        ZNode** const heads = store_.heads.data() + row;
+        ZNode** const flags = store_.flags.data() + row;
+        float* const head_keys = store_.head_keys.data() + row;
+        ZNodeArena& arena = store_.arenas[band];
+        const float threshold = threshold_;
+        for (int x = x_begin; x < x_end; ++x) {
+            float key;
+            Float4 colour;
+            if (!fragment_at(key, colour)) continue;
+            if (heads[x]) {
+                insert_into_list(row + static_cast<std::size_t>(x), band, key, colour);
+                continue;
+            }
+            ZNode* node = arena.allocate();
+            write(*node, key, colour);
+            heads[x] = node;
+            head_keys[x] = key;
+            flags[x] = colour[3] >= threshold ? node : nullptr;
+        }
     }
     ZNode* head(std::size_t pixel) const { return store_.heads[pixel]; }
     // The head's key, stored beside it: the compositor reads every pixel's first key, and the nodes themselves
