@@ -268,8 +268,9 @@ bool covered_rows(const RasterInput& in, const MeshData& mesh, const ProjectedMe
 
 // What varies over a triangle's fragments, decided once per triangle: the key always; the colour unless the
 // vertices share it; the shading unless it is an affine function of the colour that holds for the whole
-// triangle (unlit, or a flat normal seen by an orthographic camera, where the view direction is constant).
-enum class Varying { Key, KeyAndColour, Everything };
+// triangle (unlit, or a flat normal seen by an orthographic camera, where the view direction is constant); for a
+// flat triangle of one colour in perspective, only the highlight (the diffuse part is the same everywhere).
+enum class Varying { Key, KeyAndColour, Highlight, Everything };
 
 // Lit colour = straight colour * gain + highlight, for triangles whose shading does not vary.
 struct AffineShading {
@@ -343,8 +344,20 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
     } else if (ts.normal.constant()) {
         ts.flat = true;
         unit_normal(ts.normal, 0, 0, ts.unit_normal);
+        if (ts.rgba.constant()) {
+            ts.kind = Varying::Highlight;  // only in perspective: orthographic flat triangles are kind Key
+            in.shader->diffuse_gain(ts.unit_normal, ts.shading.gain);
+        }
     }
     return ts;
+}
+
+// Perspective: towards the eye from the fragment at barycentrics (b1, b2), unit length in single precision.
+void eye_direction(const CameraView& view, const TriangleShading& ts, double b1, double b2, float out[3]) {
+    for (int q = 0; q < 3; ++q) out[q] = static_cast<float>(view.eye[q] - ts.position.at(q, b1, b2));
+    const float length2 = out[0] * out[0] + out[1] * out[1] + out[2] * out[2];
+    const float inverse = length2 > 0 ? 1.0f / std::sqrt(length2) : 0.0f;
+    for (int q = 0; q < 3; ++q) out[q] *= inverse;
 }
 
 struct TriangleFill {
@@ -367,8 +380,8 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
     double ymin = std::min({a.y, b.y, c.y}), ymax = std::max({a.y, b.y, c.y});
     int y0 = std::max(t.row_begin, static_cast<int>(std::ceil(ymin)));
     int y1 = std::min(t.row_end, static_cast<int>(std::ceil(ymax)));
-    Float4 flat{};  // the fragment's lit colour and opacity when they do not vary
-    if constexpr (Kind == Varying::Key) {
+    Float4 flat{};  // the fragment's lit colour and opacity when they do not vary (kind Highlight: but for it)
+    if constexpr (Kind == Varying::Key || Kind == Varying::Highlight) {
         const float alpha = static_cast<float>(std::min(ts.rgba.v0[3], 1.0));
         if (!(alpha > 0)) return;  // a fully transparent triangle has nothing to composite
         for (int ch = 0; ch < 3; ++ch)
@@ -396,6 +409,13 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
             if constexpr (Kind == Varying::Key) {
                 colour = flat;
                 return true;
+            } else if constexpr (Kind == Varying::Highlight) {
+                float to_eye[3], highlight[3];
+                eye_direction(*t.in->view, ts, here[1] * inv, here[2] * inv, to_eye);
+                t.in->shader->specular_highlight(ts.unit_normal, to_eye, highlight);
+                colour = flat;
+                for (int ch = 0; ch < 3; ++ch) colour[ch] += highlight[ch];
+                return true;
             } else {
                 const double b1 = here[1] * inv, b2 = here[2] * inv;
                 const double alpha = ts.rgba.at(3, b1, b2);
@@ -414,14 +434,8 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                         unit_normal(ts.normal, b1, b2, normal);
                     float gain[3], highlight[3];
                     if constexpr (Perspective) {
-                        // Towards the eye from the fragment, made unit length in single precision.
-                        const Vec3 eye = t.in->view->eye;
-                        float to_eye[3] = {static_cast<float>(eye.x - ts.position.at(0, b1, b2)),
-                                           static_cast<float>(eye.y - ts.position.at(1, b1, b2)),
-                                           static_cast<float>(eye.z - ts.position.at(2, b1, b2))};
-                        const float length2 = to_eye[0] * to_eye[0] + to_eye[1] * to_eye[1] + to_eye[2] * to_eye[2];
-                        const float inverse = length2 > 0 ? 1.0f / std::sqrt(length2) : 0.0f;
-                        for (float& q : to_eye) q *= inverse;
+                        float to_eye[3];
+                        eye_direction(*t.in->view, ts, b1, b2, to_eye);
                         t.in->shader->affine(normal, to_eye, gain, highlight);
                     } else {
                         t.in->shader->affine(normal, nullptr, gain, highlight);  // the camera's direction
@@ -456,6 +470,8 @@ void rasterize_triangle(const RasterInput& in, const TriangleShading& ts, const 
         case Varying::KeyAndColour:
             return perspective ? fill_triangle<true, Varying::KeyAndColour>(t, zlists)
                                : fill_triangle<false, Varying::KeyAndColour>(t, zlists);
+        case Varying::Highlight:
+            return fill_triangle<true, Varying::Highlight>(t, zlists);  // chosen in perspective only
         case Varying::Everything:
             return perspective ? fill_triangle<true, Varying::Everything>(t, zlists)
                                : fill_triangle<false, Varying::Everything>(t, zlists);

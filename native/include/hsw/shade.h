@@ -36,16 +36,22 @@ struct Shader {
     }
     // The same in single precision, as the fill of lit fragments calls it: `to_eye` null for usual_to_eye.
     void affine(const float nv[3], const float* to_eye, float gain[3], float highlight[3]) const {
-        if (!enabled) {
-            for (int ch = 0; ch < 3; ++ch) gain[ch] = 1, highlight[ch] = 0;
-            return;
-        }
-        const bool oriented = nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2] > 0.25f;
-        float diffuse_sum[3] = {0, 0, 0}, specular_sum[3] = {0, 0, 0};
+        diffuse_gain(nv, gain);
+        specular_highlight(nv, to_eye, highlight);
+    }
+    // The parts of that: the gain does not depend on the view (a flat triangle's is the same at every fragment).
+    void diffuse_gain(const float nv[3], float gain[3]) const {
+        float sum[3] = {0, 0, 0};
         for (const Light& light : light_terms) {
-            const float lambert = oriented ? std::fabs(dot3(nv, light.to_light)) : 1.0f;
-            float shine = 0;
-            if (oriented && specular > 0) {
+            const float lambert = oriented(nv) ? std::fabs(dot3(nv, light.to_light)) : 1.0f;
+            for (int ch = 0; ch < 3; ++ch) sum[ch] += light.color[ch] * lambert;
+        }
+        for (int ch = 0; ch < 3; ++ch) gain[ch] = enabled ? ambient + diffuse * sum[ch] : 1.0f;
+    }
+    void specular_highlight(const float nv[3], const float* to_eye, float highlight[3]) const {
+        float sum[3] = {0, 0, 0};
+        if (enabled && oriented(nv) && specular > 0)
+            for (const Light& light : light_terms) {
                 float half[3];
                 for (int q = 0; q < 3; ++q) half[q] = to_eye ? light.to_light[q] + to_eye[q] : light.usual_half[q];
                 if (to_eye) {
@@ -53,17 +59,10 @@ struct Shader {
                     const float inverse = length > 0 ? 1.0f / length : 0.0f;
                     for (float& h : half) h *= inverse;
                 }
-                shine = raised(std::fabs(dot3(nv, half)));
+                const float shine = raised(std::fabs(dot3(nv, half)));
+                for (int ch = 0; ch < 3; ++ch) sum[ch] += light.color[ch] * shine;
             }
-            for (int ch = 0; ch < 3; ++ch) {
-                diffuse_sum[ch] += light.color[ch] * lambert;
-                specular_sum[ch] += light.color[ch] * shine;
-            }
-        }
-        for (int ch = 0; ch < 3; ++ch) {
-            gain[ch] = ambient + diffuse * diffuse_sum[ch];
-            highlight[ch] = specular * specular_sum[ch];
-        }
+        for (int ch = 0; ch < 3; ++ch) highlight[ch] = specular * sum[ch];
     }
     // Lights the straight colour `c`.
     void shade(const float c[3], Vec3 n, Vec3 to_eye, float out[3]) const {
@@ -74,6 +73,7 @@ struct Shader {
 
 private:
     static float dot3(const float a[3], const float b[3]) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+    static bool oriented(const float nv[3]) { return dot3(nv, nv) > 0.25f; }  // else lit as if facing each light
     // x ** shininess, by squaring for the usual whole exponents.
     float raised(float x) const {
         if (whole_shininess < 0) return std::pow(x, shininess);
