@@ -463,14 +463,14 @@ private:
         const float lo = clip_ ? clip_->lo[p] : -kInf, hi = clip_ ? clip_->hi[p] : kInf;
         float start = s0;
         while (!st_.next_key.empty() && st_.next_key[p] < s1) {
-            const ZNode* node = st_.cursor[p];
-            if (node->key > start) {
-                volume_piece(acc, sample, start, node->key, lo, hi, step, e);
-                start = node->key;
+            const ZNode& node = in_.zlists->node(st_.cursor[p]);
+            if (node.key > start) {
+                volume_piece(acc, sample, start, node.key, lo, hi, step, e);
+                start = node.key;
             }
-            fragment_over(acc, *node);
-            st_.cursor[p] = node->next;
-            st_.next_key[p] = node->next ? node->next->key : kInf;
+            fragment_over(acc, node);
+            st_.cursor[p] = node.next;
+            st_.next_key[p] = node.next != kNoNode ? in_.zlists->node(node.next).key : kInf;
             if (acc[3] >= max_opacity) return;
         }
         volume_piece(acc, sample, start, s1, lo, hi, step, e);
@@ -483,8 +483,11 @@ private:
             for (int x = 0; x < f_.width; ++x) {
                 std::size_t p = static_cast<std::size_t>(y) * f_.width + x;
                 Float4& acc = st_.image[p];
-                for (const ZNode* node = st_.cursor[p]; node && acc[3] < in_.max_ray_opacity; node = node->next)
-                    fragment_over(acc, *node);
+                for (NodeIndex n = st_.cursor[p]; n != kNoNode && acc[3] < in_.max_ray_opacity;) {
+                    const ZNode& node = in_.zlists->node(n);
+                    fragment_over(acc, node);
+                    n = node.next;
+                }
             }
         }
     }
@@ -516,7 +519,7 @@ const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers,
             float first = kInf;
             for (std::size_t p = row; p < row + static_cast<std::size_t>(width); ++p) {
                 st.cursor[p] = in.zlists->head(p);
-                st.next_key[p] = st.cursor[p] ? in.zlists->head_key(p) : kInf;
+                st.next_key[p] = st.cursor[p] != kNoNode ? in.zlists->head_key(p) : kInf;
                 first = std::min(first, st.next_key[p]);
             }
             st.row_first_key[y] = first;

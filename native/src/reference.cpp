@@ -74,7 +74,7 @@ void mesh_hits(const PreparedScene& prep, Vec3 o, Vec3 d, double t_min, std::vec
                 n = normalized(s);
             }
             const Float4 c = shade_hit(prep.mesh_shader, mesh.lit, rgba, n, o + d * t, prep.view);
-            hits.push_back({t, ZNode{float(t), c[0], c[1], c[2], c[3], nullptr}});
+            hits.push_back({t, ZNode{float(t), c[0], c[1], c[2], c[3], kNoNode}});
         }
     }
     std::sort(hits.begin(), hits.end(), [](const Hit& a, const Hit& b) {

@@ -1,25 +1,37 @@
 #include "hsw/zlist.h"
 
 #include <algorithm>
+#include <stdexcept>
+#include <string>
 
 namespace hsw {
 
-void ZNodeArena::reset() {
-    chunk_ = used_in_chunk_ = 0;
-    free_ = nullptr;
+void ZNodeArena::reset(NodeIndex band) {
+    base_ = band << kLocalBits;
+    used_ = 0;
+    free_ = kNoNode;
     free_count_ = peak_ = 0;
+}
+
+void ZNodeArena::grow() {
+    if (nodes_.size() >= kLocalMask)
+        throw std::length_error("more than " + std::to_string(kLocalMask) + " polygon fragments in one band of " +
+                                "rows of the intermediate image: lower zlist_opacity_threshold or sampling_rate");
+    nodes_.resize(std::min<std::size_t>(kLocalMask, std::max<std::size_t>(4096, 2 * nodes_.size())));
 }
 
 ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_threshold, ZlistStorage& storage,
                          Workers& workers)
     : width_(width), height_(height), threshold_(opacity_threshold),
       store_(storage) {
-    // Bands of a power of two rows, at least `band_rows`: a row's band is then a shift away.
-    while ((1 << band_shift_) < band_rows) ++band_shift_;
+    // Bands of a power of two rows, at least `band_rows`: a row's band is then a shift away. A node index holds
+    // its band in the bits above ZNodeArena::kLocalBits, which limits the bands' number.
+    constexpr int kMaxBands = 1 << (32 - ZNodeArena::kLocalBits);
+    while ((1 << band_shift_) < band_rows || (height_ >> band_shift_) >= kMaxBands) ++band_shift_;
     band_rows_ = 1 << band_shift_;
     bands_ = std::max(0, (height_ + band_rows_ - 1) / band_rows_);
     if (store_.arenas.size() < static_cast<std::size_t>(bands_)) store_.arenas.resize(static_cast<std::size_t>(bands_));
-    for (ZNodeArena& arena : store_.arenas) arena.reset();
+    for (std::size_t band = 0; band < store_.arenas.size(); ++band) store_.arenas[band].reset(static_cast<NodeIndex>(band));
     counts_.resize(static_cast<std::size_t>(bands_));
     std::size_t pixels = static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_);
     store_.heads.resize(pixels);
@@ -27,47 +39,49 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     store_.head_keys.resize(pixels);
     workers.parallel_for(static_cast<std::size_t>(bands_), [&](std::size_t band, int) {
         const auto [begin, end] = band_pixels(band);
-        std::fill_n(store_.heads.begin() + static_cast<std::ptrdiff_t>(begin), end - begin, nullptr);
+        std::fill_n(store_.heads.begin() + static_cast<std::ptrdiff_t>(begin), end - begin, kNoNode);
     });
 }
 
 void ZlistBuffer::insert_into_list(std::size_t pixel, std::size_t band, float key, Float4 colour) {
     ZlistCounts& count = counts_[band];
-    ZNode* flag = store_.flags[pixel];
+    ZNodeArena& arena = store_.arenas[band];
+    const NodeIndex flag = store_.flags[pixel];
     // z-flag: behind the node that completed the threshold, nothing can be seen any more.
-    if (flag && !fragment_before(ZNode{key, colour[0], colour[1], colour[2], colour[3], nullptr}, *flag)) {
+    if (flag != kNoNode &&
+        !fragment_before(ZNode{key, colour[0], colour[1], colour[2], colour[3], kNoNode}, arena.at(flag))) {
         ++count.rejected;
         return;
     }
     ++count.joined;
-    ZNodeArena& arena = store_.arenas[band];
-    ZNode* node = arena.allocate();
-    write(*node, key, colour);
-    ZNode** link = &store_.heads[pixel];
-    while (*link && !fragment_before(*node, **link)) link = &(*link)->next;
-    node->next = *link;
-    *link = node;
+    const NodeIndex index = arena.allocate();  // may move the band's nodes: no references into them before this
+    ZNode& node = arena.at(index);
+    write(node, key, colour);
+    NodeIndex* link = &store_.heads[pixel];
+    while (*link != kNoNode && !fragment_before(node, arena.at(*link))) link = &arena.at(*link).next;
+    node.next = *link;
+    *link = index;
     if (link == &store_.heads[pixel]) store_.head_keys[pixel] = key;
 
     float accumulated = 0;
     std::size_t length = 1;
-    ZNode* last = store_.heads[pixel];
-    for (; last; last = last->next, ++length) {
-        accumulated += (1.0f - accumulated) * last->a;
+    NodeIndex last = store_.heads[pixel];
+    for (; last != kNoNode; last = arena.at(last).next, ++length) {
+        accumulated += (1.0f - accumulated) * arena.at(last).a;
         if (accumulated >= threshold_) break;
     }
-    if (!last) {
-        store_.flags[pixel] = nullptr;
+    if (last == kNoNode) {
+        store_.flags[pixel] = kNoNode;
         count.longest = std::max(count.longest, length - 1);
         return;
     }
-    for (ZNode* dead = last->next; dead;) {
-        ZNode* next = dead->next;
+    for (NodeIndex dead = arena.at(last).next; dead != kNoNode;) {
+        const NodeIndex next = arena.at(dead).next;
         arena.release(dead);
         ++count.freed;
         dead = next;
     }
-    last->next = nullptr;
+    arena.at(last).next = kNoNode;
     store_.flags[pixel] = last;
     count.longest = std::max(count.longest, length);
 }

@@ -33,7 +33,7 @@ struct CompositeInput {
 struct CompositeBuffers {
     std::vector<Float4> image;
     std::vector<int> skip;  // per row (width + 1 entries): next pixel that may still be non-opaque
-    std::vector<const ZNode*> cursor;  // next fragment to composite
+    std::vector<NodeIndex> cursor;     // next fragment to composite
     std::vector<float> next_key;       // its key (+inf: none), checked first on the fast path
     std::vector<float> row_first_key;  // per row: the nearest key of its fragments (+inf: none)
     std::vector<float> exponent;       // perspective: unit lengths one sample stands for, per pixel

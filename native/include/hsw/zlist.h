@@ -15,10 +15,16 @@
 
 namespace hsw {
 
+// Nodes are linked by 32-bit indices rather than pointers: a node is 24 bytes instead of 32, and the per-pixel
+// arrays hold 4 bytes instead of 8 (the fill's memory traffic is most of its cost at fine sampling rates).
+// An index names its band (high bits) and the node within the band's arena.
+using NodeIndex = std::uint32_t;
+constexpr NodeIndex kNoNode = 0xFFFFFFFFu;
+
 struct ZNode {
     float key;         // depth along the compositing direction (sign * k)
     float r, g, b, a;  // lit straight colour and opacity
-    ZNode* next;
+    NodeIndex next;    // kNoNode: the last of its list
 };
 
 // Total order on fragments, so that the lists (and the image) do not depend on insertion order.
@@ -30,50 +36,54 @@ inline bool fragment_before(const ZNode& x, const ZNode& y) {
     return x.b < y.b;
 }
 
-// Chunked node storage with stable addresses; freed nodes are reused before new chunks are taken. One per band
-// of rows, written by the thread filling that band: cache-line aligned so that neighbouring bands' arenas do
-// not share lines (that false sharing once cost an eighth of a hybrid frame).
+// Node storage of one band of rows: one array that grows by doubling (links are indices, so nodes may move
+// while the band is filled); freed nodes are reused before the array grows. Written by the thread filling that
+// band only; cache-line aligned so that neighbouring bands' arenas do not share lines (that false sharing once
+// cost an eighth of a hybrid frame).
 class alignas(64) ZNodeArena {
 public:
-    // Inline: called for every fragment; no counter on the usual path (live nodes are the chunk nodes handed
-    // out less those on the free list).
-    ZNode* allocate() {
-        if (free_) {
-            ZNode* node = free_;
-            free_ = free_->next;
+    static constexpr int kLocalBits = 22;  // nodes per band: up to 2^22 - 1 (about 100 MB)
+    explicit ZNodeArena(NodeIndex band = 0) : base_(band << kLocalBits) {}
+    // Inline: called for every fragment; no counter on the usual path (live nodes are the nodes handed out less
+    // those on the free list).
+    NodeIndex allocate() {
+        if (free_ != kNoNode) {
+            const NodeIndex index = free_;
+            free_ = at(index).next;
             --free_count_;
-            return node;
+            return index;
         }
-        if (chunk_ == chunks_.size()) chunks_.emplace_back(new ZNode[kChunk]);
-        ZNode* node = &chunks_[chunk_][used_in_chunk_];
-        if (++used_in_chunk_ == kChunk) ++chunk_, used_in_chunk_ = 0;
-        return node;
+        if (used_ == nodes_.size()) grow();
+        return base_ | static_cast<NodeIndex>(used_++);
     }
-    void release(ZNode* node) {
+    void release(NodeIndex index) {
         peak_ = std::max(peak_, live());  // live only grows between releases: its peaks come before them
-        node->next = free_;
-        free_ = node;
+        at(index).next = free_;
+        free_ = index;
         ++free_count_;
     }
-    void reset();  // forgets every node but keeps the chunks for the next render
-    std::size_t live() const { return chunk_ * kChunk + used_in_chunk_ - free_count_; }
+    ZNode& at(NodeIndex index) { return nodes_[index & kLocalMask]; }
+    const ZNode& at(NodeIndex index) const { return nodes_[index & kLocalMask]; }
+    void reset(NodeIndex band);  // forgets every node but keeps the memory for the next render
+    std::size_t live() const { return used_ - free_count_; }
     std::size_t peak() const { return std::max(peak_, live()); }
 
 private:
-    static constexpr std::size_t kChunk = 4096;
-    std::vector<std::unique_ptr<ZNode[]>> chunks_;
-    std::size_t chunk_ = 0, used_in_chunk_ = 0;  // the next unused node is chunks_[chunk_][used_in_chunk_]
-    ZNode* free_ = nullptr;
+    static constexpr NodeIndex kLocalMask = (NodeIndex(1) << kLocalBits) - 1;
+    void grow();  // throws std::length_error past kLocalMask nodes
+    std::vector<ZNode> nodes_;
+    std::size_t used_ = 0;
+    NodeIndex base_, free_ = kNoNode;
     std::size_t free_count_ = 0, peak_ = 0;
 };
 
 // The zlist-buffer's memory, which a caller may keep between renders.
 struct ZlistStorage {
-    std::vector<ZNode*> heads;  // per pixel: the nearest fragment
-    // z-flag: the node where the threshold was reached (nullptr: +infinity). Valid only where heads is not null
-    // (a pixel's first fragment sets it), so it needs no clearing between renders.
-    std::vector<ZNode*> flags;
-    std::vector<float> head_keys;  // the nearest fragment's key, likewise valid only where heads is not null
+    std::vector<NodeIndex> heads;  // per pixel: the nearest fragment (kNoNode: none)
+    // z-flag: the node where the threshold was reached (kNoNode: +infinity). Valid only where heads is set (a
+    // pixel's first fragment sets it), so it needs no clearing between renders.
+    std::vector<NodeIndex> flags;
+    std::vector<float> head_keys;  // the nearest fragment's key, likewise valid only where heads is set
     std::vector<ZNodeArena> arenas;  // one per band of rows
 };
 
@@ -100,8 +110,8 @@ public:
         const std::size_t row = static_cast<std::size_t>(y) * width_;
         const std::size_t band = static_cast<std::size_t>(y >> band_shift_);
         // The row's arrays and its band's arena at hand, not reloaded after every node written.
-        ZNode** const heads = store_.heads.data() + row;
-        ZNode** const flags = store_.flags.data() + row;
+        NodeIndex* const heads = store_.heads.data() + row;
+        NodeIndex* const flags = store_.flags.data() + row;
         float* const head_keys = store_.head_keys.data() + row;
         ZNodeArena& arena = store_.arenas[band];
         const float threshold = threshold_;
@@ -109,18 +119,19 @@ public:
             float key;
             Float4 colour;
             if (!fragment_at(key, colour)) continue;
-            if (heads[x]) {
+            if (heads[x] != kNoNode) {
                 insert_into_list(row + static_cast<std::size_t>(x), band, key, colour);
                 continue;
             }
-            ZNode* node = arena.allocate();
-            write(*node, key, colour);
+            const NodeIndex node = arena.allocate();
+            write(arena.at(node), key, colour);
             heads[x] = node;
             head_keys[x] = key;
-            flags[x] = colour[3] >= threshold ? node : nullptr;
+            flags[x] = colour[3] >= threshold ? node : kNoNode;
         }
     }
-    ZNode* head(std::size_t pixel) const { return store_.heads[pixel]; }
+    NodeIndex head(std::size_t pixel) const { return store_.heads[pixel]; }
+    const ZNode& node(NodeIndex index) const { return store_.arenas[index >> ZNodeArena::kLocalBits].at(index); }
     // The head's key, stored beside it: the compositor reads every pixel's first key, and the nodes themselves
     // lie scattered through the arenas.
     float head_key(std::size_t pixel) const { return store_.head_keys[pixel]; }
@@ -143,7 +154,7 @@ private:
     static void write(ZNode& node, float key, Float4 colour) {
         node.key = key;
         std::memcpy(&node.r, &colour, sizeof colour);
-        node.next = nullptr;
+        node.next = kNoNode;
     }
     // The pixels [first, last) of a band's rows.
     std::pair<std::size_t, std::size_t> band_pixels(std::size_t band) const {
