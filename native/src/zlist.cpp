@@ -4,20 +4,33 @@
 #include <stdexcept>
 #include <string>
 
+#include "hsw/classify.h"  // physical_memory_bytes
+
 namespace hsw {
 
-void ZNodeArena::reset(NodeIndex band) {
+void ZNodeArena::reset(NodeIndex band, NodeBudget& budget) {
     base_ = band << kLocalBits;
+    budget_ = &budget;
     used_ = 0;
     free_ = kNoNode;
     free_count_ = peak_ = 0;
 }
 
 void ZNodeArena::grow() {
-    if (nodes_.size() >= kLocalMask)
-        throw std::length_error("more than " + std::to_string(kLocalMask) + " polygon fragments in one band of " +
-                                "rows of the intermediate image: lower zlist_opacity_threshold or sampling_rate");
-    nodes_.resize(std::min<std::size_t>(kLocalMask, std::max<std::size_t>(4096, 2 * nodes_.size())));
+    const std::size_t size = std::min<std::size_t>(kLocalMask, std::max<std::size_t>(4096, 2 * nodes_.size()));
+    const std::size_t more = size - nodes_.size();
+    const char* advice = ": lower zlist_opacity_threshold (below 1.0 a pixel's list stops growing once opaque) or "
+                         "sampling_rate";
+    if (more == 0)
+        throw std::length_error("more than " + std::to_string(kLocalMask) +
+                                " polygon fragments in one band of rows of the intermediate image" + advice);
+    if (budget_->reserved.fetch_add(more) + more > budget_->limit) {
+        budget_->reserved.fetch_sub(more);
+        throw std::length_error("the props make more polygon fragments than half of this machine's memory holds (" +
+                                std::to_string(budget_->limit) + " fragments of " + std::to_string(sizeof(ZNode)) +
+                                " bytes)" + advice);
+    }
+    nodes_.resize(size);
 }
 
 ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_threshold, ZlistStorage& storage,
@@ -31,7 +44,10 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     band_rows_ = 1 << band_shift_;
     bands_ = std::max(0, (height_ + band_rows_ - 1) / band_rows_);
     if (store_.arenas.size() < static_cast<std::size_t>(bands_)) store_.arenas.resize(static_cast<std::size_t>(bands_));
-    for (std::size_t band = 0; band < store_.arenas.size(); ++band) store_.arenas[band].reset(static_cast<NodeIndex>(band));
+    // Half the machine's memory for nodes at most: an error, not the out-of-memory killer, stops a runaway scene.
+    store_.budget.limit = physical_memory_bytes() / 2 / sizeof(ZNode);
+    for (std::size_t band = 0; band < store_.arenas.size(); ++band)
+        store_.arenas[band].reset(static_cast<NodeIndex>(band), store_.budget);
     counts_.resize(static_cast<std::size_t>(bands_));
     std::size_t pixels = static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_);
     store_.heads.resize(pixels);

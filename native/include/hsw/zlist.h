@@ -5,6 +5,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <algorithm>
+#include <atomic>
 #include <cstring>
 #include <memory>
 #include <utility>
@@ -36,6 +37,13 @@ inline bool fragment_before(const ZNode& x, const ZNode& y) {
     return x.b < y.b;
 }
 
+// The nodes all bands may hold together, kept well inside the machine's memory: lists of translucent fragments
+// that never complete the opacity threshold grow with every layer.
+struct NodeBudget {
+    std::atomic<std::size_t> reserved{0};  // nodes the arenas hold memory for (it is kept between renders)
+    std::size_t limit = 0;
+};
+
 // Node storage of one band of rows: one array that grows by doubling (links are indices, so nodes may move
 // while the band is filled); freed nodes are reused before the array grows. Written by the thread filling that
 // band only; cache-line aligned so that neighbouring bands' arenas do not share lines (that false sharing once
@@ -64,14 +72,15 @@ public:
     }
     ZNode& at(NodeIndex index) { return nodes_[index & kLocalMask]; }
     const ZNode& at(NodeIndex index) const { return nodes_[index & kLocalMask]; }
-    void reset(NodeIndex band);  // forgets every node but keeps the memory for the next render
+    void reset(NodeIndex band, NodeBudget& budget);  // forgets every node but keeps the memory for the next render
     std::size_t live() const { return used_ - free_count_; }
     std::size_t peak() const { return std::max(peak_, live()); }
 
 private:
     static constexpr NodeIndex kLocalMask = (NodeIndex(1) << kLocalBits) - 1;
-    void grow();  // throws std::length_error past kLocalMask nodes
+    void grow();  // throws std::length_error past kLocalMask nodes, or past the budget
     std::vector<ZNode> nodes_;
+    NodeBudget* budget_ = nullptr;
     std::size_t used_ = 0;
     NodeIndex base_, free_ = kNoNode;
     std::size_t free_count_ = 0, peak_ = 0;
@@ -85,6 +94,7 @@ struct ZlistStorage {
     std::vector<NodeIndex> flags;
     std::vector<float> head_keys;  // the nearest fragment's key, likewise valid only where heads is set
     std::vector<ZNodeArena> arenas;  // one per band of rows
+    NodeBudget budget;
 };
 
 struct alignas(64) ZlistCounts {  // per band, like the arenas
