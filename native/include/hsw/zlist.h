@@ -50,7 +50,7 @@ struct NodeBudget {
 // cost an eighth of a hybrid frame).
 class alignas(64) ZNodeArena {
 public:
-    static constexpr int kLocalBits = 22;  // nodes per band: up to 2^22 - 1 (about 100 MB)
+    static constexpr int kLocalBits = 24;  // nodes per band: up to 2^24 - 1 (400 MB); bands: up to 256
     explicit ZNodeArena(NodeIndex band = 0) : base_(band << kLocalBits) {}
     // Inline: called for every fragment; no counter on the usual path (live nodes are the nodes handed out less
     // those on the free list).
