@@ -398,6 +398,9 @@ private:
         const long long x_first = -offset, x_last = ni - 1 - offset - (wi > 0 ? 1 : 0);
         const Float4 c00 = w0 * u0, c01 = w0 * u1, c10 = w1 * u0, c11 = w1 * u1;
         const OpacityTable& table = *table_;
+        // What the split test reads, at hand for every sample: the row's next keys (none without props) and clip.
+        const float* const next_key = st_.next_key.empty() ? nullptr : st_.next_key.data() + row_start;
+        const KeyIntervals* const clip = clip_;
         for (const Interval& iv : intervals) {
             const int lo = static_cast<int>(std::max<long long>(iv.lo, x_first));
             const int hi = static_cast<int>(std::min<long long>(iv.hi, x_last));
@@ -419,8 +422,8 @@ private:
                 if constexpr (Split) {
                     // Pixels whose segment holds a fragment or a clipping boundary take the general path.
                     const std::size_t p = row_start + static_cast<std::size_t>(x);
-                    const bool fragment = !st_.next_key.empty() && st_.next_key[p] < s1;
-                    const bool clipped = clip_ && (clip_->lo[p] > s0 || clip_->hi[p] < s1);
+                    const bool fragment = next_key && next_key[x] < s1;
+                    const bool clipped = clip && (clip->lo[p] > s0 || clip->hi[p] < s1);
                     if (fragment || clipped) {
                         split_sample(acc, sample, s0, s1, 1.0f, exponent_, p, max_opacity);
                         if (acc[3] >= max_opacity) st_.mark_opaque(skip, x);
