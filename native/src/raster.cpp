@@ -319,12 +319,14 @@ void unit_normal(const Blend<3>& normal, double b1, double b2, float out[3]) {
 TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, std::size_t t) {
     TriangleShading ts;
     const std::int32_t* idx = &mesh.triangles[3 * t];
+    const bool perspective = in.view->perspective;
     double rgba[3][4], normal[3][3], position[3][3];
     for (int c = 0; c < 3; ++c) {
         const std::size_t v = static_cast<std::size_t>(idx[c]);
         const float* col = mesh.color(t, v);
         for (int q = 0; q < 4; ++q) rgba[c][q] = col[q];
-        for (int q = 0; q < 3; ++q) position[c][q] = mesh.vertices[3 * v + q];
+        // Positions set the view direction in perspective only.
+        for (int q = 0; q < 3; ++q) position[c][q] = perspective ? mesh.vertices[3 * v + q] : 0.0;
     }
     const bool smooth = !mesh.normals.empty();
     const Vec3 face = smooth ? Vec3{} : normalized(cross(mesh.vertex(idx[1]) - mesh.vertex(idx[0]),
@@ -335,7 +337,7 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
     ts.rgba.set(rgba);
     ts.normal.set(normal);
     ts.position.set(position);
-    if (!mesh.lit || (!in.view->perspective && ts.normal.constant())) {
+    if (!mesh.lit || (!perspective && ts.normal.constant())) {
         if (mesh.lit) {
             const Vec3 n = normalized({ts.normal.v0[0], ts.normal.v0[1], ts.normal.v0[2]});
             in.shader->affine(n, in.view->to_eye({0, 0, 0}), ts.shading.gain, ts.shading.highlight);
@@ -393,7 +395,7 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
         if (!edges.row_span(y, t.width, x0, x1)) continue;
         // Step the interpolants along the span (premultiplied by w, see ScreenVertex).
         const double dx0 = x0 - a.x, dy = y - a.y;
-        double ww = t.w.v0 + t.w.vx * dx0 + t.w.vy * dy;
+        double ww = Perspective ? t.w.v0 + t.w.vx * dx0 + t.w.vy * dy : 1.0;
         double val[used];
         for (int q = 0; q < used; ++q) val[q] = t.attr[q].v0 + t.attr[q].vx * dx0 + t.attr[q].vy * dy;
         // Fragment x of the span, in order: false where there is none (behind the eye, or fully transparent:
@@ -459,7 +461,7 @@ void rasterize_triangle(const RasterInput& in, const TriangleShading& ts, const 
     t.in = &in, t.shading = &ts, t.v[0] = &a, t.v[1] = &b, t.v[2] = &c;
     t.row_begin = row_begin, t.row_end = row_end, t.width = width;
     const double inv_det = 1.0 / det;
-    t.w = plane_through(a, b, c, a.w, b.w, c.w, inv_det);
+    if (perspective) t.w = plane_through(a, b, c, a.w, b.w, c.w, inv_det);  // orthographic fills never read it
     for (int q = 0; q < (ts.kind == Varying::Key ? 1 : kAttrs); ++q)
         t.attr[q] = plane_through(a, b, c, a.attr_w[q], b.attr_w[q], c.attr_w[q], inv_det);
     // The one dispatch point of the fill kernels.
