@@ -7,7 +7,6 @@
 #include <cstring>
 #include <limits>
 #include <memory>
-#include <type_traits>
 
 #include "hsw/parallel.h"
 
@@ -169,10 +168,16 @@ struct alignas(64) Scratch {
 
 class Compositor {
 public:
-    Compositor(const CompositeInput& in, CompositeBuffers& st) : in_(in), f_(*in.factor), st_(st) {
+    Compositor(const CompositeInput& in, CompositeBuffers& st)
+        : in_(in), f_(*in.factor), st_(st), max_opacity_(in.max_ray_opacity), samples_(in.depth_samples),
+          step_(1.0f / static_cast<float>(in.depth_samples)) {
         if (in.clip && !in.clip->empty()) clip_ = in.clip;
         exponent_ = static_cast<float>(f_.length_per_k({0, 0, 0}) / (in.unit_length * in.depth_samples));
         table_ = std::make_unique<OpacityTable>(exponent_);
+        if (in.rle) {
+            const double first = f_.key(0.0), last = f_.key(double(in.rle->nk - 1));
+            key_lo_ = static_cast<float>(std::min(first, last)), key_hi_ = static_cast<float>(std::max(first, last));
+        }
     }
 
     void block(int y_begin, int y_end, Scratch& s) {
@@ -192,6 +197,22 @@ private:
     const KeyIntervals* clip_ = nullptr;
     float exponent_ = 1;  // orthographic: unit lengths one sample stands for
     std::unique_ptr<OpacityTable> table_;
+    const float max_opacity_;
+    const int samples_;    // per slice spacing along the ray
+    const float step_;     // key units per sample
+    float key_lo_ = 0, key_hi_ = 0;  // the volume's extent in keys
+
+    // One scanline of one slice, as the scanline kernels read it.
+    struct Scanline {
+        int y;
+        std::size_t n;         // the slice's place in compositing order
+        const SliceMap* m;
+        bool here;             // the slice has voxel rows under the scanline (else only the previous one has)
+        RowCache *row0, *row1;
+        Float4 w0, w1;         // the weights of the two rows
+        const std::vector<Interval>* intervals;  // the pixels the voxels reach
+        float key;
+    };
 
     RowCache* decode(long long row, Scratch& s, int slot) {
         if (row < 0) return &s.zero;
@@ -264,24 +285,16 @@ private:
     template <bool Split>
     void slices(int y_begin, int y_end, Scratch& s) {
         const RleVolume& rle = *in_.rle;
-        const float key_lo = static_cast<float>(std::min(f_.key(0.0), f_.key(double(rle.nk - 1))));
-        const float key_hi = static_cast<float>(std::max(f_.key(0.0), f_.key(double(rle.nk - 1))));
-        const float max_opacity = in_.max_ray_opacity;
-        const int samples = in_.depth_samples;
-        const float step = 1.0f / static_cast<float>(samples);  // key units per sample
-        const int W = f_.width;
         auto order = [&](std::size_t n) { return f_.sign > 0 ? n : rle.nk - 1 - n; };
         for (std::size_t n = 0; n < rle.nk; ++n) {
             const std::size_t k = order(n);
             const bool current = slice_usable(k);
             // With depth samples, the stretch from the previous slice to this one needs the previous slice too.
-            const bool previous = samples > 1 && n > 0 && slice_usable(order(n - 1));
+            const bool previous = samples_ > 1 && n > 0 && slice_usable(order(n - 1));
             if (!current && !previous) continue;
             const SliceMap m = f_.slice_map(double(k));
             const SliceMap mp = previous ? f_.slice_map(double(order(n - 1))) : m;
-            const double inv_ai = 1.0 / m.a_i;
             const float key = static_cast<float>(f_.key(double(k)));
-            const bool whole_slice = key - 0.5f >= key_lo && key + 0.5f <= key_hi;
             int ya = y_end, yb = y_begin - 1;
             for (const SliceMap* sm : {current ? &m : nullptr, previous ? &mp : nullptr}) {
                 if (!sm) continue;
@@ -308,75 +321,89 @@ private:
                         break;
                     }
                 if (!open) continue;
-                RowCache *row0, *row1;
-                rows_for(here ? r0 : -1, here ? r1 : -1, s, row0, row1);
-                const Float4 w0 = splat(1.0f - wj), w1 = splat(wj);
-                Float4* image_row = &st_.image[static_cast<std::size_t>(y) * W];
-                // Composites this scanline of the slice, splitting samples at fragments and clipping bounds or not.
-                auto composite_row = [&](auto split) {
-                    constexpr bool S = decltype(split)::value;
-                    if (samples == 1 && st_.exponent.empty() && m.a_i == 1.0 && here && key - 0.5f >= key_lo &&
-                        key + 0.5f <= key_hi) {
-                        unit_scale_scanline<S>(y, m, *row0, *row1, w0, w1, image_row, s.merged, key, max_opacity);
-                        return;
-                    }
-                    // Magnified slices put many pixels between the same two voxels: blend their rows once per voxel.
-                    long long cached_i0 = -2;
-                    Float4 left{0, 0, 0, 0}, right{0, 0, 0, 0};
-                    for (const Interval& iv : s.merged) {
-                        for (int x = st_.find(skip, iv.lo); x <= iv.hi; x = st_.find(skip, x + 1)) {
-                            Float4 sample{0, 0, 0, 0};
-                            double fi = (x - m.c_i) * inv_ai;
-                            long long i0 = static_cast<long long>(std::floor(fi));
-                            if (here && fi >= 0.0 && fi <= double(rle.ni - 1)) {
-                                if (i0 != cached_i0) {
-                                    const std::size_t c = static_cast<std::size_t>(i0 + 1);
-                                    Float4 a0, a1, b0, b1;
-                                    row0->taps(c, a0, a1);
-                                    row1->taps(c, b0, b1);
-                                    left = w0 * a0 + w1 * b0, right = w0 * a1 + w1 * b1;
-                                    cached_i0 = i0;
-                                }
-                                const Float4 wi = splat(static_cast<float>(fi - double(i0)));
-                                sample = left + wi * (right - left);
-                            }
-                            const std::size_t p = static_cast<std::size_t>(y) * W + x;
-                            Float4& acc = image_row[x];
-                            if (samples > 1) {
-                                // Between the previous slice and this one: interpolate the two along the ray.
-                                const Float4 before = st_.last_slice[p] == n - 1 && n > 0 ? st_.last_sample[p] : Float4{0, 0, 0, 0};
-                                st_.last_sample[p] = sample;
-                                st_.last_slice[p] = n;
-                                for (int q = 1; q < samples && acc[3] < max_opacity; ++q) {
-                                    const float t = q * step;
-                                    composite_sample<S>(acc, before + (sample - before) * splat(t), key - 1.0f + t, step,
-                                                        key_lo, key_hi, p, max_opacity);
-                                }
-                            }
-                            if (whole_slice && samples == 1) {
-                                // The usual sample: the slice's whole unit segment, so no segment bounds to work out.
-                                if (!(sample[3] > 0)) continue;
-                                const bool plain = !S || ((st_.next_key.empty() || st_.next_key[p] >= key + 0.5f) &&
-                                                          (!clip_ || (clip_->lo[p] <= key - 0.5f && clip_->hi[p] >= key + 0.5f)));
-                                if (plain)
-                                    composite_over(acc, st_.exponent.empty() ? sample * splat(table_->factor(sample[3]))
-                                                                             : corrected(sample, st_.exponent[p]));
-                                else
-                                    composite_sample<S>(acc, sample, key, step, key_lo, key_hi, p, max_opacity);
-                            } else if (acc[3] < max_opacity) {
-                                composite_sample<S>(acc, sample, key, step, key_lo, key_hi, p, max_opacity);
-                            }
-                            if (acc[3] >= max_opacity) st_.mark_opaque(skip, x);
-                        }
-                    }
-                };
+                Scanline line{y, n, &m, here, nullptr, nullptr, splat(1.0f - wj), splat(wj), &s.merged, key};
+                rows_for(here ? r0 : -1, here ? r1 : -1, s, line.row0, line.row1);
                 // A row whose fragments all lie beyond this slice's samples, and no clipping: composited as if
                 // there were no fragments (every sample of slice k ends at or before key + 0.5, and the keys
                 // along a list only grow), so that its samples need no test.
                 if (Split && !clip_ && !(st_.row_first_key[static_cast<std::size_t>(y)] < key + 0.5f))
-                    composite_row(std::false_type{});
+                    scanline<false>(line);
                 else
-                    composite_row(std::bool_constant<Split>{});
+                    scanline<Split>(line);
+            }
+        }
+    }
+
+    // Composites one scanline of one slice, splitting samples at fragments and clipping bounds (Split) or not.
+    template <bool Split>
+    void scanline(const Scanline& line) {
+        if (samples_ == 1 && st_.exponent.empty() && line.m->a_i == 1.0 && line.here && line.key - 0.5f >= key_lo_ &&
+            line.key + 0.5f <= key_hi_)
+            unit_scale_scanline<Split>(line);
+        else
+            magnified_scanline<Split>(line);
+    }
+
+    // The general case: magnified slices, depth samples between slices, perspective, partial slices at the
+    // volume's ends. Magnified slices put many pixels between the same two voxels: their rows are blended once
+    // per voxel.
+    template <bool Split>
+    void magnified_scanline(const Scanline& line) {
+        const SliceMap& m = *line.m;
+        const double inv_ai = 1.0 / m.a_i;
+        const long long ni = static_cast<long long>(in_.rle->ni);
+        const float key = line.key;
+        const bool whole_slice = key - 0.5f >= key_lo_ && key + 0.5f <= key_hi_;
+        const std::size_t row_start = static_cast<std::size_t>(line.y) * f_.width;
+        Float4* const image_row = &st_.image[row_start];
+        int* const skip = st_.skip_row(line.y);
+        long long cached_i0 = -2;
+        Float4 left{0, 0, 0, 0}, right{0, 0, 0, 0};
+        for (const Interval& iv : *line.intervals) {
+            for (int x = st_.find(skip, iv.lo); x <= iv.hi; x = st_.find(skip, x + 1)) {
+                Float4 sample{0, 0, 0, 0};
+                double fi = (x - m.c_i) * inv_ai;
+                long long i0 = static_cast<long long>(std::floor(fi));
+                if (line.here && fi >= 0.0 && fi <= double(ni - 1)) {
+                    if (i0 != cached_i0) {
+                        const std::size_t c = static_cast<std::size_t>(i0 + 1);
+                        Float4 a0, a1, b0, b1;
+                        line.row0->taps(c, a0, a1);
+                        line.row1->taps(c, b0, b1);
+                        left = line.w0 * a0 + line.w1 * b0, right = line.w0 * a1 + line.w1 * b1;
+                        cached_i0 = i0;
+                    }
+                    const Float4 wi = splat(static_cast<float>(fi - double(i0)));
+                    sample = left + wi * (right - left);
+                }
+                const std::size_t p = row_start + static_cast<std::size_t>(x);
+                Float4& acc = image_row[x];
+                if (samples_ > 1) {
+                    // Between the previous slice and this one: interpolate the two along the ray.
+                    const std::size_t n = line.n;
+                    const Float4 before = st_.last_slice[p] == n - 1 && n > 0 ? st_.last_sample[p] : Float4{0, 0, 0, 0};
+                    st_.last_sample[p] = sample;
+                    st_.last_slice[p] = n;
+                    for (int q = 1; q < samples_ && acc[3] < max_opacity_; ++q) {
+                        const float t = q * step_;
+                        composite_sample<Split>(acc, before + (sample - before) * splat(t), key - 1.0f + t, step_,
+                                                key_lo_, key_hi_, p, max_opacity_);
+                    }
+                }
+                if (whole_slice && samples_ == 1) {
+                    // The usual sample: the slice's whole unit segment, so no segment bounds to work out.
+                    if (!(sample[3] > 0)) continue;
+                    const bool plain = !Split || ((st_.next_key.empty() || st_.next_key[p] >= key + 0.5f) &&
+                                                  (!clip_ || (clip_->lo[p] <= key - 0.5f && clip_->hi[p] >= key + 0.5f)));
+                    if (plain)
+                        composite_over(acc, st_.exponent.empty() ? sample * splat(table_->factor(sample[3]))
+                                                                 : corrected(sample, st_.exponent[p]));
+                    else
+                        composite_sample<Split>(acc, sample, key, step_, key_lo_, key_hi_, p, max_opacity_);
+                } else if (acc[3] < max_opacity_) {
+                    composite_sample<Split>(acc, sample, key, step_, key_lo_, key_hi_, p, max_opacity_);
+                }
+                if (acc[3] >= max_opacity_) st_.mark_opaque(skip, x);
             }
         }
     }
@@ -384,11 +411,16 @@ private:
     // The common case of classic shear-warp (one intermediate pixel per voxel, orthographic, a whole slice):
     // every pixel of the scanline has the same bilinear weights and the voxel under pixel x is x + offset.
     template <bool Split>
-    void unit_scale_scanline(int y, const SliceMap& m, RowCache& row0, RowCache& row1, Float4 w0, Float4 w1,
-                             Float4* image_row, const std::vector<Interval>& intervals, float key, float max_opacity) {
-        const float s0 = key - 0.5f, s1 = key + 0.5f;
-        const std::size_t row_start = static_cast<std::size_t>(y) * f_.width;
-        int* const skip = st_.skip_row(y);
+    void unit_scale_scanline(const Scanline& line) {
+        const SliceMap& m = *line.m;
+        RowCache& row0 = *line.row0;
+        RowCache& row1 = *line.row1;
+        const Float4 w0 = line.w0, w1 = line.w1;
+        const float max_opacity = max_opacity_;
+        const float s0 = line.key - 0.5f, s1 = line.key + 0.5f;
+        const std::size_t row_start = static_cast<std::size_t>(line.y) * f_.width;
+        Float4* const image_row = &st_.image[row_start];
+        int* const skip = st_.skip_row(line.y);
         const double shift = std::floor(-m.c_i);
         const long long offset = static_cast<long long>(shift);  // voxel i0 = x + offset
         const float wi = static_cast<float>(-m.c_i - shift);
@@ -401,7 +433,7 @@ private:
         // What the split test reads, at hand for every sample: the row's next keys (none without props) and clip.
         const float* const next_key = st_.next_key.empty() ? nullptr : st_.next_key.data() + row_start;
         const KeyIntervals* const clip = clip_;
-        for (const Interval& iv : intervals) {
+        for (const Interval& iv : *line.intervals) {
             const int lo = static_cast<int>(std::max<long long>(iv.lo, x_first));
             const int hi = static_cast<int>(std::min<long long>(iv.hi, x_last));
             // Pixel x's right-hand taps are pixel x + 1's left-hand ones: carried over while x steps by one.
