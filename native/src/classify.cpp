@@ -309,7 +309,6 @@ std::array<float, 3> voxel_color(const VolumeGrid& grid, const ClassificationCac
     return {std::max(c[0], 0.0f), std::max(c[1], 0.0f), std::max(c[2], 0.0f)};
 }
 
-
 std::shared_ptr<const RleVolume> classified_rle(const VolumeGrid& grid, const TransferFunction& transfer, int axis,
                                                 Workers& workers, double* seconds_spent) {
     auto start = std::chrono::steady_clock::now();

@@ -298,7 +298,7 @@ struct TriangleShading {
     Blend<4> rgba;      // straight colour
     Blend<3> normal;    // world normal (the face normal for flat meshes)
     Blend<3> position;  // world position (perspective: it sets the view direction)
-    AffineShading shading;  // kinds Key and KeyAndColour
+    AffineShading shading;  // kinds Key and KeyAndColour; kind Highlight: its gain
     // Kind Everything with one normal for the whole triangle (a flat mesh seen in perspective): its unit normal,
     // as every fragment would compute it.
     bool flat = false;
@@ -309,11 +309,7 @@ struct TriangleShading {
 // image; zero stays zero (no orientation).
 void unit_normal(const Blend<3>& normal, double b1, double b2, float out[3]) {
     for (int q = 0; q < 3; ++q) out[q] = static_cast<float>(normal.at(q, b1, b2));
-    const float length2 = out[0] * out[0] + out[1] * out[1] + out[2] * out[2];
-    if (length2 > 0) {
-        const float inverse = 1.0f / std::sqrt(length2);
-        for (int q = 0; q < 3; ++q) out[q] *= inverse;
-    }
+    normalize3(out);
 }
 
 TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, std::size_t t) {
@@ -357,9 +353,7 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
 // Perspective: towards the eye from the fragment at barycentrics (b1, b2), unit length in single precision.
 void eye_direction(const CameraView& view, const TriangleShading& ts, double b1, double b2, float out[3]) {
     for (int q = 0; q < 3; ++q) out[q] = static_cast<float>(view.eye[q] - ts.position.at(q, b1, b2));
-    const float length2 = out[0] * out[0] + out[1] * out[1] + out[2] * out[2];
-    const float inverse = length2 > 0 ? 1.0f / std::sqrt(length2) : 0.0f;
-    for (int q = 0; q < 3; ++q) out[q] *= inverse;
+    normalize3(out);
 }
 
 struct TriangleFill {

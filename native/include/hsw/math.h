@@ -117,6 +117,15 @@ typedef float Float4 __attribute__((vector_size(16)));
 
 inline Float4 splat(float s) { return Float4{s, s, s, s}; }
 
+// A direction made unit length in place, in single precision like what is lit; zero stays zero.
+inline void normalize3(float v[3]) {
+    const float length2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
+    if (length2 > 0) {
+        const float inverse = 1.0f / std::sqrt(length2);
+        for (int q = 0; q < 3; ++q) v[q] *= inverse;
+    }
+}
+
 // "Over" for front-to-back compositing of premultiplied colour.
 inline void composite_over(Float4& acc, Float4 sample) { acc += splat(1.0f - acc[3]) * sample; }
 

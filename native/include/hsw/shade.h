@@ -42,8 +42,9 @@ struct Shader {
     // The parts of that: the gain does not depend on the view (a flat triangle's is the same at every fragment).
     void diffuse_gain(const float nv[3], float gain[3]) const {
         float sum[3] = {0, 0, 0};
+        const bool facing = oriented(nv);
         for (const Light& light : light_terms) {
-            const float lambert = oriented(nv) ? std::fabs(dot3(nv, light.to_light)) : 1.0f;
+            const float lambert = facing ? std::fabs(dot3(nv, light.to_light)) : 1.0f;
             for (int ch = 0; ch < 3; ++ch) sum[ch] += light.color[ch] * lambert;
         }
         for (int ch = 0; ch < 3; ++ch) gain[ch] = enabled ? ambient + diffuse * sum[ch] : 1.0f;
@@ -54,11 +55,7 @@ struct Shader {
             for (const Light& light : light_terms) {
                 float half[3];
                 for (int q = 0; q < 3; ++q) half[q] = to_eye ? light.to_light[q] + to_eye[q] : light.usual_half[q];
-                if (to_eye) {
-                    const float length = std::sqrt(dot3(half, half));
-                    const float inverse = length > 0 ? 1.0f / length : 0.0f;
-                    for (float& h : half) h *= inverse;
-                }
+                if (to_eye) normalize3(half);
                 const float shine = raised(std::fabs(dot3(nv, half)));
                 for (int ch = 0; ch < 3; ++ch) sum[ch] += light.color[ch] * shine;
             }

@@ -51,7 +51,6 @@ struct NodeBudget {
 class alignas(64) ZNodeArena {
 public:
     static constexpr int kLocalBits = 24;  // nodes per band: up to 2^24 - 1 (400 MB); bands: up to 256
-    explicit ZNodeArena(NodeIndex band = 0) : base_(band << kLocalBits) {}
     // Inline: called for every fragment; no counter on the usual path (live nodes are the nodes handed out less
     // those on the free list).
     NodeIndex allocate() {
@@ -82,7 +81,7 @@ private:
     std::vector<ZNode> nodes_;
     NodeBudget* budget_ = nullptr;
     std::size_t used_ = 0;
-    NodeIndex base_, free_ = kNoNode;
+    NodeIndex base_ = 0, free_ = kNoNode;  // base_: the band, in the high bits of every index
     std::size_t free_count_ = 0, peak_ = 0;
 };
 
