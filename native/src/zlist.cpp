@@ -44,8 +44,9 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     band_rows_ = 1 << band_shift_;
     bands_ = std::max(0, (height_ + band_rows_ - 1) / band_rows_);
     if (store_.arenas.size() < static_cast<std::size_t>(bands_)) store_.arenas.resize(static_cast<std::size_t>(bands_));
-    // Half the machine's memory for nodes at most: an error, not the out-of-memory killer, stops a runaway scene.
-    store_.budget.limit = physical_memory_bytes() / 2 / sizeof(ZNode);
+    // Half the machine's memory for nodes at most: an error, not the out-of-memory killer, stops a runaway scene
+    // (asked of the system once per storage, not per render).
+    if (store_.budget.limit == 0) store_.budget.limit = physical_memory_bytes() / 2 / sizeof(ZNode);
     for (std::size_t band = 0; band < store_.arenas.size(); ++band)
         store_.arenas[band].reset(static_cast<NodeIndex>(band), store_.budget);
     counts_.resize(static_cast<std::size_t>(bands_));
