@@ -4,6 +4,7 @@
 #include <array>
 #include <cmath>
 #include <limits>
+#include <numeric>
 #include <utility>
 
 #include "hsw/dense_array.h"
@@ -77,6 +78,10 @@ struct PixelCell {
 struct ProjectedMesh {
     DenseArray<ProjectedVertex> vertices;  // every element written by project_vertices
     DenseArray<PixelCell> cells;
+    // Non-zero for a solid mesh (MeshData::solid_orientation) that no clip plane touches, so that the eye is
+    // outside it: a triangle faces away from the eye, hidden behind the mesh's own opaque front, where
+    // back_facing * (its signed area in the intermediate image) > 0.
+    double back_facing = 0;
     bool kept(const std::int32_t* triangle) const {
         for (int c = 0; c < 3; ++c)
             if (!cells[static_cast<std::size_t>(triangle[c])].kept()) return false;
@@ -161,6 +166,18 @@ std::int32_t clamped_ceil(double v, int limit) {
 // far more than the rounding of the fill's edge crossings, so that the test never drops what the fill would draw.
 constexpr double kColumnMargin = 1e-7;
 
+// +1 or -1: the sign of the Jacobian of world space -> (x, y, key) (key increases away from the eye). A triangle
+// wound counter-clockwise about its normal n has signed area of that sign times the sign of dot(n, view ray)
+// in the intermediate image (orthographic: the maps' determinants scale_i, scale_j, sign and world_to_perm's;
+// perspective: the same, the per-slice scale entering squared).
+double view_orientation(const Factorization& f) {
+    const auto& w = f.world_to_perm.m;
+    const double det = w[0][0] * (w[1][1] * w[2][2] - w[1][2] * w[2][1]) -
+                       w[0][1] * (w[1][0] * w[2][2] - w[1][2] * w[2][0]) +
+                       w[0][2] * (w[1][0] * w[2][1] - w[1][1] * w[2][0]);
+    return det * f.scale_i * f.scale_j * f.sign > 0 ? 1.0 : -1.0;
+}
+
 ProjectedMesh project_vertices(const RasterInput& in, const MeshData& mesh, Workers& workers) {
     const Factorization& f = *in.factor;
     ProjectedMesh out;
@@ -183,7 +200,21 @@ ProjectedMesh project_vertices(const RasterInput& in, const MeshData& mesh, Work
                             clamped_ceil(pv.y, f.height)};
         }
     });
+    if (mesh.solid_orientation != 0) {
+        bool unclipped = true;
+        for (std::size_t v = 0; v < n && unclipped; ++v) unclipped = out.cells[v].kept();
+        // A triangle facing the eye has negative area times orientation (see view_orientation).
+        if (unclipped) out.back_facing = mesh.solid_orientation * view_orientation(f);
+    }
     return out;
+}
+
+// Whether a triangle of a solid mesh faces away from the eye, beyond doubt: its signed area beyond the rounding
+// of its computation (a sliver of uncertain sign is drawn, which is always right).
+bool faces_away(const ProjectedMesh& projected, const ProjectedVertex* const v[3]) {
+    const double d1x = v[1]->x - v[0]->x, d1y = v[1]->y - v[0]->y, d2x = v[2]->x - v[0]->x, d2y = v[2]->y - v[0]->y;
+    const double a = d1x * d2y, b = d2x * d1y;
+    return projected.back_facing * (a - b) > 1e-12 * (std::fabs(a) + std::fabs(b));
 }
 
 Plane2 plane_through(const ScreenVertex& a, const ScreenVertex& b, const ScreenVertex& c, double va, double vb,
@@ -226,10 +257,11 @@ struct EdgeTable {
 };
 
 // Rows [first, last] of the intermediate image where the triangle covers pixel centres; false when it covers
-// none. Exact for triangles no clip plane touches (the usual case: most triangles of a dense mesh cover no
-// pixel centre and are dropped here); others are bounded by their clipped polygon.
+// none, or faces away on a solid (counted in `culled`). Exact for triangles no clip plane touches (the usual
+// case: most triangles of a dense mesh cover no pixel centre and are dropped here); others are bounded by their
+// clipped polygon.
 bool covered_rows(const RasterInput& in, const MeshData& mesh, const ProjectedMesh& projected, std::size_t t,
-                  Setup& s, int& first, int& last) {
+                  Setup& s, int& first, int& last, std::size_t& culled) {
     const Factorization& f = *in.factor;
     const std::int32_t* idx = &mesh.triangles[3 * t];
     const PixelCell& c0 = projected.cells[static_cast<std::size_t>(idx[0])];
@@ -245,6 +277,10 @@ bool covered_rows(const RasterInput& in, const MeshData& mesh, const ProjectedMe
         const ProjectedVertex* v[3] = {&projected.vertices[static_cast<std::size_t>(idx[0])],
                                        &projected.vertices[static_cast<std::size_t>(idx[1])],
                                        &projected.vertices[static_cast<std::size_t>(idx[2])]};
+        if (projected.back_facing != 0 && faces_away(projected, v)) {
+            ++culled;
+            return false;
+        }
         // The first and last rows that hold pixel centres, searched from either end (rows between them may hold
         // none, as in a sliver: the fill finds that out again).
         const EdgeTable edges(v);
@@ -496,10 +532,10 @@ void prefetch_vertices(const std::vector<const MeshData*>& meshes, const std::ve
 
 }  // namespace
 
-std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& workers) {
+RasterCounts rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& workers) {
     const Factorization& f = *in.factor;
     const int bands = zlists.band_count(), band_rows = zlists.band_rows();
-    if (bands == 0) return 0;
+    if (bands == 0) return {};
     const auto& meshes = *in.meshes;
 
     // Which triangles cover pixel centres, and in which bands: in parallel over chunks of all triangles, each
@@ -511,20 +547,24 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& worke
     std::vector<Setup> setups(static_cast<std::size_t>(workers.size()));
     const std::size_t total = mesh_begin.back(), chunk = 4096;
     std::vector<std::vector<DrawnTriangle>> found((total + chunk - 1) / chunk);
+    std::vector<std::size_t> culled(found.size(), 0);
     workers.parallel_for(found.size(), [&](std::size_t c, int worker) {
         const std::size_t end = std::min(total, (c + 1) * chunk);
         std::size_t m = static_cast<std::size_t>(std::upper_bound(mesh_begin.begin(), mesh_begin.end(), c * chunk) -
                                                  mesh_begin.begin()) - 1;
         std::vector<DrawnTriangle> list;  // filled here, stored once: neighbouring chunks' vectors share lines
+        std::size_t faced_away = 0;
         for (std::size_t g = c * chunk; g < end; ++g) {
             while (g >= mesh_begin[m + 1]) ++m;
             const std::size_t t = g - mesh_begin[m];
             int first = 0, last = -1;
-            if (covered_rows(in, *meshes[m], projected[m], t, setups[static_cast<std::size_t>(worker)], first, last))
+            if (covered_rows(in, *meshes[m], projected[m], t, setups[static_cast<std::size_t>(worker)], first, last,
+                             faced_away))
                 list.push_back({static_cast<std::uint32_t>(m), static_cast<std::uint32_t>(t), first / band_rows,
                                 last / band_rows});
         }
         found[c] = std::move(list);
+        culled[c] = faced_away;
     });
     std::vector<DrawnTriangle> drawn;  // in mesh and triangle order, whatever the threads did
     for (auto& list : found) drawn.insert(drawn.end(), list.begin(), list.end());
@@ -559,7 +599,7 @@ std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& worke
                 rasterize_triangle(in, ts, poly[0], poly[v], poly[v + 1], row_begin, row_end, zlists, f.width);
         }
     });
-    return drawn.size();
+    return {drawn.size(), std::accumulate(culled.begin(), culled.end(), std::size_t{0})};
 }
 
 }  // namespace hsw

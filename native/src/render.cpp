@@ -28,36 +28,6 @@ void check_unit_interval(double v, const char* name, bool allow_zero) {
 
 }  // namespace
 
-void MeshData::validate() {
-    const std::string which = "mesh";
-    if (vertices.size() % 3 || triangles.size() % 3)
-        throw std::invalid_argument(which + ": vertices and triangles must have 3 columns");
-    const std::size_t n = vertex_count(), m = triangle_count();
-    for (float v : vertices)
-        if (!std::isfinite(v)) throw std::invalid_argument(which + ": vertices contain NaN or infinite values");
-    lower = upper = n ? vertex(0) : Vec3{};
-    for (std::size_t v = 1; v < n; ++v) {
-        const float* p = &vertices[3 * v];
-        lower = {std::min(lower.x, double(p[0])), std::min(lower.y, double(p[1])), std::min(lower.z, double(p[2]))};
-        upper = {std::max(upper.x, double(p[0])), std::max(upper.y, double(p[1])), std::max(upper.z, double(p[2]))};
-    }
-    for (std::int32_t t : triangles)
-        if (t < 0 || static_cast<std::size_t>(t) >= n)
-            throw std::invalid_argument(which + ": triangle index " + std::to_string(t) + " is out of range [0, " +
-                                        std::to_string(n) + ")");
-    if (colors.size() != 4 * (per_vertex_colors ? n : m))
-        throw std::invalid_argument(which + ": colors must have 4 channels per " +
-                                    (per_vertex_colors ? "vertex" : "triangle"));
-    for (float c : colors)
-        if (!std::isfinite(c) || c < 0) throw std::invalid_argument(which + ": colors must be finite and >= 0");
-    uniform_color = true;
-    for (std::size_t i = 4; i < colors.size() && uniform_color; ++i) uniform_color = colors[i] == colors[i % 4];
-    if (!normals.empty() && normals.size() != vertices.size())
-        throw std::invalid_argument(which + ": normals must be given per vertex");
-    for (float v : normals)
-        if (!std::isfinite(v)) throw std::invalid_argument(which + ": normals contain NaN or infinite values");
-}
-
 void validate(const SceneData& scene, const RenderSettings& settings) {
     check_unit_interval(settings.max_ray_opacity, "max_ray_opacity", false);
     check_unit_interval(settings.zlist_opacity_threshold, "zlist_opacity_threshold", false);
@@ -160,7 +130,9 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
         RasterInput in{&prep.meshes, &f, &prep.view, &prep.mesh_shader, {}};
         in.clip_planes.push_back(to_permuted(prep.view.near_plane, f));
         if (f.perspective) in.clip_planes.push_back({{0, 0, -f.sign}, -f.sign * f.eye.z - 1e-6});
-        stats["triangles_drawn"] = double(rasterize(in, *zlists, workers));
+        const RasterCounts triangles = rasterize(in, *zlists, workers);
+        stats["triangles_drawn"] = double(triangles.drawn);
+        stats["triangles_culled"] = double(triangles.culled);
         const ZlistBuffer::Totals counts = zlists->counts();
         stats["zlist_nodes"] = double(zlists->live_nodes());
         stats["zlist_peak_nodes"] = double(zlists->peak_nodes());

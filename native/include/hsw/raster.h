@@ -2,7 +2,8 @@
 // Scan conversion of triangles into the zlist-buffer in the volume's sheared space: vertices go through the
 // same permutation and shear (and perspective scale) as the slices, are clipped against the near planes,
 // and are filled row by row with a half-open rule (x >= left, x < right; y >= top, y < bottom) evaluated
-// identically for shared edges, so closed meshes are watertight with no double hits.
+// identically for shared edges, so closed meshes are watertight with no double hits. Opaque closed meshes seen
+// from outside skip the triangles facing away from the eye (their own front hides them).
 #include <vector>
 
 #include "hsw/parallel.h"
@@ -20,7 +21,12 @@ struct RasterInput {
     std::vector<ClipPlane> clip_planes;   // in permuted space
 };
 
-// Fills `zlists` (bands in parallel); returns the number of triangles that produced any fragment test.
-std::size_t rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& workers);
+struct RasterCounts {
+    std::size_t drawn = 0;   // triangles that cover pixel centres (fragment tests)
+    std::size_t culled = 0;  // triangles of solid meshes facing away from the eye, hidden by the mesh itself
+};
+
+// Fills `zlists` (bands in parallel).
+RasterCounts rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& workers);
 
 }  // namespace hsw

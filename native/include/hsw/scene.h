@@ -23,6 +23,9 @@ struct MeshData {
     // colour, and a drawn triangle then reads no colour of its own).
     Vec3 lower, upper;
     bool uniform_color = false;
+    // Also set by validate(): +1 when the mesh is opaque and closed with outward winding (solids), -1 the same
+    // wound inward, else 0. Such a mesh seen from outside hides the triangles facing away from the eye.
+    int solid_orientation = 0;
 
     std::size_t vertex_count() const { return vertices.size() / 3; }
     std::size_t triangle_count() const { return triangles.size() / 3; }

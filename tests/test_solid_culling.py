@@ -1,0 +1,116 @@
+"""Opaque closed meshes skip the triangles facing away from the eye: the image must not change, only the work."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import hybrid_shearwarp as hsw
+from hybrid_shearwarp.core import shapes
+
+LIGHTS = [hsw.Light((0.3, -1.0, 0.6))]
+
+
+def _solids() -> list[hsw.Mesh]:
+    return [shapes.uv_sphere((3, -2, 1), 20, (0.9, 0.2, 0.1, 1.0), segments=24, rings=12),  # smooth
+            shapes.box((-10, -5, -8), (12, 9, 6), (0.2, 0.9, 0.3, 1.0)),  # flat
+            shapes.cylinder((0, 0, -10), (0, 0, 25), 9, (0.3, 0.3, 0.9, 1.0), segments=20)]
+
+
+def _posed(mesh: hsw.Mesh, rotation: np.ndarray, shift: np.ndarray, *, shared: bool = True,
+           colors: np.ndarray | None = None, flip: bool = False) -> hsw.Mesh:
+    """The mesh turned and moved; with `shared=False` the same triangles with a vertex each (nothing closed, so
+    nothing is culled); `flip` reverses every triangle's winding."""
+    vertices = (mesh.vertices.astype(float) @ rotation.T + shift).astype(np.float32)
+    normals = None if mesh.normals is None else (mesh.normals @ rotation.T).astype(np.float32)
+    triangles = mesh.triangles[:, ::-1] if flip else mesh.triangles
+    colors = mesh.colors if colors is None else colors
+    if shared:
+        return hsw.Mesh(vertices, triangles, colors, normals=normals, lit=mesh.lit)
+    assert not mesh.per_vertex_colors
+    corners = triangles.reshape(-1)
+    return hsw.Mesh(vertices[corners], np.arange(len(corners)).reshape(-1, 3), colors,
+                    normals=None if normals is None else normals[corners], lit=mesh.lit)
+
+
+def _pose(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    # Generic poses: a pixel centre exactly on a silhouette edge, where a face and one behind it have the same
+    # depth and either may show, then never happens.
+    q = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    return q * np.sign(np.linalg.det(q)), rng.uniform(-5, 5, 3)
+
+
+def _camera(rng: np.random.Generator, perspective: bool, distance: float = 120.0) -> hsw.Camera:
+    a, b = rng.uniform(0, 2 * np.pi), rng.uniform(-1.4, 1.4)
+    eye = distance * np.array([np.cos(b) * np.sin(a), -np.cos(b) * np.cos(a), np.sin(b)])
+    lens = {"fov_degrees": 35.0} if perspective else {"ortho_scale": 70.0}
+    return hsw.Camera.look_at(eye, (0, 0, 0), width=96, height=80, **lens)
+
+
+def _render(mesh: hsw.Mesh, camera: hsw.Camera, **settings) -> tuple[np.ndarray, dict]:
+    stats: dict = {}
+    image = hsw.render(hsw.Scene(meshes=[mesh], lights=LIGHTS), camera, stats=stats, **settings)
+    return image, stats
+
+
+@pytest.mark.parametrize("perspective", [False, True])
+@pytest.mark.parametrize("flip", [False, True], ids=["outward", "inward"])
+def test_solid_meshes_skip_back_faces_and_render_the_same(perspective, flip):
+    rng = np.random.default_rng(11 + perspective + 2 * flip)
+    for trial in range(12):
+        solid = _solids()[trial % 3]
+        rotation, shift = _pose(rng)
+        camera = _camera(rng, perspective)
+        for rate in (1.0, None):
+            culled, stats = _render(_posed(solid, rotation, shift, flip=flip), camera, sampling_rate=rate)
+            drawn, open_stats = _render(_posed(solid, rotation, shift, shared=False, flip=flip), camera,
+                                        sampling_rate=rate)
+            np.testing.assert_array_equal(culled, drawn)
+            assert open_stats["triangles_culled"] == 0
+            # About half of a solid faces away. Measured over these views: 0.33-0.51 of the triangles still drawn,
+            # and 0.50-0.68 culled (culling comes before the exact coverage test, so some would have drawn nothing).
+            assert stats["triangles_drawn"] <= 0.55 * open_stats["triangles_drawn"], (trial, stats, open_stats)
+            assert stats["triangles_culled"] >= 0.45 * open_stats["triangles_drawn"], (trial, stats, open_stats)
+
+
+def test_no_culling_where_back_faces_may_show():
+    rng = np.random.default_rng(7)
+    sphere = _solids()[0]
+    rotation, shift = _pose(rng)
+    camera = _camera(rng, perspective=False)
+    cases = {
+        "translucent": _posed(sphere, rotation, shift,
+                              colors=np.tile(np.float32([0.9, 0.2, 0.1, 0.99]), (len(sphere.triangles), 1))),
+        "open (one triangle missing)": hsw.Mesh(sphere.vertices, sphere.triangles[1:], sphere.colors[1:],
+                                                normals=sphere.normals),
+        "an outward and an inward part": shapes.merge([
+            sphere, _posed(sphere, np.eye(3), np.array([50.0, 0, 0]), flip=True)]),
+    }
+    for name, mesh in cases.items():
+        assert _render(mesh, camera)[1]["triangles_culled"] == 0, name
+    # The eye inside the sphere: the near plane cuts it open, and its inside shows.
+    inside = hsw.Camera.look_at((3, -2, 1), (3, 30, 1), width=64, height=64, fov_degrees=60.0)
+    image, stats = _render(sphere, inside)
+    assert stats["triangles_culled"] == 0 and stats["triangles_drawn"] > 0
+    assert (image[..., 3] == 1.0).all()
+
+
+def test_culling_leaves_the_hybrid_image_unchanged():
+    """A solid half inside a volume (centred at the origin, 48 x 48 x 47 world units): the same image as its
+    triangles unconnected."""
+    from hybrid_shearwarp.core.phantom import head_phantom
+
+    rng = np.random.default_rng(5)
+    volume = head_phantom((40, 44, 36), spacing=(1.2, 1.1, 1.3))
+    transfer = hsw.TransferFunction.ct_skin(0.4)
+    rotation, shift = _pose(rng)
+    ball = shapes.uv_sphere((0, 0, 0), 9, (0.9, 0.2, 0.1, 1.0), segments=20, rings=10)
+    ball = _posed(ball, rotation, shift + (0.0, 0.0, 22.0))  # through the top of the head
+    for perspective in (False, True):
+        camera = _camera(rng, perspective)
+        images = []
+        for mesh in (ball, _posed(ball, np.eye(3), np.zeros(3), shared=False), None):
+            scene = hsw.Scene(volume=volume, transfer=transfer, meshes=[mesh] if mesh else [], lights=LIGHTS)
+            images.append(hsw.render(scene, camera))
+        np.testing.assert_array_equal(images[0], images[1])
+        assert np.abs(images[0] - images[2]).max(axis=2).astype(bool).sum() > 100  # the ball shows
