@@ -172,6 +172,7 @@ public:
         : in_(in), f_(*in.factor), st_(st), max_opacity_(in.max_ray_opacity), samples_(in.depth_samples),
           step_(1.0f / static_cast<float>(in.depth_samples)) {
         if (in.clip && !in.clip->empty()) clip_ = in.clip;
+        if (in.zlists) cursor_ = in.zlists->consumed_heads(), next_key_ = in.zlists->consumed_head_keys();
         exponent_ = static_cast<float>(f_.length_per_k({0, 0, 0}) / (in.unit_length * in.depth_samples));
         table_ = std::make_unique<OpacityTable>(exponent_);
         if (in.rle) {
@@ -195,6 +196,10 @@ private:
     const Factorization& f_;
     CompositeBuffers& st_;
     const KeyIntervals* clip_ = nullptr;
+    // Per pixel, with props: the next fragment to composite and its key (+inf: none), checked first on the fast
+    // path (the zlist-buffer's heads, advanced in place).
+    NodeIndex* cursor_ = nullptr;
+    float* next_key_ = nullptr;
     float exponent_ = 1;  // orthographic: unit lengths one sample stands for
     std::unique_ptr<OpacityTable> table_;
     const float max_opacity_;
@@ -326,7 +331,7 @@ private:
                 // A row whose fragments all lie beyond this slice's samples, and no clipping: composited as if
                 // there were no fragments (every sample of slice k ends at or before key + 0.5, and the keys
                 // along a list only grow), so that its samples need no test.
-                if (Split && !clip_ && !(st_.row_first_key[static_cast<std::size_t>(y)] < key + 0.5f))
+                if (Split && !clip_ && !(in_.zlists->row_first_key(y) < key + 0.5f))
                     scanline<false>(line);
                 else
                     scanline<Split>(line);
@@ -393,7 +398,7 @@ private:
                 if (whole_slice && samples_ == 1) {
                     // The usual sample: the slice's whole unit segment, so no segment bounds to work out.
                     if (!(sample[3] > 0)) continue;
-                    const bool plain = !Split || ((st_.next_key.empty() || st_.next_key[p] >= key + 0.5f) &&
+                    const bool plain = !Split || ((!next_key_ || next_key_[p] >= key + 0.5f) &&
                                                   (!clip_ || (clip_->lo[p] <= key - 0.5f && clip_->hi[p] >= key + 0.5f)));
                     if (plain)
                         composite_over(acc, st_.exponent.empty() ? sample * splat(table_->factor(sample[3]))
@@ -431,7 +436,7 @@ private:
         const Float4 c00 = w0 * u0, c01 = w0 * u1, c10 = w1 * u0, c11 = w1 * u1;
         const OpacityTable& table = *table_;
         // What the split test reads, at hand for every sample: the row's next keys (none without props) and clip.
-        const float* const next_key = st_.next_key.empty() ? nullptr : st_.next_key.data() + row_start;
+        const float* const next_key = next_key_ ? next_key_ + row_start : nullptr;
         const KeyIntervals* const clip = clip_;
         for (const Interval& iv : *line.intervals) {
             const int lo = static_cast<int>(std::max<long long>(iv.lo, x_first));
@@ -479,7 +484,7 @@ private:
         if (!(b > a)) return;
         const bool full = b - a >= step;
         if constexpr (Split) {
-            const bool fragment_inside = !st_.next_key.empty() && st_.next_key[p] < b;
+            const bool fragment_inside = next_key_ && next_key_[p] < b;
             if (full && !fragment_inside && !clip_)
                 composite_over(acc, per_pixel ? corrected(sample, e) : sample * splat(table_->factor(sample[3])));
             else
@@ -497,15 +502,15 @@ private:
                       float max_opacity) {
         const float lo = clip_ ? clip_->lo[p] : -kInf, hi = clip_ ? clip_->hi[p] : kInf;
         float start = s0;
-        while (!st_.next_key.empty() && st_.next_key[p] < s1) {
-            const ZNode& node = in_.zlists->node(st_.cursor[p]);
+        while (next_key_ && next_key_[p] < s1) {
+            const ZNode& node = in_.zlists->node(cursor_[p]);
             if (node.key > start) {
                 volume_piece(acc, sample, start, node.key, lo, hi, step, e);
                 start = node.key;
             }
             fragment_over(acc, node);
-            st_.cursor[p] = node.next;
-            st_.next_key[p] = node.next != kNoNode ? in_.zlists->node(node.next).key : kInf;
+            cursor_[p] = node.next;
+            next_key_[p] = node.next != kNoNode ? in_.zlists->node(node.next).key : kInf;
             if (acc[3] >= max_opacity) return;
         }
         volume_piece(acc, sample, start, s1, lo, hi, step, e);
@@ -514,11 +519,11 @@ private:
     // Fragments behind the last volume sample of their pixel (or in pixels the volume never reached).
     void remaining_fragments(int y_begin, int y_end) {
         for (int y = y_begin; y < y_end; ++y) {
-            if (!(st_.row_first_key[static_cast<std::size_t>(y)] < kInf)) continue;  // a row without fragments
+            if (!(in_.zlists->row_first_key(y) < kInf)) continue;  // a row without fragments
             for (int x = 0; x < f_.width; ++x) {
                 std::size_t p = static_cast<std::size_t>(y) * f_.width + x;
                 Float4& acc = st_.image[p];
-                for (NodeIndex n = st_.cursor[p]; n != kNoNode && acc[3] < in_.max_ray_opacity;) {
+                for (NodeIndex n = cursor_[p]; n != kNoNode && acc[3] < in_.max_ray_opacity;) {
                     const ZNode& node = in_.zlists->node(n);
                     fragment_over(acc, node);
                     n = node.next;
@@ -536,11 +541,9 @@ const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers,
     const std::size_t pixels = static_cast<std::size_t>(f.width) * f.height;
     st.image.resize(pixels);
     // Buffers may come from an earlier render: what this one does not use must be empty (paths test for it).
-    for (auto* v : {&st.next_key, &st.exponent}) v->clear();
-    st.skip.clear(), st.cursor.clear(), st.last_sample.clear(), st.last_slice.clear();
+    st.exponent.clear(), st.skip.clear(), st.last_sample.clear(), st.last_slice.clear();
     if (pixels == 0) return st.image;
     if (in.rle) st.skip.resize(static_cast<std::size_t>(f.width + 1) * f.height);
-    if (in.zlists) st.cursor.resize(pixels), st.next_key.resize(pixels), st.row_first_key.resize(f.height);
     // Per-pixel state, row by row in parallel: a hybrid frame's intermediate image is the output's size.
     workers.parallel_for(static_cast<std::size_t>(f.height), [&](std::size_t y, int) {
         const std::size_t row = y * static_cast<std::size_t>(f.width);
@@ -549,15 +552,6 @@ const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers,
         if (in.rle) {
             int* const skip = st.skip_row(static_cast<int>(y));
             for (int x = 0; x <= width; ++x) skip[x] = x;
-        }
-        if (in.zlists) {
-            float first = kInf;
-            for (std::size_t p = row; p < row + static_cast<std::size_t>(width); ++p) {
-                st.cursor[p] = in.zlists->head(p);
-                st.next_key[p] = st.cursor[p] != kNoNode ? in.zlists->head_key(p) : kInf;
-                first = std::min(first, st.next_key[p]);
-            }
-            st.row_first_key[y] = first;
         }
     }, 8);
     if (in.rle && f.perspective) {

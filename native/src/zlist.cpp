@@ -1,6 +1,7 @@
 #include "hsw/zlist.h"
 
 #include <algorithm>
+#include <limits>
 #include <stdexcept>
 #include <string>
 
@@ -54,16 +55,22 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     store_.heads.resize(pixels);
     store_.flags.resize(pixels);
     store_.head_keys.resize(pixels);
+    store_.row_first_keys.assign(static_cast<std::size_t>(height_), std::numeric_limits<float>::infinity());
     workers.parallel_for(static_cast<std::size_t>(bands_), [&](std::size_t band, int) {
         const auto [begin, end] = band_pixels(band);
         std::fill_n(store_.heads.begin() + static_cast<std::ptrdiff_t>(begin), end - begin, kNoNode);
+        std::fill_n(store_.head_keys.begin() + static_cast<std::ptrdiff_t>(begin), end - begin,
+                    std::numeric_limits<float>::infinity());
     });
 }
 
 void ZlistBuffer::insert_into_list(std::size_t pixel, std::size_t band, float key, Float4 colour) {
     ZlistCounts& count = counts_[band];
     ZNodeArena& arena = store_.arenas[band];
-    const NodeIndex flag = store_.flags[pixel];
+    const NodeIndex head = store_.heads[pixel];
+    const ZNode& first = arena.at(head);
+    const NodeIndex flag =
+        first.next != kNoNode ? store_.flags[pixel] : first.a >= threshold_ ? head : kNoNode;  // see ZlistStorage
     // z-flag: behind the node that completed the threshold, nothing can be seen any more.
     if (flag != kNoNode &&
         !fragment_before(ZNode{key, colour[0], colour[1], colour[2], colour[3], kNoNode}, arena.at(flag))) {

@@ -19,7 +19,7 @@ struct CompositeInput {
     const Factorization* factor = nullptr;
     const RleVolume* rle = nullptr;             // null: no volume
     const VoxelShading* shading = nullptr;      // lights the stored voxels as rows are decoded
-    const ZlistBuffer* zlists = nullptr;        // null: no fragments
+    ZlistBuffer* zlists = nullptr;              // null: no fragments; its lists are consumed
     const KeyIntervals* clip = nullptr;         // null or empty: nothing clipped
     float max_ray_opacity = 1.0f;
     // Samples per slice spacing: 1 is classic shear-warp; more adds samples between consecutive slices,
@@ -33,9 +33,6 @@ struct CompositeInput {
 struct CompositeBuffers {
     std::vector<Float4> image;
     std::vector<int> skip;  // per row (width + 1 entries): next pixel that may still be non-opaque
-    std::vector<NodeIndex> cursor;     // next fragment to composite
-    std::vector<float> next_key;       // its key (+inf: none), checked first on the fast path
-    std::vector<float> row_first_key;  // per row: the nearest key of its fragments (+inf: none)
     std::vector<float> exponent;       // perspective: unit lengths one sample stands for, per pixel
     std::vector<Float4> last_sample;   // depth samples: the pixel's sample of the slice last composited...
     std::vector<std::size_t> last_slice;  // ...and that slice's position in compositing order

@@ -88,10 +88,12 @@ private:
 // The zlist-buffer's memory, which a caller may keep between renders.
 struct ZlistStorage {
     std::vector<NodeIndex> heads;  // per pixel: the nearest fragment (kNoNode: none)
-    // z-flag: the node where the threshold was reached (kNoNode: +infinity). Valid only where heads is set (a
-    // pixel's first fragment sets it), so it needs no clearing between renders.
+    // z-flag: the node where the threshold was reached (kNoNode: +infinity). Valid only where a list holds two
+    // nodes or more (a lone node is its own flag when opaque enough), so that a pixel's first fragment, the
+    // usual one, writes nothing here, and it needs no clearing between renders.
     std::vector<NodeIndex> flags;
-    std::vector<float> head_keys;  // the nearest fragment's key, likewise valid only where heads is set
+    std::vector<float> head_keys;  // the nearest fragment's key (+inf: none)
+    std::vector<float> row_first_keys;  // per row: no fragment of it lies nearer (+inf: it has none)
     std::vector<ZNodeArena> arenas;  // one per band of rows
     NodeBudget budget;
 };
@@ -120,14 +122,14 @@ public:
         const std::size_t band = static_cast<std::size_t>(y >> band_shift_);
         // The row's arrays and its band's arena at hand, not reloaded after every node written.
         NodeIndex* const heads = store_.heads.data() + row;
-        NodeIndex* const flags = store_.flags.data() + row;
         float* const head_keys = store_.head_keys.data() + row;
         ZNodeArena& arena = store_.arenas[band];
-        const float threshold = threshold_;
+        float row_first = store_.row_first_keys[static_cast<std::size_t>(y)];
         for (int x = x_begin; x < x_end; ++x) {
             float key;
             Float4 colour;
             if (!fragment_at(key, colour)) continue;
+            row_first = std::min(row_first, key);
             if (heads[x] != kNoNode) {
                 insert_into_list(row + static_cast<std::size_t>(x), band, key, colour);
                 continue;
@@ -136,14 +138,17 @@ public:
             write(arena.at(node), key, colour);
             heads[x] = node;
             head_keys[x] = key;
-            flags[x] = colour[3] >= threshold ? node : kNoNode;
         }
+        store_.row_first_keys[static_cast<std::size_t>(y)] = row_first;
     }
-    NodeIndex head(std::size_t pixel) const { return store_.heads[pixel]; }
     const ZNode& node(NodeIndex index) const { return store_.arenas[index >> ZNodeArena::kLocalBits].at(index); }
-    // The head's key, stored beside it: the compositor reads every pixel's first key, and the nodes themselves
-    // lie scattered through the arenas.
-    float head_key(std::size_t pixel) const { return store_.head_keys[pixel]; }
+    float row_first_key(int y) const { return store_.row_first_keys[static_cast<std::size_t>(y)]; }
+    // Per pixel, the head of its list and the head's key (+inf: none; kept beside the head because the
+    // compositor reads every pixel's first key, and the nodes lie scattered through the arenas). Compositing
+    // walks each list once, front to back, advancing these in place rather than copying them first: after that
+    // the lists are consumed and only the counts remain meaningful.
+    NodeIndex* consumed_heads() { return store_.heads.data(); }
+    float* consumed_head_keys() { return store_.head_keys.data(); }
 
     std::size_t live_nodes() const;
     std::size_t peak_nodes() const;
