@@ -53,7 +53,6 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     counts_.resize(static_cast<std::size_t>(bands_));
     std::size_t pixels = static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_);
     store_.heads.resize(pixels);
-    store_.flags.resize(pixels);
     store_.head_keys.resize(pixels);
     store_.row_first_keys.assign(static_cast<std::size_t>(height_), std::numeric_limits<float>::infinity());
     workers.parallel_for(static_cast<std::size_t>(bands_), [&](std::size_t band, int) {
@@ -67,46 +66,48 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
 void ZlistBuffer::insert_into_list(std::size_t pixel, std::size_t band, float key, Float4 colour) {
     ZlistCounts& count = counts_[band];
     ZNodeArena& arena = store_.arenas[band];
-    const NodeIndex head = store_.heads[pixel];
-    const ZNode& first = arena.at(head);
-    const NodeIndex flag =
-        first.next != kNoNode ? store_.flags[pixel] : first.a >= threshold_ ? head : kNoNode;  // see ZlistStorage
-    // z-flag: behind the node that completed the threshold, nothing can be seen any more.
-    if (flag != kNoNode &&
-        !fragment_before(ZNode{key, colour[0], colour[1], colour[2], colour[3], kNoNode}, arena.at(flag))) {
-        ++count.rejected;
-        return;
+    const ZNode incoming{key, colour[0], colour[1], colour[2], colour[3], kNoNode};
+    // Walk to the fragment's place, accumulating the opacity in front of it. The z-flag is the node where that
+    // reaches the threshold: a fragment behind it can no longer be seen. (It is found on the way rather than
+    // stored: lists stop growing there, so the walk is short, and the list is walked to insert anyway.)
+    float accumulated = 0;
+    std::size_t length = 1;  // of the list up to the new node
+    NodeIndex previous = kNoNode, following = store_.heads[pixel];
+    for (; following != kNoNode; ++length) {
+        const ZNode& node = arena.at(following);
+        if (fragment_before(incoming, node)) break;
+        accumulated += (1.0f - accumulated) * node.a;
+        if (accumulated >= threshold_) {
+            ++count.rejected;
+            return;
+        }
+        previous = following, following = node.next;
     }
     ++count.joined;
     const NodeIndex index = arena.allocate();  // may move the band's nodes: no references into them before this
-    ZNode& node = arena.at(index);
-    write(node, key, colour);
-    NodeIndex* link = &store_.heads[pixel];
-    while (*link != kNoNode && !fragment_before(node, arena.at(*link))) link = &arena.at(*link).next;
-    node.next = *link;
-    *link = index;
-    if (link == &store_.heads[pixel]) store_.head_keys[pixel] = key;
-
-    float accumulated = 0;
-    std::size_t length = 1;
-    NodeIndex last = store_.heads[pixel];
-    for (; last != kNoNode; last = arena.at(last).next, ++length) {
-        accumulated += (1.0f - accumulated) * arena.at(last).a;
-        if (accumulated >= threshold_) break;
+    write(arena.at(index), key, colour);
+    arena.at(index).next = following;
+    if (previous == kNoNode)
+        store_.heads[pixel] = index, store_.head_keys[pixel] = key;
+    else
+        arena.at(previous).next = index;
+    // From the new node on: where the threshold is reached now, the list ends and the nodes behind are freed.
+    for (NodeIndex last = index;; ++length) {
+        ZNode& node = arena.at(last);
+        accumulated += (1.0f - accumulated) * node.a;
+        if (accumulated >= threshold_) {
+            for (NodeIndex dead = node.next; dead != kNoNode;) {
+                const NodeIndex next = arena.at(dead).next;
+                arena.release(dead);
+                ++count.freed;
+                dead = next;
+            }
+            arena.at(last).next = kNoNode;
+            break;
+        }
+        if (node.next == kNoNode) break;
+        last = node.next;
     }
-    if (last == kNoNode) {
-        store_.flags[pixel] = kNoNode;
-        count.longest = std::max(count.longest, length - 1);
-        return;
-    }
-    for (NodeIndex dead = arena.at(last).next; dead != kNoNode;) {
-        const NodeIndex next = arena.at(dead).next;
-        arena.release(dead);
-        ++count.freed;
-        dead = next;
-    }
-    arena.at(last).next = kNoNode;
-    store_.flags[pixel] = last;
     count.longest = std::max(count.longest, length);
 }
 

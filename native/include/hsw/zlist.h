@@ -88,10 +88,6 @@ private:
 // The zlist-buffer's memory, which a caller may keep between renders.
 struct ZlistStorage {
     std::vector<NodeIndex> heads;  // per pixel: the nearest fragment (kNoNode: none)
-    // z-flag: the node where the threshold was reached (kNoNode: +infinity). Valid only where a list holds two
-    // nodes or more (a lone node is its own flag when opaque enough), so that a pixel's first fragment, the
-    // usual one, writes nothing here, and it needs no clearing between renders.
-    std::vector<NodeIndex> flags;
     std::vector<float> head_keys;  // the nearest fragment's key (+inf: none)
     std::vector<float> row_first_keys;  // per row: no fragment of it lies nearer (+inf: it has none)
     std::vector<ZNodeArena> arenas;  // one per band of rows
