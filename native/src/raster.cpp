@@ -339,6 +339,10 @@ struct TriangleShading {
     // as every fragment would compute it.
     bool flat = false;
     float unit_normal[3] = {0, 0, 0};
+    // Kind Everything with one colour for the whole triangle (most props): that colour, as every fragment would
+    // blend it (opacity clamped to 1).
+    bool one_colour = false;
+    float colour[4] = {0, 0, 0, 0};
 };
 
 // A normal blended at a fragment (or a triangle's one normal), made unit length in single precision like the
@@ -367,6 +371,10 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
         for (int q = 0; q < 3; ++q)
             normal[c][q] = smooth ? double(mesh.normals[3 * static_cast<std::size_t>(idx[c]) + q]) : face[q];
     ts.rgba.set(rgba);
+    if (ts.rgba.constant()) {
+        ts.one_colour = true;
+        for (int q = 0; q < 4; ++q) ts.colour[q] = static_cast<float>(q == 3 ? std::min(ts.rgba.v0[q], 1.0) : ts.rgba.v0[q]);
+    }
     ts.normal.set(normal);
     ts.position.set(position);
     if (!mesh.lit || (!perspective && ts.normal.constant())) {
@@ -450,10 +458,16 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                 return true;
             } else {
                 const double b1 = here[1] * inv, b2 = here[2] * inv;
-                const double alpha = ts.rgba.at(3, b1, b2);
-                if (!(alpha > 0)) return false;
-                const float rgba[4] = {static_cast<float>(ts.rgba.at(0, b1, b2)), static_cast<float>(ts.rgba.at(1, b1, b2)),
-                                       static_cast<float>(ts.rgba.at(2, b1, b2)), static_cast<float>(std::min(alpha, 1.0))};
+                float rgba[4];
+                if (Kind == Varying::Everything && ts.one_colour) {
+                    if (!(ts.colour[3] > 0)) return false;
+                    std::copy(ts.colour, ts.colour + 4, rgba);
+                } else {
+                    const double alpha = ts.rgba.at(3, b1, b2);
+                    if (!(alpha > 0)) return false;
+                    for (int q = 0; q < 3; ++q) rgba[q] = static_cast<float>(ts.rgba.at(q, b1, b2));
+                    rgba[3] = static_cast<float>(std::min(alpha, 1.0));
+                }
                 if constexpr (Kind == Varying::KeyAndColour) {
                     for (int ch = 0; ch < 3; ++ch) colour[ch] = rgba[ch] * ts.shading.gain[ch] + ts.shading.highlight[ch];
                 } else {
