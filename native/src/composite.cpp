@@ -518,16 +518,20 @@ private:
 
     // Fragments behind the last volume sample of their pixel (or in pixels the volume never reached).
     void remaining_fragments(int y_begin, int y_end) {
+        const float max_opacity = max_opacity_;
+        const int width = f_.width;
         for (int y = y_begin; y < y_end; ++y) {
             if (!(in_.zlists->row_first_key(y) < kInf)) continue;  // a row without fragments
-            for (int x = 0; x < f_.width; ++x) {
-                std::size_t p = static_cast<std::size_t>(y) * f_.width + x;
-                Float4& acc = st_.image[p];
-                for (NodeIndex n = cursor_[p]; n != kNoNode && acc[3] < in_.max_ray_opacity;) {
-                    const ZNode& node = in_.zlists->node(n);
-                    fragment_over(acc, node);
-                    n = node.next;
-                }
+            const std::size_t row_start = static_cast<std::size_t>(y) * width;
+            const ZNodeArena& arena = in_.zlists->row_arena(y);
+            const NodeIndex* const cursor = cursor_ + row_start;
+            Float4* const image_row = &st_.image[row_start];
+            for (int x = 0; x < width; ++x) {
+                NodeIndex n = cursor[x];
+                if (n == kNoNode) continue;
+                Float4 acc = image_row[x];  // in a register while the list is walked
+                for (; n != kNoNode && acc[3] < max_opacity; n = arena.at(n).next) fragment_over(acc, arena.at(n));
+                image_row[x] = acc;
             }
         }
     }

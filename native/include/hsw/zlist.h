@@ -138,6 +138,9 @@ public:
         store_.row_first_keys[static_cast<std::size_t>(y)] = row_first;
     }
     const ZNode& node(NodeIndex index) const { return store_.arenas[index >> ZNodeArena::kLocalBits].at(index); }
+    // Every list of row y lives in the arena of y's band (its thread filled them): walking a row's lists needs
+    // only that arena, not a lookup of the band per node.
+    const ZNodeArena& row_arena(int y) const { return store_.arenas[static_cast<std::size_t>(y >> band_shift_)]; }
     float row_first_key(int y) const { return store_.row_first_keys[static_cast<std::size_t>(y)]; }
     // Per pixel, the head of its list and the head's key (+inf: none; kept beside the head because the
     // compositor reads every pixel's first key, and the nodes lie scattered through the arenas). Compositing
