@@ -49,6 +49,120 @@ private:
     float* row_;
 };
 
+// What every output row's resampling reads, as locals of the row kernel (so that the compiler need not reload
+// them after every store).
+struct WarpRows {
+    const Factorization* factor;
+    const Float4* image;  // the intermediate image, w x h
+    int w, h;
+    const int *lo_of_pair, *hi_of_pair;  // see warp()
+    float lo_x, hi_x, lo_y, hi_y;        // the open box lookups may land in
+    int width;                           // of the output
+};
+
+// One output row. Compiled twice on x86-64 Linux, the CPU choosing when the module loads (see HSW_CPU_CLONES).
+HSW_CPU_CLONES void warp_row(const WarpRows& rows, std::size_t row_index, float* out_row) {
+    const Factorization& f = *rows.factor;
+    const Float4* const image = rows.image;
+    const int w = rows.w, h = rows.h, width = rows.width;
+    const int* const lo_of_pair = rows.lo_of_pair;
+    const int* const hi_of_pair = rows.hi_of_pair;
+    const float lo_x = rows.lo_x, hi_x = rows.hi_x, lo_y = rows.lo_y, hi_y = rows.hi_y;
+    auto texel = [&](int x, int y) {
+        if (x < 0 || y < 0 || x >= w || y >= h) return Float4{0, 0, 0, 0};
+        return image[static_cast<std::ptrdiff_t>(y) * w + x];
+    };
+    const double py = double(row_index);
+    RowWriter row(out_row);
+    // The map is a ratio of affine functions of the pixel: step them along the row (the denominator is
+    // constant for orthographic cameras).
+    double ni = f.warp_i(0, py), nj = f.warp_j(0, py), nw = f.warp_w(0, py), nv = f.warp_valid(0, py);
+    const double di = f.warp_i.cx, dj = f.warp_j.cx, dw = f.warp_w.cx, dv = f.warp_valid.cx;
+    // Orthographic: x and y are affine in px, so step them directly. A point is held as (x, y, 0, 0) in one
+    // register: both coordinates are stepped, floored and compared with one instruction each.
+    const Float4 start{static_cast<float>(f.scale_i * ni / nw - f.origin_x),
+                       static_cast<float>(f.scale_j * nj / nw - f.origin_y), 0, 0};
+    const Float4 step{static_cast<float>(f.scale_i * di / nw), static_cast<float>(f.scale_j * dj / nw), 0, 0};
+    // Orthographic: the intermediate point of pixel px of this row (monotonic in px on each axis).
+    auto at = [&](int px) { return start + step * splat(float(px)); };
+    auto in_box = [&](Float4 p) { return p[0] > lo_x && p[1] > lo_y && p[0] < hi_x && p[1] < hi_y; };
+    int px_begin = 0, px_end = width;
+    if (!f.perspective) {
+        // Pixels of this row whose lookup lands inside the box: an interval of px per axis.
+        double first = 0, last = width - 1;
+        auto clip = [&](double start, double step, double lo, double hi) {
+            if (step == 0) {
+                if (!(start > lo && start < hi)) last = -1;
+                return;
+            }
+            double a = (lo - start) / step, b = (hi - start) / step;
+            first = std::max(first, std::floor(std::min(a, b))), last = std::min(last, std::ceil(std::max(a, b)));
+        };
+        clip(start[0], step[0], lo_x, hi_x);
+        clip(start[1], step[1], lo_y, hi_y);
+        if (last < first) {
+            row.zeros(0, width);
+            return;
+        }
+        px_begin = static_cast<int>(first), px_end = static_cast<int>(last) + 1;
+        // Made exact with the lookup's own arithmetic (the box test passes on an interval of px, as x and y
+        // are monotonic in px), so that the loop below needs no test.
+        while (px_begin < px_end && !in_box(at(px_begin))) ++px_begin;
+        while (px_end > px_begin && !in_box(at(px_end - 1))) --px_end;
+    }
+    row.zeros(0, px_begin);
+    row.zeros(px_end, width);
+    ni += di * px_begin, nj += dj * px_begin, nw += dw * px_begin, nv += dv * px_begin;
+    // Magnified, neighbouring output pixels fall in the same cell of four texels: its bilinear form
+    // v = a + fx (b - a) + fy ((c - a) + fx (a - b - c + d)) is set up once per cell (at `cell`).
+    Float4 cell{-2, -2, 0, 0};  // the floor of the point it was set up for
+    bool cell_empty = true;
+    Float4 base{}, along_x{}, along_y{}, cross{};
+    // Bilinear lookup of a point (x, y, 0, 0) in the box.
+    auto lookup = [&, w, h, lo_of_pair, hi_of_pair](Float4 point) -> Float4 {
+        const Float4 floor = floor4(point);
+        if (differ(floor, cell)) {
+            cell = floor;
+            const int x0 = static_cast<int>(floor[0]), y0 = static_cast<int>(floor[1]);  // in [-1, W - 1] x [-1, H - 1]
+            // Both rows empty around x0: nothing to fetch.
+            cell_empty = x0 + 1 < lo_of_pair[y0 + 1] || x0 > hi_of_pair[y0 + 1];
+            if (!cell_empty) {
+                Float4 a, b, c, d;
+                if (static_cast<unsigned>(x0) < static_cast<unsigned>(w - 1) &&
+                    static_cast<unsigned>(y0) < static_cast<unsigned>(h - 1)) {
+                    const Float4* p = image + static_cast<std::ptrdiff_t>(y0) * w + x0;
+                    a = p[0], b = p[1], c = p[w], d = p[w + 1];
+                } else {
+                    a = texel(x0, y0), b = texel(x0 + 1, y0), c = texel(x0, y0 + 1), d = texel(x0 + 1, y0 + 1);
+                }
+                base = a, along_x = b - a, along_y = c - a, cross = d - c - along_x;
+            }
+        }
+        if (cell_empty) return Float4{0, 0, 0, 0};
+        const Float4 fraction = point - floor;
+        const Float4 fx = __builtin_shuffle(fraction, Int4{0, 0, 0, 0});
+        const Float4 fy = __builtin_shuffle(fraction, Int4{1, 1, 1, 1});
+        return base + fx * along_x + fy * (along_y + fx * cross);
+    };
+    if (!f.perspective) {
+        // px as a float, stepped by adding one (exact: images are at most 16384 wide): at(px) without a
+        // conversion per pixel.
+        Float4 column = splat(float(px_begin));
+        for (int px = px_begin; px < px_end; ++px, column += splat(1.0f)) row.put(px, lookup(start + step * column));
+        return;
+    }
+    for (int px = px_begin; px < px_end; ++px, ni += di, nj += dj, nw += dw, nv += dv) {
+        if (nv <= 0 || std::fabs(nw) < 1e-300) {
+            row.put(px, Float4{0, 0, 0, 0});
+            continue;
+        }
+        const double inv = 1.0 / nw;
+        const Float4 point{static_cast<float>(f.scale_i * (ni * inv) - f.origin_x),
+                           static_cast<float>(f.scale_j * (nj * inv) - f.origin_y), 0, 0};
+        row.put(px, in_box(point) ? lookup(point) : Float4{0, 0, 0, 0});
+    }
+}
+
 }  // namespace
 
 Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int width, int height, Workers& workers) {
@@ -99,108 +213,11 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
     }
     // Bilinear lookups reach one pixel beyond: the open box (lo - 1, hi + 1) in intermediate coordinates.
     const float lo_x = float(bx0 - 1), hi_x = float(bx1 + 1), lo_y = float(by0 - 1), hi_y = float(by1 + 1);
-    auto texel = [&](long long x, long long y) {
-        if (x < 0 || y < 0 || x >= W || y >= H) return Float4{0, 0, 0, 0};
-        return image[y * W + x];
-    };
+    const WarpRows rows{&f, image, static_cast<int>(W), static_cast<int>(H), pair_lo.data(), pair_hi.data(),
+                        lo_x, hi_x, lo_y, hi_y, width};
     workers.parallel_for(
         static_cast<std::size_t>(height),
-        [&](std::size_t row_index, int) {
-        const double py = double(row_index);
-        RowWriter row(out.row(static_cast<int>(row_index)));
-        // The map is a ratio of affine functions of the pixel: step them along the row (the denominator is
-        // constant for orthographic cameras).
-        double ni = f.warp_i(0, py), nj = f.warp_j(0, py), nw = f.warp_w(0, py), nv = f.warp_valid(0, py);
-        const double di = f.warp_i.cx, dj = f.warp_j.cx, dw = f.warp_w.cx, dv = f.warp_valid.cx;
-        // Orthographic: x and y are affine in px, so step them directly. A point is held as (x, y, 0, 0) in one
-        // register: both coordinates are stepped, floored and compared with one instruction each.
-        const Float4 start{static_cast<float>(f.scale_i * ni / nw - f.origin_x),
-                           static_cast<float>(f.scale_j * nj / nw - f.origin_y), 0, 0};
-        const Float4 step{static_cast<float>(f.scale_i * di / nw), static_cast<float>(f.scale_j * dj / nw), 0, 0};
-        // Orthographic: the intermediate point of pixel px of this row (monotonic in px on each axis).
-        auto at = [&](int px) { return start + step * splat(float(px)); };
-        auto in_box = [&](Float4 p) { return p[0] > lo_x && p[1] > lo_y && p[0] < hi_x && p[1] < hi_y; };
-        int px_begin = 0, px_end = width;
-        if (!f.perspective) {
-            // Pixels of this row whose lookup lands inside the box: an interval of px per axis.
-            double first = 0, last = width - 1;
-            auto clip = [&](double start, double step, double lo, double hi) {
-                if (step == 0) {
-                    if (!(start > lo && start < hi)) last = -1;
-                    return;
-                }
-                double a = (lo - start) / step, b = (hi - start) / step;
-                first = std::max(first, std::floor(std::min(a, b))), last = std::min(last, std::ceil(std::max(a, b)));
-            };
-            clip(start[0], step[0], lo_x, hi_x);
-            clip(start[1], step[1], lo_y, hi_y);
-            if (last < first) {
-                row.zeros(0, width);
-                return;
-            }
-            px_begin = static_cast<int>(first), px_end = static_cast<int>(last) + 1;
-            // Made exact with the lookup's own arithmetic (the box test passes on an interval of px, as x and y
-            // are monotonic in px), so that the loop below needs no test.
-            while (px_begin < px_end && !in_box(at(px_begin))) ++px_begin;
-            while (px_end > px_begin && !in_box(at(px_end - 1))) --px_end;
-        }
-        row.zeros(0, px_begin);
-        row.zeros(px_end, width);
-        ni += di * px_begin, nj += dj * px_begin, nw += dw * px_begin, nv += dv * px_begin;
-        // Copies of what the lookup reads, so that the compiler need not reload them after every store.
-        const int w = static_cast<int>(W), h = static_cast<int>(H);
-        const int* const lo_of_pair = pair_lo.data();
-        const int* const hi_of_pair = pair_hi.data();
-        // Magnified, neighbouring output pixels fall in the same cell of four texels: its bilinear form
-        // v = a + fx (b - a) + fy ((c - a) + fx (a - b - c + d)) is set up once per cell (at `cell`).
-        Float4 cell{-2, -2, 0, 0};  // the floor of the point it was set up for
-        bool cell_empty = true;
-        Float4 base{}, along_x{}, along_y{}, cross{};
-        // Bilinear lookup of a point (x, y, 0, 0) in the box.
-        auto lookup = [&, w, h, lo_of_pair, hi_of_pair](Float4 point) -> Float4 {
-            const Float4 floor = floor4(point);
-            if (differ(floor, cell)) {
-                cell = floor;
-                const int x0 = static_cast<int>(floor[0]), y0 = static_cast<int>(floor[1]);  // in [-1, W - 1] x [-1, H - 1]
-                // Both rows empty around x0: nothing to fetch.
-                cell_empty = x0 + 1 < lo_of_pair[y0 + 1] || x0 > hi_of_pair[y0 + 1];
-                if (!cell_empty) {
-                    Float4 a, b, c, d;
-                    if (static_cast<unsigned>(x0) < static_cast<unsigned>(w - 1) &&
-                        static_cast<unsigned>(y0) < static_cast<unsigned>(h - 1)) {
-                        const Float4* p = image + static_cast<std::ptrdiff_t>(y0) * w + x0;
-                        a = p[0], b = p[1], c = p[w], d = p[w + 1];
-                    } else {
-                        a = texel(x0, y0), b = texel(x0 + 1, y0), c = texel(x0, y0 + 1), d = texel(x0 + 1, y0 + 1);
-                    }
-                    base = a, along_x = b - a, along_y = c - a, cross = d - c - along_x;
-                }
-            }
-            if (cell_empty) return Float4{0, 0, 0, 0};
-            const Float4 fraction = point - floor;
-            const Float4 fx = __builtin_shuffle(fraction, Int4{0, 0, 0, 0});
-            const Float4 fy = __builtin_shuffle(fraction, Int4{1, 1, 1, 1});
-            return base + fx * along_x + fy * (along_y + fx * cross);
-        };
-        if (!f.perspective) {
-            // px as a float, stepped by adding one (exact: images are at most 16384 wide): at(px) without a
-            // conversion per pixel.
-            Float4 column = splat(float(px_begin));
-            for (int px = px_begin; px < px_end; ++px, column += splat(1.0f)) row.put(px, lookup(start + step * column));
-            return;
-        }
-        for (int px = px_begin; px < px_end; ++px, ni += di, nj += dj, nw += dw, nv += dv) {
-            if (nv <= 0 || std::fabs(nw) < 1e-300) {
-                row.put(px, Float4{0, 0, 0, 0});
-                continue;
-            }
-            const double inv = 1.0 / nw;
-            const Float4 point{static_cast<float>(f.scale_i * (ni * inv) - f.origin_x),
-                               static_cast<float>(f.scale_j * (nj * inv) - f.origin_y), 0, 0};
-            row.put(px, in_box(point) ? lookup(point) : Float4{0, 0, 0, 0});
-        }
-        },
-        8);
+        [&](std::size_t row_index, int) { warp_row(rows, row_index, out.row(static_cast<int>(row_index))); }, 8);
     return out;
 }
 

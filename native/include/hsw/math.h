@@ -115,6 +115,14 @@ struct Mat4 {
 // Four packed floats for the compositing kernels (premultiplied r, g, b, alpha).
 typedef float Float4 __attribute__((vector_size(16)));
 
+// A kernel that gains from AVX2 and FMA is compiled a second time for x86-64-v3 (2013 on), and the dynamic loader
+// picks the build this CPU runs (GCC function multiversioning); elsewhere it is built once, for the baseline.
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#define HSW_CPU_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
+#else
+#define HSW_CPU_CLONES
+#endif
+
 inline Float4 splat(float s) { return Float4{s, s, s, s}; }
 
 // A direction made unit length in place, in single precision like what is lit; zero stays zero.
