@@ -537,6 +537,13 @@ private:
     }
 };
 
+// A block of scanlines through every slice, with all the compositor's kernels inlined into it (flatten), so that
+// the build the CPU picks (HSW_CPU_CLONES) covers them.
+HSW_CPU_CLONES __attribute__((flatten)) void composite_block(Compositor& compositor, int y_begin, int y_end,
+                                                             Scratch& scratch) {
+    compositor.block(y_begin, y_end, scratch);
+}
+
 }  // namespace
 
 const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers, CompositeBuffers& st) {
@@ -587,7 +594,7 @@ const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers,
     const std::size_t blocks = (static_cast<std::size_t>(f.height) + block_rows - 1) / block_rows;
     workers.parallel_for(blocks, [&](std::size_t b, int worker) {
         int y0 = static_cast<int>(b) * block_rows;
-        compositor.block(y0, std::min(f.height, y0 + block_rows), scratch[static_cast<std::size_t>(worker)]);
+        composite_block(compositor, y0, std::min(f.height, y0 + block_rows), scratch[static_cast<std::size_t>(worker)]);
     });
     return st.image;
 }
