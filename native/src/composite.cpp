@@ -172,7 +172,6 @@ public:
         : in_(in), f_(*in.factor), st_(st), max_opacity_(in.max_ray_opacity), samples_(in.depth_samples),
           step_(1.0f / static_cast<float>(in.depth_samples)) {
         if (in.clip && !in.clip->empty()) clip_ = in.clip;
-        if (in.zlists) cursor_ = in.zlists->consumed_heads(), next_key_ = in.zlists->consumed_head_keys();
         exponent_ = static_cast<float>(f_.length_per_k({0, 0, 0}) / (in.unit_length * in.depth_samples));
         table_ = std::make_unique<OpacityTable>(exponent_);
         if (in.rle) {
@@ -196,10 +195,6 @@ private:
     const Factorization& f_;
     CompositeBuffers& st_;
     const KeyIntervals* clip_ = nullptr;
-    // Per pixel, with props: the next fragment to composite and its key (+inf: none), checked first on the fast
-    // path (the zlist-buffer's heads, advanced in place).
-    NodeIndex* cursor_ = nullptr;
-    float* next_key_ = nullptr;
     float exponent_ = 1;  // orthographic: unit lengths one sample stands for
     std::unique_ptr<OpacityTable> table_;
     const float max_opacity_;
@@ -217,7 +212,18 @@ private:
         Float4 w0, w1;         // the weights of the two rows
         const std::vector<Interval>* intervals;  // the pixels the voxels reach
         float key;
+        // Per pixel of the row, where it holds fragments (else null): the next fragment to composite and its key
+        // (+inf: none), checked first on the fast path (the zlist-buffer's heads, advanced in place).
+        NodeIndex* cursor;
+        float* next_key;
     };
+
+    // The row's fragment state (see Scanline), or nulls where the row holds no fragment.
+    void fragments_of_row(int y, NodeIndex*& cursor, float*& next_key) const {
+        const bool any = in_.zlists && in_.zlists->row_first_key(y) < kInf;
+        cursor = any ? in_.zlists->consumed_heads(y) : nullptr;
+        next_key = any ? in_.zlists->consumed_head_keys(y) : nullptr;
+    }
 
     RowCache* decode(long long row, Scratch& s, int slot) {
         if (row < 0) return &s.zero;
@@ -326,7 +332,8 @@ private:
                         break;
                     }
                 if (!open) continue;
-                Scanline line{y, n, &m, here, nullptr, nullptr, splat(1.0f - wj), splat(wj), &s.merged, key};
+                Scanline line{y, n, &m, here, nullptr, nullptr, splat(1.0f - wj), splat(wj), &s.merged, key, nullptr, nullptr};
+                fragments_of_row(y, line.cursor, line.next_key);
                 rows_for(here ? r0 : -1, here ? r1 : -1, s, line.row0, line.row1);
                 // A row whose fragments all lie beyond this slice's samples, and no clipping: composited as if
                 // there were no fragments (every sample of slice k ends at or before key + 0.5, and the keys
@@ -392,21 +399,21 @@ private:
                     for (int q = 1; q < samples_ && acc[3] < max_opacity_; ++q) {
                         const float t = q * step_;
                         composite_sample<Split>(acc, before + (sample - before) * splat(t), key - 1.0f + t, step_,
-                                                key_lo_, key_hi_, p, max_opacity_);
+                                                key_lo_, key_hi_, line, x, p, max_opacity_);
                     }
                 }
                 if (whole_slice && samples_ == 1) {
                     // The usual sample: the slice's whole unit segment, so no segment bounds to work out.
                     if (!(sample[3] > 0)) continue;
-                    const bool plain = !Split || ((!next_key_ || next_key_[p] >= key + 0.5f) &&
+                    const bool plain = !Split || ((!line.next_key || line.next_key[x] >= key + 0.5f) &&
                                                   (!clip_ || (clip_->lo[p] <= key - 0.5f && clip_->hi[p] >= key + 0.5f)));
                     if (plain)
                         composite_over(acc, st_.exponent.empty() ? sample * splat(table_->factor(sample[3]))
                                                                  : corrected(sample, st_.exponent[p]));
                     else
-                        composite_sample<Split>(acc, sample, key, step_, key_lo_, key_hi_, p, max_opacity_);
+                        composite_sample<Split>(acc, sample, key, step_, key_lo_, key_hi_, line, x, p, max_opacity_);
                 } else if (acc[3] < max_opacity_) {
-                    composite_sample<Split>(acc, sample, key, step_, key_lo_, key_hi_, p, max_opacity_);
+                    composite_sample<Split>(acc, sample, key, step_, key_lo_, key_hi_, line, x, p, max_opacity_);
                 }
                 if (acc[3] >= max_opacity_) st_.mark_opaque(skip, x);
             }
@@ -436,7 +443,7 @@ private:
         const Float4 c00 = w0 * u0, c01 = w0 * u1, c10 = w1 * u0, c11 = w1 * u1;
         const OpacityTable& table = *table_;
         // What the split test reads, at hand for every sample: the row's next keys (none without props) and clip.
-        const float* const next_key = next_key_ ? next_key_ + row_start : nullptr;
+        const float* const next_key = line.next_key;
         const KeyIntervals* const clip = clip_;
         for (const Interval& iv : *line.intervals) {
             const int lo = static_cast<int>(std::max<long long>(iv.lo, x_first));
@@ -462,7 +469,7 @@ private:
                     const bool fragment = next_key && next_key[x] < s1;
                     const bool clipped = clip && (clip->lo[p] > s0 || clip->hi[p] < s1);
                     if (fragment || clipped) {
-                        split_sample(acc, sample, s0, s1, 1.0f, exponent_, p, max_opacity);
+                        split_sample(acc, sample, s0, s1, 1.0f, exponent_, line, x, p, max_opacity);
                         if (acc[3] >= max_opacity) st_.mark_opaque(skip, x);
                         continue;
                     }
@@ -475,8 +482,8 @@ private:
 
     // One sample standing for keys [centre - step / 2, centre + step / 2] within the volume's [lo, hi].
     template <bool Split>
-    void composite_sample(Float4& acc, Float4 sample, float centre, float step, float lo, float hi, std::size_t p,
-                          float max_opacity) {
+    void composite_sample(Float4& acc, Float4 sample, float centre, float step, float lo, float hi,
+                          const Scanline& line, int x, std::size_t p, float max_opacity) {
         const bool per_pixel = !st_.exponent.empty();
         const float e = per_pixel ? st_.exponent[p] : exponent_;
         if (!(sample[3] > 0)) return;
@@ -484,11 +491,11 @@ private:
         if (!(b > a)) return;
         const bool full = b - a >= step;
         if constexpr (Split) {
-            const bool fragment_inside = next_key_ && next_key_[p] < b;
+            const bool fragment_inside = line.next_key && line.next_key[x] < b;
             if (full && !fragment_inside && !clip_)
                 composite_over(acc, per_pixel ? corrected(sample, e) : sample * splat(table_->factor(sample[3])));
             else
-                split_sample(acc, sample, a, b, step, e, p, max_opacity);
+                split_sample(acc, sample, a, b, step, e, line, x, p, max_opacity);
         } else {
             if (full)
                 composite_over(acc, per_pixel ? corrected(sample, e) : sample * splat(table_->factor(sample[3])));
@@ -498,19 +505,20 @@ private:
     }
 
     // A sample whose segment [s0, s1] holds fragments or a clipping boundary: composite the pieces in order.
-    void split_sample(Float4& acc, Float4 sample, float s0, float s1, float step, float e, std::size_t p,
-                      float max_opacity) {
+    // Pixel x of the scanline, p of the image.
+    void split_sample(Float4& acc, Float4 sample, float s0, float s1, float step, float e, const Scanline& line, int x,
+                      std::size_t p, float max_opacity) {
         const float lo = clip_ ? clip_->lo[p] : -kInf, hi = clip_ ? clip_->hi[p] : kInf;
         float start = s0;
-        while (next_key_ && next_key_[p] < s1) {
-            const ZNode& node = in_.zlists->node(cursor_[p]);
+        while (line.next_key && line.next_key[x] < s1) {
+            const ZNode& node = in_.zlists->node(line.cursor[x]);
             if (node.key > start) {
                 volume_piece(acc, sample, start, node.key, lo, hi, step, e);
                 start = node.key;
             }
             fragment_over(acc, node);
-            cursor_[p] = node.next;
-            next_key_[p] = node.next != kNoNode ? in_.zlists->node(node.next).key : kInf;
+            line.cursor[x] = node.next;
+            line.next_key[x] = node.next != kNoNode ? in_.zlists->node(node.next).key : kInf;
             if (acc[3] >= max_opacity) return;
         }
         volume_piece(acc, sample, start, s1, lo, hi, step, e);
@@ -524,7 +532,7 @@ private:
             if (!(in_.zlists->row_first_key(y) < kInf)) continue;  // a row without fragments
             const std::size_t row_start = static_cast<std::size_t>(y) * width;
             const ZNodeArena& arena = in_.zlists->row_arena(y);
-            const NodeIndex* const cursor = cursor_ + row_start;
+            const NodeIndex* const cursor = in_.zlists->consumed_heads(y);
             Float4* const image_row = &st_.image[row_start];
             for (int x = 0; x < width; ++x) {
                 NodeIndex n = cursor[x];

@@ -126,7 +126,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
         auto t = Clock::now();
         zlists = std::make_unique<ZlistBuffer>(f.width, f.height, 16,
                                                static_cast<float>(settings.zlist_opacity_threshold),
-                                               kept.zlists, workers);
+                                               kept.zlists);
         RasterInput in{&prep.meshes, &f, &prep.view, &prep.mesh_shader, {}};
         in.clip_planes.push_back(to_permuted(prep.view.near_plane, f));
         if (f.perspective) in.clip_planes.push_back({{0, 0, -f.sign}, -f.sign * f.eye.z - 1e-6});

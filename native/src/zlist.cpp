@@ -34,8 +34,7 @@ void ZNodeArena::grow() {
     nodes_.resize(size);
 }
 
-ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_threshold, ZlistStorage& storage,
-                         Workers& workers)
+ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_threshold, ZlistStorage& storage)
     : width_(width), height_(height), threshold_(opacity_threshold),
       store_(storage) {
     // Bands of a power of two rows, at least `band_rows`: a row's band is then a shift away. A node index holds
@@ -54,13 +53,7 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     std::size_t pixels = static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_);
     store_.heads.resize(pixels);
     store_.head_keys.resize(pixels);
-    store_.row_first_keys.assign(static_cast<std::size_t>(height_), std::numeric_limits<float>::infinity());
-    workers.parallel_for(static_cast<std::size_t>(bands_), [&](std::size_t band, int) {
-        const auto [begin, end] = band_pixels(band);
-        std::fill_n(store_.heads.begin() + static_cast<std::ptrdiff_t>(begin), end - begin, kNoNode);
-        std::fill_n(store_.head_keys.begin() + static_cast<std::ptrdiff_t>(begin), end - begin,
-                    std::numeric_limits<float>::infinity());
-    });
+    store_.rows.assign(static_cast<std::size_t>(height_), {std::numeric_limits<float>::infinity(), false});
 }
 
 void ZlistBuffer::insert_into_list(std::size_t pixel, std::size_t band, float key, Float4 colour) {

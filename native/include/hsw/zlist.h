@@ -7,11 +7,10 @@
 #include <algorithm>
 #include <atomic>
 #include <cstring>
-#include <utility>
+#include <limits>
 #include <vector>
 
 #include "hsw/math.h"
-#include "hsw/parallel.h"
 
 namespace hsw {
 
@@ -89,7 +88,14 @@ private:
 struct ZlistStorage {
     std::vector<NodeIndex> heads;  // per pixel: the nearest fragment (kNoNode: none)
     std::vector<float> head_keys;  // the nearest fragment's key (+inf: none)
-    std::vector<float> row_first_keys;  // per row: no fragment of it lies nearer (+inf: it has none)
+    // Per row: no fragment of it lies nearer than first_key (+inf: it has none). Its heads and keys are set up
+    // when it is first given fragments (`ready`), so that a small prop on a large image clears a few rows, not
+    // the image: rows without fragments are never read.
+    struct RowState {
+        float first_key;
+        bool ready;
+    };
+    std::vector<RowState> rows;
     std::vector<ZNodeArena> arenas;  // one per band of rows
     NodeBudget budget;
 };
@@ -103,8 +109,7 @@ struct alignas(64) ZlistCounts {  // per band, like the arenas
 class ZlistBuffer {
 public:
     // `band_rows` rows (rounded up to a power of two) share one arena; bands are filled by one thread each.
-    ZlistBuffer(int width, int height, int band_rows, float opacity_threshold, ZlistStorage& storage,
-                Workers& workers);
+    ZlistBuffer(int width, int height, int band_rows, float opacity_threshold, ZlistStorage& storage);
 
     int band_count() const { return bands_; }
     int band_rows() const { return band_rows_; }
@@ -120,7 +125,13 @@ public:
         NodeIndex* const heads = store_.heads.data() + row;
         float* const head_keys = store_.head_keys.data() + row;
         ZNodeArena& arena = store_.arenas[band];
-        float row_first = store_.row_first_keys[static_cast<std::size_t>(y)];
+        ZlistStorage::RowState& state = store_.rows[static_cast<std::size_t>(y)];
+        if (!state.ready) {
+            std::fill_n(heads, width_, kNoNode);
+            std::fill_n(head_keys, width_, std::numeric_limits<float>::infinity());
+            state.ready = true;
+        }
+        float row_first = state.first_key;
         for (int x = x_begin; x < x_end; ++x) {
             float key;
             Float4 colour;
@@ -135,19 +146,20 @@ public:
             heads[x] = node;
             head_keys[x] = key;
         }
-        store_.row_first_keys[static_cast<std::size_t>(y)] = row_first;
+        state.first_key = row_first;
     }
     const ZNode& node(NodeIndex index) const { return store_.arenas[index >> ZNodeArena::kLocalBits].at(index); }
     // Every list of row y lives in the arena of y's band (its thread filled them): walking a row's lists needs
     // only that arena, not a lookup of the band per node.
     const ZNodeArena& row_arena(int y) const { return store_.arenas[static_cast<std::size_t>(y >> band_shift_)]; }
-    float row_first_key(int y) const { return store_.row_first_keys[static_cast<std::size_t>(y)]; }
-    // Per pixel, the head of its list and the head's key (+inf: none; kept beside the head because the
-    // compositor reads every pixel's first key, and the nodes lie scattered through the arenas). Compositing
-    // walks each list once, front to back, advancing these in place rather than copying them first: after that
-    // the lists are consumed and only the counts remain meaningful.
-    NodeIndex* consumed_heads() { return store_.heads.data(); }
-    float* consumed_head_keys() { return store_.head_keys.data(); }
+    float row_first_key(int y) const { return store_.rows[static_cast<std::size_t>(y)].first_key; }
+    // Per pixel of a row that holds fragments (row_first_key < +inf; other rows' are not set up), the head of its
+    // list and the head's key (+inf: none; kept beside the head because the compositor reads every pixel's first
+    // key, and the nodes lie scattered through the arenas). Compositing walks each list once, front to back,
+    // advancing these in place rather than copying them first: after that the lists are consumed and only the
+    // counts remain meaningful.
+    NodeIndex* consumed_heads(int y) { return store_.heads.data() + static_cast<std::size_t>(y) * width_; }
+    float* consumed_head_keys(int y) { return store_.head_keys.data() + static_cast<std::size_t>(y) * width_; }
 
     std::size_t live_nodes() const;
     std::size_t peak_nodes() const;
@@ -168,12 +180,6 @@ private:
         node.key = key;
         std::memcpy(&node.r, &colour, sizeof colour);
         node.next = kNoNode;
-    }
-    // The pixels [first, last) of a band's rows.
-    std::pair<std::size_t, std::size_t> band_pixels(std::size_t band) const {
-        const std::size_t rows = static_cast<std::size_t>(band_rows_), w = static_cast<std::size_t>(width_);
-        const std::size_t first = band * rows * w;
-        return {first, std::min(static_cast<std::size_t>(height_) * w, first + rows * w)};
     }
 
     int width_, height_, band_shift_ = 0, band_rows_ = 1, bands_ = 0;
