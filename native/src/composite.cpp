@@ -332,7 +332,8 @@ private:
                         break;
                     }
                 if (!open) continue;
-                Scanline line{y, n, &m, here, nullptr, nullptr, splat(1.0f - wj), splat(wj), &s.merged, key, nullptr, nullptr};
+                Scanline line{y, n, &m, here, nullptr, nullptr, splat(1.0f - wj), splat(wj), &s.merged, key,
+                              nullptr, nullptr};
                 fragments_of_row(y, line.cursor, line.next_key);
                 rows_for(here ? r0 : -1, here ? r1 : -1, s, line.row0, line.row1);
                 // A row whose fragments all lie beyond this slice's samples, and no clipping: composited as if

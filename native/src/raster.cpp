@@ -373,7 +373,8 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
     ts.rgba.set(rgba);
     if (ts.rgba.constant()) {
         ts.one_colour = true;
-        for (int q = 0; q < 4; ++q) ts.colour[q] = static_cast<float>(q == 3 ? std::min(ts.rgba.v0[q], 1.0) : ts.rgba.v0[q]);
+        for (int q = 0; q < 4; ++q) ts.colour[q] = static_cast<float>(ts.rgba.v0[q]);
+        ts.colour[3] = std::min(ts.colour[3], 1.0f);
     }
     ts.normal.set(normal);
     ts.position.set(position);
