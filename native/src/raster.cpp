@@ -90,6 +90,9 @@ struct ProjectedMesh {
 };
 
 struct ScreenVertex {
+    // Left unset: every field is written where a polygon's vertices are set up (zeroing them first, as
+    // emplace_back() would, was over a third of setup_polygon's instructions under callgrind).
+    ScreenVertex() {}
     double x, y, w;
     Attrs attr_w;  // attributes times w (perspective-correct interpolation)
 };
