@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <limits>
 #include <numeric>
 #include <stdexcept>
 #include <string>
@@ -36,22 +37,25 @@ private:
 // fragment comes from a triangle facing the eye.
 int closed_orientation(const MeshData& mesh) {
     const std::size_t m = mesh.triangle_count(), n = mesh.vertex_count();
-    // A closed surface needs at least a tetrahedron, and has fewer vertices than triangles (V = F / 2 + 2 - 2g
+    // A closed surface needs at least a tetrahedron, and has no more vertices than triangles (V = F / 2 + 2 - 2g
     // per part): that rules out at once the meshes whose triangles have corners of their own (the add-on's).
-    if (m < 4 || n > m) return 0;
+    // Edges are counted in 32 bits below.
+    if (m < 4 || n > m || 3 * m > std::numeric_limits<std::uint32_t>::max()) return 0;
+    // Corner e's edge runs to the next corner of its triangle.
+    auto edge_end = [&](std::size_t e) { return mesh.triangles[e % 3 == 2 ? e - 2 : e + 1]; };
     // Each edge filed under its smaller vertex as (larger vertex, direction): every vertex's few entries must
     // pair up as one edge each way. Counting sort, linear in the triangles (a full sort of the edges made
     // building a 100k-triangle mesh ten times slower).
     std::vector<std::uint32_t> begin(n + 1, 0), entries(3 * m);
     for (std::size_t e = 0; e < 3 * m; ++e) {
-        const std::int32_t a = mesh.triangles[e], b = mesh.triangles[e % 3 == 2 ? e - 2 : e + 1];
+        const std::int32_t a = mesh.triangles[e], b = edge_end(e);
         if (a == b) return 0;
         ++begin[static_cast<std::size_t>(std::min(a, b)) + 1];
     }
     std::partial_sum(begin.begin(), begin.end(), begin.begin());
     std::vector<std::uint32_t> fill(begin.begin(), begin.end() - 1);
     for (std::size_t e = 0; e < 3 * m; ++e) {
-        const std::int32_t a = mesh.triangles[e], b = mesh.triangles[e % 3 == 2 ? e - 2 : e + 1];
+        const std::int32_t a = mesh.triangles[e], b = edge_end(e);
         const auto lo = static_cast<std::size_t>(std::min(a, b));
         const auto hi = static_cast<std::uint32_t>(std::max(a, b));
         entries[fill[lo]++] = hi << 1 | (a < b ? 1u : 0u);

@@ -342,8 +342,8 @@ struct TriangleShading {
     // as every fragment would compute it.
     bool flat = false;
     float unit_normal[3] = {0, 0, 0};
-    // Kind Everything with one colour for the whole triangle (most props): that colour, as every fragment would
-    // blend it (opacity clamped to 1).
+    // One colour for the whole triangle (most props; always so for kinds Key and Highlight): that colour, as
+    // every fragment would blend it (opacity clamped to 1).
     bool one_colour = false;
     float colour[4] = {0, 0, 0, 0};
 };
@@ -426,11 +426,9 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
     int y1 = std::min(t.row_end, static_cast<int>(std::ceil(ymax)));
     Float4 flat{};  // the fragment's lit colour and opacity when they do not vary (kind Highlight: but for it)
     if constexpr (Kind == Varying::Key || Kind == Varying::Highlight) {
-        const float alpha = static_cast<float>(std::min(ts.rgba.v0[3], 1.0));
-        if (!(alpha > 0)) return;  // a fully transparent triangle has nothing to composite
-        for (int ch = 0; ch < 3; ++ch)
-            flat[ch] = static_cast<float>(ts.rgba.v0[ch]) * ts.shading.gain[ch] + ts.shading.highlight[ch];
-        flat[3] = alpha;
+        if (!(ts.colour[3] > 0)) return;  // a fully transparent triangle has nothing to composite
+        for (int ch = 0; ch < 3; ++ch) flat[ch] = ts.colour[ch] * ts.shading.gain[ch] + ts.shading.highlight[ch];
+        flat[3] = ts.colour[3];
     }
     const EdgeTable edges(t.v);
     for (int y = y0, x0, x1; y < y1; ++y) {

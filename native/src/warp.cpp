@@ -53,8 +53,7 @@ private:
 // them after every store).
 struct WarpRows {
     const Factorization* factor;
-    const Float4* image;  // the intermediate image, w x h
-    int w, h;
+    const Float4* image;  // the intermediate image, factor->width x factor->height
     const int *lo_of_pair, *hi_of_pair;  // see warp()
     float lo_x, hi_x, lo_y, hi_y;        // the open box lookups may land in
     int width;                           // of the output
@@ -64,7 +63,7 @@ struct WarpRows {
 HSW_CPU_CLONES void warp_row(const WarpRows& rows, std::size_t row_index, float* out_row) {
     const Factorization& f = *rows.factor;
     const Float4* const image = rows.image;
-    const int w = rows.w, h = rows.h, width = rows.width;
+    const int w = f.width, h = f.height, width = rows.width;
     const int* const lo_of_pair = rows.lo_of_pair;
     const int* const hi_of_pair = rows.hi_of_pair;
     const float lo_x = rows.lo_x, hi_x = rows.hi_x, lo_y = rows.lo_y, hi_y = rows.hi_y;
@@ -213,8 +212,7 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
     }
     // Bilinear lookups reach one pixel beyond: the open box (lo - 1, hi + 1) in intermediate coordinates.
     const float lo_x = float(bx0 - 1), hi_x = float(bx1 + 1), lo_y = float(by0 - 1), hi_y = float(by1 + 1);
-    const WarpRows rows{&f, image, static_cast<int>(W), static_cast<int>(H), pair_lo.data(), pair_hi.data(),
-                        lo_x, hi_x, lo_y, hi_y, width};
+    const WarpRows rows{&f, image, pair_lo.data(), pair_hi.data(), lo_x, hi_x, lo_y, hi_y, width};
     workers.parallel_for(
         static_cast<std::size_t>(height),
         [&](std::size_t row_index, int) { warp_row(rows, row_index, out.row(static_cast<int>(row_index))); }, 8);
