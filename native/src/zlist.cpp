@@ -56,54 +56,6 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     store_.rows.assign(static_cast<std::size_t>(height_), {std::numeric_limits<float>::infinity(), false});
 }
 
-void ZlistBuffer::insert_into_list(std::size_t pixel, std::size_t band, float key, Float4 colour) {
-    ZlistCounts& count = counts_[band];
-    ZNodeArena& arena = store_.arenas[band];
-    const ZNode incoming{key, colour[0], colour[1], colour[2], colour[3], kNoNode};
-    // Walk to the fragment's place, accumulating the opacity in front of it. The z-flag is the node where that
-    // reaches the threshold: a fragment behind it can no longer be seen. (It is found on the way rather than
-    // stored: lists stop growing there, so the walk is short, and the list is walked to insert anyway.)
-    float accumulated = 0;
-    std::size_t length = 1;  // of the list up to the new node
-    NodeIndex previous = kNoNode, following = store_.heads[pixel];
-    for (; following != kNoNode; ++length) {
-        const ZNode& node = arena.at(following);
-        if (fragment_before(incoming, node)) break;
-        accumulated += (1.0f - accumulated) * node.a;
-        if (accumulated >= threshold_) {
-            ++count.rejected;
-            return;
-        }
-        previous = following, following = node.next;
-    }
-    ++count.joined;
-    const NodeIndex index = arena.allocate();  // may move the band's nodes: no references into them before this
-    write(arena.at(index), key, colour);
-    arena.at(index).next = following;
-    if (previous == kNoNode)
-        store_.heads[pixel] = index, store_.head_keys[pixel] = key;
-    else
-        arena.at(previous).next = index;
-    // From the new node on: where the threshold is reached now, the list ends and the nodes behind are freed.
-    for (NodeIndex last = index;; ++length) {
-        ZNode& node = arena.at(last);
-        accumulated += (1.0f - accumulated) * node.a;
-        if (accumulated >= threshold_) {
-            for (NodeIndex dead = node.next; dead != kNoNode;) {
-                const NodeIndex next = arena.at(dead).next;
-                arena.release(dead);
-                ++count.freed;
-                dead = next;
-            }
-            arena.at(last).next = kNoNode;
-            break;
-        }
-        if (node.next == kNoNode) break;
-        last = node.next;
-    }
-    count.longest = std::max(count.longest, length);
-}
-
 std::size_t ZlistBuffer::live_nodes() const {
     std::size_t n = 0;
     for (int b = 0; b < bands_; ++b) n += store_.arenas[static_cast<std::size_t>(b)].live();
