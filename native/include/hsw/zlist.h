@@ -50,8 +50,13 @@ struct NodeBudget {
 class alignas(64) ZNodeArena {
 public:
     static constexpr int kLocalBits = 24;  // nodes per band: up to 2^24 - 1 (400 MB); bands: up to 256
-    // Inline: called for every fragment; no counter on the usual path (live nodes are the nodes handed out less
-    // those on the free list).
+    // Room for `count` more nodes, and for the lines asked for ahead of them, without growing: allocate() takes
+    // it for granted, so that the fill's innermost loop does not test for it.
+    void reserve(std::size_t count) {
+        while (used_ + count + kWriteAhead > nodes_.size()) grow();
+    }
+    // Inline: called for every fragment, within what reserve() made room for; no counter on the usual path (live
+    // nodes are the nodes handed out less those on the free list).
     NodeIndex allocate() {
         if (free_ != kNoNode) {
             const NodeIndex index = free_;
@@ -59,11 +64,10 @@ public:
             --free_count_;
             return index;
         }
-        if (used_ == nodes_.size()) grow();
         // New nodes are written in order, and the arena has left the caches since the last render (the frame's
         // output passes through them): ask for the lines a few nodes ahead, to be written, so that the stores
         // do not wait for them (scan conversion of the Fig. 4 props 10% faster).
-        __builtin_prefetch(nodes_.data() + std::min(used_ + kWriteAhead, nodes_.size() - 1), 1);
+        __builtin_prefetch(nodes_.data() + used_ + kWriteAhead, 1);
         return base_ | static_cast<NodeIndex>(used_++);
     }
     void release(NodeIndex index) {
@@ -137,6 +141,7 @@ public:
             state.ready = true;
         }
         ZlistCounts& count = counts_[band];
+        arena.reserve(static_cast<std::size_t>(std::max(0, x_end - x_begin)));  // a node per pixel at most
         float row_first = state.first_key;
         for (int x = x_begin; x < x_end; ++x) {
             float key;
@@ -201,7 +206,7 @@ private:
             previous = following, following = node.next;
         }
         ++count.joined;
-        const NodeIndex index = arena.allocate();  // may move the band's nodes: no references into them before this
+        const NodeIndex index = arena.allocate();
         write(arena.at(index), key, colour);
         arena.at(index).next = following;
         if (previous == kNoNode)
