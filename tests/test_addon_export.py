@@ -52,6 +52,50 @@ def test_meshes_are_triangulated_in_world_space_with_corner_normals(demo):
     np.testing.assert_allclose(np.sum(outward * mesh.normals[on_sphere], axis=1), 1.0, atol=1e-3)
 
 
+def test_smooth_objects_index_their_vertices_and_solids_lose_their_back_faces(demo):
+    exported = _export()
+    (mesh,) = exported.scene.meshes
+    # The smooth sphere's triangles index its 32 x 15 + 2 vertices, the flat plane's its 4 corners.
+    assert len(mesh.vertices) == 32 * 15 + 2 + 4
+    stats: dict = {}
+    image = hsw.render(exported.scene, exported.camera, stats=stats, **exported.settings)
+    assert stats["triangles_culled"] > 0  # the opaque sphere is a closed solid; the glass plane is not
+    corners = mesh.triangles.reshape(-1)
+    unshared = hsw.Mesh(mesh.vertices[corners], np.arange(len(corners)).reshape(-1, 3), mesh.colors,
+                        normals=mesh.normals[corners], lit=mesh.lit)
+    scene = exported.scene
+    drawn = hsw.render(hsw.Scene(volume=scene.volume, transfer=scene.transfer, meshes=[unshared],
+                                 lights=scene.lights, material=scene.material, shading=scene.shading),
+                       exported.camera, **exported.settings)
+    np.testing.assert_array_equal(image, drawn)
+    # Flat shading: every face's corners have normals of their own, so the sphere's triangles index its corners.
+    for polygon in demo.sphere.data.polygons:
+        polygon.use_smooth = False
+    (mesh,) = _export().scene.meshes
+    assert len(mesh.vertices) == len(demo.sphere.data.loops) + 4
+
+
+def test_per_triangle_colours_survive_as_many_vertices_as_triangles(empty_blender):
+    """A smooth tetrahedron has 4 vertices and 4 triangles: its faces' colours must still read per triangle."""
+    from hybrid_shearwarp.blender.meshes import MeshCollector, TriangleMesh
+
+    positions = np.float32([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    triangles = np.int32([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    corner_verts = triangles.reshape(-1)
+    normals = positions[corner_verts] - 0.25
+    tetrahedron = TriangleMesh(positions, corner_verts, normals / np.linalg.norm(normals, axis=1, keepdims=True),
+                               np.arange(12, dtype=np.int32).reshape(4, 3), np.int32([0, 1, 0, 1]))
+    materials = [_material("ShaderNodeBsdfDiffuse", Color=(1, 0, 0, 1)),
+                 _material("ShaderNodeBsdfDiffuse", Color=(0, 0, 1, 1))]
+    for material in materials:
+        material.diffuse_color[3] = 1.0
+    collector = MeshCollector()
+    collector.add("Tetrahedron", tetrahedron, np.eye(4), materials)
+    (mesh,) = collector.meshes()
+    assert not mesh.per_vertex_colors
+    np.testing.assert_array_equal(mesh.colors[:, :3], [[1, 0, 0], [0, 0, 1], [1, 0, 0], [0, 0, 1]])
+
+
 def test_modifiers_and_collection_instances_are_exported(demo):
     modifier = demo.sphere.modifiers.new("Subdivision", "SUBSURF")
     modifier.levels = modifier.render_levels = 1

@@ -83,8 +83,9 @@ def test_no_culling_where_back_faces_may_show():
                               colors=np.tile(np.float32([0.9, 0.2, 0.1, 0.99]), (len(sphere.triangles), 1))),
         "open (one triangle missing)": hsw.Mesh(sphere.vertices, sphere.triangles[1:], sphere.colors[1:],
                                                 normals=sphere.normals),
-        "an outward and an inward part": shapes.merge([
-            sphere, _posed(sphere, np.eye(3), np.array([50.0, 0, 0]), flip=True)]),
+        "one translucent triangle": hsw.Mesh(sphere.vertices, sphere.triangles,
+                                             np.vstack([sphere.colors[:1] * [1, 1, 1, 0.5], sphere.colors[1:]]),
+                                             normals=sphere.normals),
     }
     for name, mesh in cases.items():
         assert _render(mesh, camera)[1]["triangles_culled"] == 0, name
@@ -93,6 +94,28 @@ def test_no_culling_where_back_faces_may_show():
     image, stats = _render(sphere, inside)
     assert stats["triangles_culled"] == 0 and stats["triangles_drawn"] > 0
     assert (image[..., 3] == 1.0).all()
+
+
+def test_each_solid_part_of_a_mesh_is_culled_on_its_own():
+    """Props merged into one mesh (as the add-on merges a scene's objects): the parts that are solids, wound either
+    way, lose their back faces; an open quad and a translucent solid beside them draw whole."""
+    rng = np.random.default_rng(3)
+    rotation, shift = _pose(rng)
+    sphere, box, cylinder = (_posed(m, rotation, shift) for m in _solids())
+    glass = _posed(_solids()[0], np.eye(3), np.array([0.0, 0.0, 40.0]),
+                   colors=np.tile(np.float32([0.5, 0.8, 1.0, 0.4]), (len(sphere.triangles), 1)))
+    quad = shapes.quad((0, 0, -30), (30, 0, 0), (0, 30, 0), (0.9, 0.9, 0.2, 1.0))
+    solids = [sphere, _posed(box, np.eye(3), np.array([45.0, 0, 0]), flip=True), cylinder]
+    merged = shapes.merge(solids + [glass, quad])
+    for perspective in (False, True):
+        camera = _camera(rng, perspective, distance=200.0)
+        culled, stats = _render(merged, camera)
+        drawn, open_stats = _render(_posed(merged, np.eye(3), np.zeros(3), shared=False), camera)
+        np.testing.assert_array_equal(culled, drawn)
+        assert open_stats["triangles_culled"] == 0
+        solid_triangles = sum(len(solid.triangles) for solid in solids)
+        # About half of the solids' triangles face away (measured: 0.50 and 0.54 of them culled in these views).
+        assert 0.4 * solid_triangles <= stats["triangles_culled"] <= solid_triangles
 
 
 def test_culling_leaves_the_hybrid_image_unchanged():

@@ -1,4 +1,4 @@
-// Mesh validation, and what renders need to know of a mesh's shape: whether it is a closed, opaque solid.
+// Mesh validation, and what renders need to know of a mesh's shape: which of its parts are closed, opaque solids.
 #include "hsw/scene.h"
 
 #include <algorithm>
@@ -31,16 +31,34 @@ private:
     std::vector<std::size_t> parent_;
 };
 
-// +1 when the triangles bound solids with outward winding (every edge used once in each direction,
-// and every connected part of positive volume), -1 when all parts wind inward, 0 otherwise (open, non-manifold,
-// inconsistently wound, mixed, or too flat to tell). Seen from outside such a mesh, every pixel's nearest
-// fragment comes from a triangle facing the eye.
-int closed_orientation(const MeshData& mesh) {
+// Per triangle, the orientation of its connected part: +1 where the part bounds a solid with outward winding
+// (every edge of it used once in each direction, every triangle opaque, positive volume), -1 the same wound
+// inward, 0 otherwise (open, non-manifold, inconsistently wound, translucent anywhere, or too flat to tell).
+// Empty when no part is a solid. Seen from outside a solid, every pixel's nearest fragment of it comes from one
+// of its triangles facing the eye. Linear in the triangles: a few passes.
+std::vector<std::int8_t> solid_orientations(const MeshData& mesh) {
     const std::size_t m = mesh.triangle_count(), n = mesh.vertex_count();
-    // A closed surface needs at least a tetrahedron, and has no more vertices than triangles (V = F / 2 + 2 - 2g
-    // per part): that rules out at once the meshes whose triangles have corners of their own (the add-on's).
-    // Edges are counted in 32 bits below.
-    if (m < 4 || n > m || 3 * m > std::numeric_limits<std::uint32_t>::max()) return 0;
+    // A solid needs at least a tetrahedron. Edges are counted in 32 bits below.
+    if (m < 4 || 3 * m > std::numeric_limits<std::uint32_t>::max()) return {};
+    // Every vertex of a closed surface is a corner of three triangles at least: that rules out at once the meshes
+    // whose triangles have corners of their own (the add-on's, for flat and split normals).
+    std::vector<std::uint32_t> uses(n, 0);
+    bool shared = false;
+    for (std::int32_t v : mesh.triangles) shared = ++uses[static_cast<std::size_t>(v)] >= 3 || shared;
+    if (!shared) return {};
+    auto opaque = [&](std::size_t t) {
+        for (int c = 0; c < 3; ++c)
+            if (!(mesh.color(t, static_cast<std::size_t>(mesh.triangles[3 * t + c]))[3] >= 1.0f)) return false;
+        return true;
+    };
+    Components parts(n);
+    for (std::size_t e = 0; e < 3 * m; e += 3) {
+        parts.join(static_cast<std::size_t>(mesh.triangles[e]), static_cast<std::size_t>(mesh.triangles[e + 1]));
+        parts.join(static_cast<std::size_t>(mesh.triangles[e]), static_cast<std::size_t>(mesh.triangles[e + 2]));
+    }
+    std::vector<char> open(n, 0);  // per part (at its representative): not a solid
+    for (std::size_t t = 0; t < m; ++t)
+        if (!opaque(t)) open[parts.root(static_cast<std::size_t>(mesh.triangles[3 * t]))] = 1;
     // Corner e's edge runs to the next corner of its triangle.
     auto edge_end = [&](std::size_t e) { return mesh.triangles[e % 3 == 2 ? e - 2 : e + 1]; };
     // Each edge filed under its smaller vertex as (larger vertex, direction): every vertex's few entries must
@@ -49,7 +67,7 @@ int closed_orientation(const MeshData& mesh) {
     std::vector<std::uint32_t> begin(n + 1, 0), entries(3 * m);
     for (std::size_t e = 0; e < 3 * m; ++e) {
         const std::int32_t a = mesh.triangles[e], b = edge_end(e);
-        if (a == b) return 0;
+        if (a == b) open[parts.root(static_cast<std::size_t>(a))] = 1;  // a degenerate corner
         ++begin[static_cast<std::size_t>(std::min(a, b)) + 1];
     }
     std::partial_sum(begin.begin(), begin.end(), begin.begin());
@@ -63,41 +81,38 @@ int closed_orientation(const MeshData& mesh) {
     for (std::size_t v = 0; v < n; ++v) {
         std::uint32_t* first = entries.data() + begin[v];
         std::uint32_t* last = entries.data() + begin[v + 1];
-        if ((last - first) % 2) return 0;
-        for (std::uint32_t* i = first + 1; i < last; ++i)  // a handful each: insertion sort
+        bool paired = (last - first) % 2 == 0;
+        for (std::uint32_t* i = first + 1; i < last && paired; ++i)  // a handful each: insertion sort
             for (std::uint32_t* j = i; j > first && j[-1] > j[0]; --j) std::swap(j[-1], j[0]);
         // Sorted, an edge's two entries are neighbours: the same larger vertex, directions 0 then 1.
-        for (; first != last; first += 2)
-            if ((first[0] & 1) || first[1] != (first[0] | 1)) return 0;
-    }
-    Components parts(n);
-    for (std::size_t e = 0; e < 3 * m; e += 3) {
-        parts.join(static_cast<std::size_t>(mesh.triangles[e]), static_cast<std::size_t>(mesh.triangles[e + 1]));
-        parts.join(static_cast<std::size_t>(mesh.triangles[e]), static_cast<std::size_t>(mesh.triangles[e + 2]));
+        for (; paired && first != last; first += 2) paired = !(first[0] & 1) && first[1] == (first[0] | 1);
+        if (!paired) open[parts.root(v)] = 1;
     }
     // Signed volume per part, about the mesh's centre (a closed surface's volume does not depend on the origin;
     // a near one keeps the terms small).
     const Vec3 centre = (mesh.lower + mesh.upper) * 0.5;
     std::vector<double> volume(n, 0.0), magnitude(n, 0.0);
-    std::vector<char> is_part(n, 0);  // the representatives of the parts
+    std::vector<std::size_t> part_of(m);
     for (std::size_t t = 0; t < m; ++t) {
         const std::int32_t* idx = &mesh.triangles[3 * t];
+        const std::size_t part = part_of[t] = parts.root(static_cast<std::size_t>(idx[0]));
+        if (open[part]) continue;
         const Vec3 a = mesh.vertex(static_cast<std::size_t>(idx[0])) - centre;
         const Vec3 b = mesh.vertex(static_cast<std::size_t>(idx[1])) - centre;
         const Vec3 c = mesh.vertex(static_cast<std::size_t>(idx[2])) - centre;
         const double term = dot(a, cross(b, c));
-        const std::size_t part = parts.root(static_cast<std::size_t>(idx[0]));
-        volume[part] += term, magnitude[part] += std::fabs(term), is_part[part] = 1;
+        volume[part] += term, magnitude[part] += std::fabs(term);
     }
-    int orientation = 0;
-    for (std::size_t v = 0; v < volume.size(); ++v) {
-        if (!is_part[v]) continue;
+    std::vector<std::int8_t> orientation(m, 0);
+    bool any = false;
+    for (std::size_t t = 0; t < m; ++t) {
+        const std::size_t part = part_of[t];
         // Rounding of the sum is far below a millionth of its terms: less than that is too flat to tell.
-        if (!(std::fabs(volume[v]) > 1e-6 * magnitude[v])) return 0;
-        const int part = volume[v] > 0 ? 1 : -1;
-        if (orientation != 0 && part != orientation) return 0;
-        orientation = part;
+        if (open[part] || !(std::fabs(volume[part]) > 1e-6 * magnitude[part])) continue;
+        orientation[t] = volume[part] > 0 ? 1 : -1;
+        any = true;
     }
+    if (!any) orientation.clear();
     return orientation;
 }
 
@@ -131,10 +146,10 @@ void MeshData::validate() {
         throw std::invalid_argument(which + ": normals must be given per vertex");
     for (float v : normals)
         if (!std::isfinite(v)) throw std::invalid_argument(which + ": normals contain NaN or infinite values");
-    bool opaque = true;
-    for (std::size_t i = 3; i < colors.size() && opaque; i += 4) opaque = colors[i] >= 1.0f;
-    // Only opaque meshes gain from culling, so only they pay for the analysis (a few linear passes).
-    solid_orientation = opaque ? closed_orientation(*this) : 0;
+    bool any_opaque = false;
+    for (std::size_t i = 3; i < colors.size() && !any_opaque; i += 4) any_opaque = colors[i] >= 1.0f;
+    // Only opaque triangles gain from culling, so only meshes with some pay for the analysis.
+    solid_orientation = any_opaque ? solid_orientations(*this) : std::vector<std::int8_t>{};
 }
 
 }  // namespace hsw

@@ -78,9 +78,9 @@ struct PixelCell {
 struct ProjectedMesh {
     DenseArray<ProjectedVertex> vertices;  // every element written by project_vertices
     DenseArray<PixelCell> cells;
-    // Non-zero for a solid mesh (MeshData::solid_orientation) that no clip plane touches, so that the eye is
-    // outside it: a triangle faces away from the eye, hidden behind the mesh's own opaque front, where
-    // back_facing * (its signed area in the intermediate image) > 0.
+    // Non-zero for a mesh with solid parts (MeshData::solid_orientation) that no clip plane touches, so that the
+    // eye is outside them: a triangle of a solid faces away from the eye, hidden behind the solid's own opaque
+    // front, where back_facing * (its part's orientation) * (its signed area in the intermediate image) > 0.
     double back_facing = 0;
     bool kept(const std::int32_t* triangle) const {
         for (int c = 0; c < 3; ++c)
@@ -203,21 +203,22 @@ ProjectedMesh project_vertices(const RasterInput& in, const MeshData& mesh, Work
                             clamped_ceil(pv.y, f.height)};
         }
     });
-    if (mesh.solid_orientation != 0) {
+    if (!mesh.solid_orientation.empty()) {
         bool unclipped = true;
         for (std::size_t v = 0; v < n && unclipped; ++v) unclipped = out.cells[v].kept();
         // A triangle facing the eye has negative area times orientation (see view_orientation).
-        if (unclipped) out.back_facing = mesh.solid_orientation * view_orientation(f);
+        if (unclipped) out.back_facing = view_orientation(f);
     }
     return out;
 }
 
-// Whether a triangle of a solid mesh faces away from the eye, beyond doubt: its signed area beyond the rounding
-// of its computation (a sliver of uncertain sign is drawn, which is always right).
-bool faces_away(const ProjectedMesh& projected, const ProjectedVertex* const v[3]) {
+// Whether a triangle of a solid faces away from the eye, beyond doubt (`facing`: back_facing times its part's
+// orientation): its signed area beyond the rounding of its computation (a sliver of uncertain sign is drawn,
+// which is always right).
+bool faces_away(double facing, const ProjectedVertex* const v[3]) {
     const double d1x = v[1]->x - v[0]->x, d1y = v[1]->y - v[0]->y, d2x = v[2]->x - v[0]->x, d2y = v[2]->y - v[0]->y;
     const double a = d1x * d2y, b = d2x * d1y;
-    return projected.back_facing * (a - b) > 1e-12 * (std::fabs(a) + std::fabs(b));
+    return facing * (a - b) > 1e-12 * (std::fabs(a) + std::fabs(b));
 }
 
 Plane2 plane_through(const ScreenVertex& a, const ScreenVertex& b, const ScreenVertex& c, double va, double vb,
@@ -280,7 +281,7 @@ bool covered_rows(const RasterInput& in, const MeshData& mesh, const ProjectedMe
         const ProjectedVertex* v[3] = {&projected.vertices[static_cast<std::size_t>(idx[0])],
                                        &projected.vertices[static_cast<std::size_t>(idx[1])],
                                        &projected.vertices[static_cast<std::size_t>(idx[2])]};
-        if (projected.back_facing != 0 && faces_away(projected, v)) {
+        if (projected.back_facing != 0 && faces_away(projected.back_facing * mesh.solid_orientation[t], v)) {
             ++culled;
             return false;
         }

@@ -1,7 +1,9 @@
 """Evaluated meshes -> world-space triangle arrays, merged into at most two ``hsw.Mesh`` (lit and unlit).
 
-Triangles index mesh *corners* rather than vertices, so that corner normals (smooth, flat and custom-split
-shading alike) come through exactly; every triangle carries its material's flat colour.
+Where every corner of a vertex has the vertex's normal (smooth shading without sharp edges, or one flat face),
+triangles index the mesh's vertices: a third of the data, and the renderer recognises a closed opaque object as a
+solid and skips its back faces. Elsewhere they index mesh *corners*, so that flat and custom-split normals come
+through exactly. Every triangle carries its material's flat colour.
 """
 
 from __future__ import annotations
@@ -60,6 +62,13 @@ class _Chunk:
     colors: np.ndarray
 
 
+def _vertex_normals(corner_verts: np.ndarray, corner_normals: np.ndarray, vertex_count: int) -> np.ndarray | None:
+    """Per-vertex normals where every corner has its vertex's normal, else None."""
+    normals = np.zeros((vertex_count, 3), np.float32)
+    normals[corner_verts] = corner_normals
+    return normals if np.array_equal(normals[corner_verts], corner_normals) else None
+
+
 def _transformed(points: np.ndarray, linear: np.ndarray) -> np.ndarray:
     """``points @ linear.T`` without BLAS. numpy hands even (n, 3) x (3, 3) products of big meshes to OpenBLAS,
     whose threads then spin (sched_yield) for a tenth of a second and take the cores from the render that
@@ -97,11 +106,15 @@ class MeshCollector:
         slots = np.clip(mesh.material_indices, 0, len(surfaces) - 1)
         colors, lit = palette[slots], lit_palette[slots]
         visible = colors[:, 3] > 0
-        vertices = world_positions[mesh.corner_verts]
+        vertex_normals = _vertex_normals(mesh.corner_verts, normals, len(world_positions))
+        if vertex_normals is not None:
+            vertices, normals, triangles = world_positions, vertex_normals, mesh.corner_verts[mesh.triangles]
+        else:
+            vertices, triangles = world_positions[mesh.corner_verts], mesh.triangles
         for flag in (True, False):
             keep = visible & (lit == flag)
             if keep.any():
-                self._chunks[flag].append(_Chunk(vertices, normals, mesh.triangles[keep], colors[keep]))
+                self._chunks[flag].append(_Chunk(vertices, normals, triangles[keep], colors[keep]))
 
     def _surface(self, material: Any) -> SurfaceColor:
         key = material.as_pointer() if material is not None else 0
@@ -115,11 +128,18 @@ class MeshCollector:
             if not chunks:
                 continue
             starts = np.cumsum([0] + [len(c.vertices) for c in chunks[:-1]])
+            vertices = np.concatenate([c.vertices for c in chunks])
+            normals = np.concatenate([c.normals for c in chunks])
+            triangles = np.concatenate([c.triangles + start for c, start in zip(chunks, starts, strict=True)])
+            if len(vertices) == len(triangles):
+                # Colours come per triangle, and with as many vertices they would read as per vertex: one unused
+                # vertex more settles it.
+                vertices, normals = np.vstack([vertices, vertices[:1]]), np.vstack([normals, normals[:1]])
             result.append(Mesh(
-                np.concatenate([c.vertices for c in chunks]),
-                np.concatenate([c.triangles + start for c, start in zip(chunks, starts, strict=True)]),
+                vertices,
+                triangles,
                 np.concatenate([c.colors for c in chunks]),
-                normals=np.concatenate([c.normals for c in chunks]),
+                normals=normals,
                 lit=lit,
                 name="lit surfaces" if lit else "emitting surfaces",
             ))

@@ -23,9 +23,10 @@ struct MeshData {
     // colour, and a drawn triangle then reads no colour of its own).
     Vec3 lower, upper;
     bool uniform_color = false;
-    // Also set by validate(): +1 when the mesh is opaque and closed with outward winding (solids), -1 the same
-    // wound inward, else 0. Such a mesh seen from outside hides the triangles facing away from the eye.
-    int solid_orientation = 0;
+    // Also set by validate(), per triangle: +1 where its connected part of the mesh is opaque and closed with
+    // outward winding (a solid), -1 the same wound inward, else 0; empty when no part is a solid. A solid seen
+    // from outside hides its triangles facing away from the eye.
+    std::vector<std::int8_t> solid_orientation;
 
     std::size_t vertex_count() const { return vertices.size() / 3; }
     std::size_t triangle_count() const { return triangles.size() / 3; }
