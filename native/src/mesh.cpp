@@ -92,10 +92,9 @@ std::vector<std::int8_t> solid_orientations(const MeshData& mesh) {
     // a near one keeps the terms small).
     const Vec3 centre = (mesh.lower + mesh.upper) * 0.5;
     std::vector<double> volume(n, 0.0), magnitude(n, 0.0);
-    std::vector<std::size_t> part_of(m);
     for (std::size_t t = 0; t < m; ++t) {
         const std::int32_t* idx = &mesh.triangles[3 * t];
-        const std::size_t part = part_of[t] = parts.root(static_cast<std::size_t>(idx[0]));
+        const std::size_t part = parts.root(static_cast<std::size_t>(idx[0]));
         if (open[part]) continue;
         const Vec3 a = mesh.vertex(static_cast<std::size_t>(idx[0])) - centre;
         const Vec3 b = mesh.vertex(static_cast<std::size_t>(idx[1])) - centre;
@@ -106,7 +105,7 @@ std::vector<std::int8_t> solid_orientations(const MeshData& mesh) {
     std::vector<std::int8_t> orientation(m, 0);
     bool any = false;
     for (std::size_t t = 0; t < m; ++t) {
-        const std::size_t part = part_of[t];
+        const std::size_t part = parts.root(static_cast<std::size_t>(mesh.triangles[3 * t]));
         // Rounding of the sum is far below a millionth of its terms: less than that is too flat to tell.
         if (open[part] || !(std::fabs(volume[part]) > 1e-6 * magnitude[part])) continue;
         orientation[t] = volume[part] > 0 ? 1 : -1;
