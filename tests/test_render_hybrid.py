@@ -171,6 +171,21 @@ def test_props_outside_the_volume_render_in_order():
         np.testing.assert_allclose(image[green].mean(axis=0), reference[green].mean(axis=0), atol=0.03)
 
 
+def test_eye_inside_a_room_sees_its_walls_everywhere():
+    """Perspective with the eye inside a closed opaque box around the head: the walls crossing the near plane are
+    cut next to the eye, and their pieces must still fill the view (they once left holes and cracks)."""
+    volume = head_phantom((32, 32, 28), spacing=(2, 2, 2))
+    room = shapes.box((-200, -200, -200), (200, 200, 200), (0.6, 0.6, 0.65, 1.0))
+    scene = hsw.Scene(volume=volume, transfer=hsw.TransferFunction.ct_skin(0.4), meshes=[room],
+                      lights=[hsw.Light((0.3, -1.0, 0.6))])
+    for direction in view_directions(3, 16)[10:16]:
+        camera = hsw.Camera.look_at(140 * direction, (0, 0, 0), width=64, height=64, fov_degrees=70.0)
+        image, reference = hsw.render(scene, camera, **EXACT), hsw.render_reference(scene, camera)
+        assert (image[..., 3] > 0.999).all()
+        # Measured 36.6-49.7 dB over these views (before the fix: 7.8-14.2 dB in five of them).
+        assert psnr(image, reference) > 34.0
+
+
 def test_meshes_without_volume_and_empty_scene():
     camera = orbit_camera(np.zeros(3), 6.0, (0.2, -1.0, 0.3), True, 64, 3.0)
     image = hsw.render(hsw.Scene(meshes=[shapes.uv_sphere((0, 0, 0), 1.0, (1, 0, 0, 1))]), camera)

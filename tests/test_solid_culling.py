@@ -118,6 +118,24 @@ def test_each_solid_part_of_a_mesh_is_culled_on_its_own():
         assert 0.4 * solid_triangles <= stats["triangles_culled"] <= solid_triangles
 
 
+def test_a_solid_around_the_eye_draws_whole_and_the_others_still_cull():
+    """The eye inside a box (the near plane cuts it, and its inside shows), a sphere and a cylinder in front, all
+    one mesh: the box's triangles are all drawn, the others lose their back faces."""
+    sphere, _, cylinder = _solids()
+    room = shapes.box((-150, -150, -150), (150, 150, 150), (0.7, 0.7, 0.7, 1.0))
+    merged = shapes.merge([room, sphere, cylinder])
+    rng = np.random.default_rng(9)
+    for perspective in (False, True):
+        camera = _camera(rng, perspective, distance=120.0)
+        culled, stats = _render(merged, camera)
+        drawn, _ = _render(_posed(merged, np.eye(3), np.zeros(3), shared=False), camera)
+        np.testing.assert_array_equal(culled, drawn)
+        assert (culled[..., 3] == 1.0).all()  # the room's walls behind everything
+        solid_triangles = len(sphere.triangles) + len(cylinder.triangles)
+        # Measured: 0.50 and 0.57 of the sphere's and cylinder's triangles culled in these views.
+        assert 0.35 * solid_triangles <= stats["triangles_culled"] <= solid_triangles
+
+
 def test_culling_leaves_the_hybrid_image_unchanged():
     """A solid half inside a volume (centred at the origin, 48 x 48 x 47 world units): the same image as its
     triangles unconnected."""

@@ -254,8 +254,8 @@ private:
         for (std::size_t n = rle.row_reach_begin[row]; n < rle.row_reach_begin[row + 1]; ++n) {
             const RleReach r = rle.reach[n];
             const double lo = m.a_i * double(r.lo) + m.c_i, hi = m.a_i * double(r.hi) + m.c_i;
-            const int x0 = std::max(0, static_cast<int>(std::floor(lo)) + 1);
-            const int x1 = std::min(f_.width - 1, static_cast<int>(std::ceil(hi)) - 1);
+            const int x0 = clamped_int(std::floor(lo) + 1, 0, f_.width);
+            const int x1 = clamped_int(std::ceil(hi) - 1, -1, f_.width - 1);
             if (x0 <= x1) out.push_back({x0, x1});
         }
     }
@@ -309,8 +309,8 @@ private:
             int ya = y_end, yb = y_begin - 1;
             for (const SliceMap* sm : {current ? &m : nullptr, previous ? &mp : nullptr}) {
                 if (!sm) continue;
-                ya = std::min(ya, std::max(y_begin, static_cast<int>(std::floor(sm->c_j - sm->a_j)) + 1));
-                yb = std::max(yb, std::min(y_end - 1, static_cast<int>(std::ceil(sm->a_j * double(rle.nj) + sm->c_j)) - 1));
+                ya = std::min(ya, clamped_int(std::floor(sm->c_j - sm->a_j) + 1, y_begin, y_end));
+                yb = std::max(yb, clamped_int(std::ceil(sm->a_j * double(rle.nj) + sm->c_j) - 1, y_begin - 1, y_end - 1));
             }
             for (int y = ya; y <= yb; ++y) {
                 int* const skip = st_.skip_row(y);

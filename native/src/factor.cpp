@@ -241,4 +241,32 @@ Factorization factorize(const SceneData& scene, const std::vector<const MeshData
     }
 }
 
+std::vector<ClipPlane> guard_band(const Factorization& f, double margin) {
+    std::vector<ClipPlane> planes;
+    // Per axis (x from p.x with scale_i and origin_x, y likewise): keep lo <= position <= hi.
+    for (int axis = 0; axis < 2; ++axis) {
+        const double scale = axis == 0 ? f.scale_i : f.scale_j, origin = axis == 0 ? f.origin_x : f.origin_y;
+        const double eye = axis == 0 ? f.eye.x : f.eye.y, dir = axis == 0 ? f.dir.x : f.dir.y;
+        const double size = axis == 0 ? f.width : f.height;
+        for (const double bound : {-margin, size + margin}) {
+            const double upper = bound > 0 ? 1.0 : -1.0;  // keep position <= bound, or >= bound
+            Vec3 n{};
+            double offset;
+            if (f.perspective) {
+                // position = scale * (eye + (p - eye) * r / h) - origin with r = sign (k_ref - eye.z) > 0 and
+                // h = sign (p.z - eye.z) > 0 ahead of the eye: multiplied through by h, a plane through the eye.
+                const double r = f.sign * (f.k_ref - f.eye.z), a = bound + origin - scale * eye;
+                n[axis] = upper * scale * r, n.z = -upper * a * f.sign;
+                offset = upper * (scale * r * eye - a * f.sign * f.eye.z);
+            } else {
+                // position = scale * (p - dir * sign (p.z - k_ref)) - origin.
+                n[axis] = upper * scale, n.z = -upper * scale * dir * f.sign;
+                offset = upper * (bound + origin - scale * dir * f.sign * f.k_ref);
+            }
+            planes.push_back({n, offset});
+        }
+    }
+    return planes;
+}
+
 }  // namespace hsw

@@ -33,19 +33,20 @@ private:
 
 // Per triangle, the orientation of its connected part: +1 where the part bounds a solid with outward winding
 // (every edge of it used once in each direction, every triangle opaque, positive volume), -1 the same wound
-// inward, 0 otherwise (open, non-manifold, inconsistently wound, translucent anywhere, or too flat to tell).
-// Empty when no part is a solid. Seen from outside a solid, every pixel's nearest fragment of it comes from one
-// of its triangles facing the eye. Linear in the triangles: a few passes.
-std::vector<std::int8_t> solid_orientations(const MeshData& mesh) {
+// inward, 0 otherwise (open, non-manifold, inconsistently wound, translucent anywhere, or too flat to tell);
+// and per vertex its part. Both empty when no part is a solid. Seen from outside a solid, every pixel's nearest
+// fragment of it comes from one of its triangles facing the eye. Linear in the triangles: a few passes.
+void find_solids(const MeshData& mesh, std::vector<std::int8_t>& orientation, std::vector<std::uint32_t>& part_of) {
+    orientation.clear(), part_of.clear();
     const std::size_t m = mesh.triangle_count(), n = mesh.vertex_count();
     // A solid needs at least a tetrahedron. Edges are counted in 32 bits below.
-    if (m < 4 || 3 * m > std::numeric_limits<std::uint32_t>::max()) return {};
+    if (m < 4 || 3 * m > std::numeric_limits<std::uint32_t>::max()) return;
     // Every vertex of a closed surface is a corner of three triangles at least: that rules out at once the meshes
     // whose triangles have corners of their own (the add-on's, for flat and split normals).
     std::vector<std::uint32_t> uses(n, 0);
     bool shared = false;
     for (std::int32_t v : mesh.triangles) shared = ++uses[static_cast<std::size_t>(v)] >= 3 || shared;
-    if (!shared) return {};
+    if (!shared) return;
     auto opaque = [&](std::size_t t) {
         for (int c = 0; c < 3; ++c)
             if (!(mesh.color(t, static_cast<std::size_t>(mesh.triangles[3 * t + c]))[3] >= 1.0f)) return false;
@@ -102,7 +103,7 @@ std::vector<std::int8_t> solid_orientations(const MeshData& mesh) {
         const double term = dot(a, cross(b, c));
         volume[part] += term, magnitude[part] += std::fabs(term);
     }
-    std::vector<std::int8_t> orientation(m, 0);
+    orientation.assign(m, 0);
     bool any = false;
     for (std::size_t t = 0; t < m; ++t) {
         const std::size_t part = parts.root(static_cast<std::size_t>(mesh.triangles[3 * t]));
@@ -111,8 +112,12 @@ std::vector<std::int8_t> solid_orientations(const MeshData& mesh) {
         orientation[t] = volume[part] > 0 ? 1 : -1;
         any = true;
     }
-    if (!any) orientation.clear();
-    return orientation;
+    if (!any) {
+        orientation.clear();
+        return;
+    }
+    part_of.resize(n);
+    for (std::size_t v = 0; v < n; ++v) part_of[v] = static_cast<std::uint32_t>(parts.root(v));
 }
 
 }  // namespace
@@ -148,7 +153,8 @@ void MeshData::validate() {
     bool any_opaque = false;
     for (std::size_t i = 3; i < colors.size() && !any_opaque; i += 4) any_opaque = colors[i] >= 1.0f;
     // Only opaque triangles gain from culling, so only meshes with some pay for the analysis.
-    solid_orientation = any_opaque ? solid_orientations(*this) : std::vector<std::int8_t>{};
+    solid_orientation.clear(), vertex_part.clear();
+    if (any_opaque) find_solids(*this, solid_orientation, vertex_part);
 }
 
 }  // namespace hsw

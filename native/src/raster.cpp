@@ -78,10 +78,17 @@ struct PixelCell {
 struct ProjectedMesh {
     DenseArray<ProjectedVertex> vertices;  // every element written by project_vertices
     DenseArray<PixelCell> cells;
-    // Non-zero for a mesh with solid parts (MeshData::solid_orientation) that no clip plane touches, so that the
-    // eye is outside them: a triangle of a solid faces away from the eye, hidden behind the solid's own opaque
+    // Non-zero for a mesh with solid parts (MeshData::solid_orientation): a triangle of a solid that no clip
+    // plane cuts, so that the eye is outside it, faces away from the eye, hidden behind the solid's own opaque
     // front, where back_facing * (its part's orientation) * (its signed area in the intermediate image) > 0.
     double back_facing = 0;
+    std::vector<char> clipped_parts;  // per part (MeshData::vertex_part) a clip plane cuts: 1; empty if none
+    // back_facing times the orientation of triangle t's part where that part is an uncut solid, else 0.
+    double facing(const MeshData& mesh, std::size_t t) const {
+        if (back_facing == 0) return 0;
+        const auto part = mesh.vertex_part[static_cast<std::size_t>(mesh.triangles[3 * t])];
+        return clipped_parts.empty() || !clipped_parts[part] ? back_facing * mesh.solid_orientation[t] : 0;
+    }
     bool kept(const std::int32_t* triangle) const {
         for (int c = 0; c < 3; ++c)
             if (!cells[static_cast<std::size_t>(triangle[c])].kept()) return false;
@@ -145,6 +152,7 @@ bool setup_polygon(const RasterInput& in, const MeshData& mesh, const ProjectedM
         s.poly.push_back(v);
     }
     clip_polygon(s.poly, in.clip_planes, s.tmp);
+    clip_polygon(s.poly, in.guard_planes, s.tmp);  // they hold for points the planes before keep
     if (s.poly.size() < 3) return false;
     for (const ClipVertex& v : s.poly) {
         ScreenVertex& sv = out.emplace_back();
@@ -159,11 +167,6 @@ bool setup_polygon(const RasterInput& in, const MeshData& mesh, const ProjectedM
     return true;
 }
 
-// ceil(v) clamped to [0, limit] (NaN: 0), without branches (three per vertex of every mesh, each render).
-std::int32_t clamped_ceil(double v, int limit) {
-    const double c = std::ceil(v);
-    return static_cast<std::int32_t>(std::min(c > 0 ? c : 0.0, static_cast<double>(limit)));
-}
 
 // No column of pixel centres between a triangle's extreme x means nothing to fill (half open, as in y). Widened by
 // far more than the rounding of the fill's edge crossings, so that the test never drops what the fill would draw.
@@ -199,22 +202,30 @@ ProjectedMesh project_vertices(const RasterInput& in, const MeshData& mesh, Work
                 continue;
             }
             f.to_intermediate(p, pv.x, pv.y, pv.w);
-            out.cells[v] = {clamped_ceil(pv.x - kColumnMargin, f.width), clamped_ceil(pv.x + kColumnMargin, f.width),
-                            clamped_ceil(pv.y, f.height)};
+            const double margin = in.guard_margin;
+            if (!(pv.x >= -margin && pv.x <= f.width + margin && pv.y >= -margin && pv.y <= f.height + margin)) {
+                out.cells[v] = {0, 0, -1};  // outside the guard band: its triangles are clipped to it
+                continue;
+            }
+            out.cells[v] = {clamped_int(std::ceil(pv.x - kColumnMargin), 0, f.width),
+                            clamped_int(std::ceil(pv.x + kColumnMargin), 0, f.width),
+                            clamped_int(std::ceil(pv.y), 0, f.height)};
         }
     });
     if (!mesh.solid_orientation.empty()) {
-        bool unclipped = true;
-        for (std::size_t v = 0; v < n && unclipped; ++v) unclipped = out.cells[v].kept();
         // A triangle facing the eye has negative area times orientation (see view_orientation).
-        if (unclipped) out.back_facing = view_orientation(f);
+        out.back_facing = view_orientation(f);
+        for (std::size_t v = 0; v < n; ++v)
+            if (!out.cells[v].kept()) {
+                if (out.clipped_parts.empty()) out.clipped_parts.assign(n, 0);
+                out.clipped_parts[mesh.vertex_part[v]] = 1;
+            }
     }
     return out;
 }
 
-// Whether a triangle of a solid faces away from the eye, beyond doubt (`facing`: back_facing times its part's
-// orientation): its signed area beyond the rounding of its computation (a sliver of uncertain sign is drawn,
-// which is always right).
+// Whether a triangle of a solid faces away from the eye, beyond doubt (`facing`: ProjectedMesh::facing): its
+// signed area beyond the rounding of its computation (a sliver of uncertain sign is drawn, which is always right).
 bool faces_away(double facing, const ProjectedVertex* const v[3]) {
     const double d1x = v[1]->x - v[0]->x, d1y = v[1]->y - v[0]->y, d2x = v[2]->x - v[0]->x, d2y = v[2]->y - v[0]->y;
     const double a = d1x * d2y, b = d2x * d1y;
@@ -254,8 +265,8 @@ struct EdgeTable {
         for (int e = 0; e < 3 && found < 2; ++e)
             if (lo[e] <= y && y < hi[e]) xs[found++] = x0[e] + (y - y0[e]) * slope[e];
         if (found < 2) return false;
-        x_begin = std::max(0, static_cast<int>(std::ceil(std::min(xs[0], xs[1]))));
-        x_end = std::min(width, static_cast<int>(std::ceil(std::max(xs[0], xs[1]))));
+        x_begin = clamped_int(std::ceil(std::min(xs[0], xs[1])), 0, width);
+        x_end = clamped_int(std::ceil(std::max(xs[0], xs[1])), 0, width);
         return x_begin < x_end;
     }
 };
@@ -281,7 +292,8 @@ bool covered_rows(const RasterInput& in, const MeshData& mesh, const ProjectedMe
         const ProjectedVertex* v[3] = {&projected.vertices[static_cast<std::size_t>(idx[0])],
                                        &projected.vertices[static_cast<std::size_t>(idx[1])],
                                        &projected.vertices[static_cast<std::size_t>(idx[2])]};
-        if (projected.back_facing != 0 && faces_away(projected.back_facing * mesh.solid_orientation[t], v)) {
+        const double facing = projected.facing(mesh, t);
+        if (facing != 0 && faces_away(facing, v)) {
             ++culled;
             return false;
         }
@@ -423,8 +435,8 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
     const ScreenVertex& b = *t.v[1];
     const ScreenVertex& c = *t.v[2];
     double ymin = std::min({a.y, b.y, c.y}), ymax = std::max({a.y, b.y, c.y});
-    int y0 = std::max(t.row_begin, static_cast<int>(std::ceil(ymin)));
-    int y1 = std::min(t.row_end, static_cast<int>(std::ceil(ymax)));
+    int y0 = clamped_int(std::ceil(ymin), t.row_begin, t.row_end);
+    int y1 = clamped_int(std::ceil(ymax), t.row_begin, t.row_end);
     Float4 flat{};  // the fragment's lit colour and opacity when they do not vary (kind Highlight: but for it)
     if constexpr (Kind == Varying::Key || Kind == Varying::Highlight) {
         if (!(ts.colour[3] > 0)) return;  // a fully transparent triangle has nothing to composite

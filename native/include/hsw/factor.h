@@ -92,6 +92,12 @@ struct Factorization {
 Factorization factorize(const SceneData& scene, const std::vector<const MeshData*>& meshes, const CameraView& view,
                         const RenderSettings& settings);
 
+// Planes in permuted space that keep the points ahead of the eye whose intermediate position lies within
+// `margin` pixels of the intermediate image. Polygons are clipped to them so that no vertex lies far outside the
+// image: one clipped next to the eye in perspective otherwise projects 1e10 pixels away, where the fill's
+// arithmetic no longer resolves pixels (it left cracks).
+std::vector<ClipPlane> guard_band(const Factorization& f, double margin);
+
 // Largest intermediate image the renderer allocates (pixels).
 constexpr double kMaxIntermediatePixels = 48.0 * 1024 * 1024;
 

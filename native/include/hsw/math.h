@@ -1,5 +1,6 @@
 #pragma once
 // Small fixed-size linear algebra used by every stage (double precision for geometry set-up).
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <stdexcept>
@@ -124,6 +125,13 @@ typedef float Float4 __attribute__((vector_size(16)));
 #endif
 
 inline Float4 splat(float s) { return Float4{s, s, s, s}; }
+
+// A whole-valued double (a ceil or floor) as an int clamped to [lo, hi], NaN to lo. Clamped before the conversion:
+// coordinates can be far beyond any int (a polygon clipped next to the eye in perspective has vertices 1e10
+// pixels away), and converting those is undefined (on x86 it gives INT_MIN, which emptied such polygons' spans).
+inline int clamped_int(double v, int lo, int hi) {
+    return static_cast<int>(std::min(v > lo ? v : static_cast<double>(lo), static_cast<double>(hi)));
+}
 
 // A direction made unit length in place, in single precision like what is lit; zero stays zero.
 inline void normalize3(float v[3]) {

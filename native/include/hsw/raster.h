@@ -4,6 +4,7 @@
 // and are filled row by row with a half-open rule (x >= left, x < right; y >= top, y < bottom) evaluated
 // identically for shared edges, so closed meshes are watertight with no double hits. Opaque closed meshes seen
 // from outside skip the triangles facing away from the eye (their own front hides them).
+#include <limits>
 #include <vector>
 
 #include "hsw/parallel.h"
@@ -19,6 +20,10 @@ struct RasterInput {
     const CameraView* view;
     const Shader* shader;                 // lights lit meshes
     std::vector<ClipPlane> clip_planes;   // in permuted space
+    // Polygons are also clipped to these (guard_band(factor, guard_margin)), after clip_planes; a vertex that
+    // lies in the band needs no clipping (tested on its intermediate position).
+    std::vector<ClipPlane> guard_planes;
+    double guard_margin = std::numeric_limits<double>::infinity();
 };
 
 struct RasterCounts {
