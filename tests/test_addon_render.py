@@ -217,3 +217,22 @@ def test_renders_from_a_job_thread_write_the_image_on_the_main_thread(demo):
     bpy.app.timers.unregister(image._write_pending)
     image._write_pending()
     np.testing.assert_array_equal(image_pixels("From Thread"), pixels)
+
+
+def test_a_view_too_wide_from_inside_the_volume_is_reported(demo):
+    """Shear-warp cannot follow rays more than 90 degrees from the volume's principal axis: a wide lens inside the
+    blob, looking along its diagonal, gets a warning saying what to change."""
+    from mathutils import Vector
+
+    from hybrid_shearwarp.blender.pipeline import render_depsgraph
+
+    camera = bpy.context.scene.camera
+    camera.location = (0.1, 0.1, 0.1)
+    camera.rotation_euler = Vector((-1.0, -1.0, -1.0)).to_track_quat("-Z", "Y").to_euler()
+    camera.data.lens_unit = "FOV"
+    camera.data.angle = np.radians(40.0)
+    narrow = render_depsgraph(bpy.context.evaluated_depsgraph_get())
+    assert not any("too wide" in warning for warning in narrow.exported.warnings)
+    camera.data.angle = np.radians(110.0)
+    wide = render_depsgraph(bpy.context.evaluated_depsgraph_get())
+    assert any("too wide" in warning for warning in wide.exported.warnings), wide.exported.warnings

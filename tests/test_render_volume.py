@@ -138,6 +138,26 @@ def test_camera_inside_or_behind_volume_renders_what_is_in_front():
     assert np.count_nonzero(hsw.render(scene, behind)) == 0
 
 
+def test_an_oblique_view_from_inside_keeps_the_intermediate_image_bounded():
+    """Inside the head, looking obliquely to the principal axis: the base plane is strongly foreshortened, and an
+    automatic sampling rate must not follow it to an intermediate image hundreds of times the output."""
+    volume = head_phantom((32, 32, 28), spacing=(2, 2, 2))
+    scene = hsw.Scene(volume=volume, transfer=hsw.TransferFunction.ct_skin(0.4))
+    direction = np.array([-0.45, -0.64, 0.62])
+    camera = hsw.Camera.look_at(8 * direction, -40 * direction, width=96, height=96, fov_degrees=60.0)
+    stats: dict = {}
+    image = hsw.render(scene, camera, stats=stats, max_ray_opacity=1.0)
+    # Without the bound: 6070 x 3755 pixels (2470 times the output), 0.8 s. With it 469 x 293.
+    assert stats["intermediate_width"] * stats["intermediate_height"] <= 16 * 96 * 96
+    assert stats["rays_lost"] == 0
+    # Measured 33.3 dB (33.2 dB with the unbounded image).
+    assert psnr(image, hsw.render_reference(scene, camera)) > 32.0
+    # Wider, along the volume's diagonal, some rays leave the principal axis by more than 90 degrees: reported.
+    wide = hsw.Camera.look_at(np.full(3, 4.6), np.full(3, -23.0), width=64, height=64, fov_degrees=80.0)
+    hsw.render(scene, wide, stats=stats)
+    assert stats["rays_lost"] == 1
+
+
 def test_sampling_rate_one_is_classic_shear_warp():
     volume = head_phantom((40, 44, 36))
     scene = hsw.Scene(volume=volume)

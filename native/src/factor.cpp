@@ -179,6 +179,7 @@ Factorization factorize(const SceneData& scene, const std::vector<const MeshData
             else
                 frustum.unbounded = true;
         }
+    f.rays_lost = content.unbounded && frustum.unbounded;
     if (content.unbounded && frustum.unbounded) {
         // Camera inside the content with a view wider than the base plane: cover the visible hits generously.
         double bx, by;
@@ -224,7 +225,13 @@ Factorization factorize(const SceneData& scene, const std::vector<const MeshData
         double x0 = std::floor(f.scale_i * footprint.lo_x) - 2, x1 = std::ceil(f.scale_i * footprint.hi_x) + 2;
         double y0 = std::floor(f.scale_j * footprint.lo_y) - 2, y1 = std::ceil(f.scale_j * footprint.hi_y) + 2;
         double pixels = (x1 - x0 + 1) * (y1 - y0 + 1);
-        if (pixels <= kMaxIntermediatePixels && x1 - x0 < 32768 && y1 - y0 < 32768) {
+        // Automatic: as fine as the output wherever it looks, but no more than kMaxOversampling times its pixels
+        // (and never below a small image, which its border alone could exceed). An eye inside the content, looking
+        // obliquely to the principal axis, sees the base plane so foreshortened that matching the output everywhere
+        // took 180 times its pixels (4 s and 1.5 GB for a 512x512 frame).
+        const double limit = automatic ? std::min(kMaxIntermediatePixels, std::max(kMaxOversampling * W * H, 65536.0))
+                                       : kMaxIntermediatePixels;
+        if (pixels <= limit && x1 - x0 < 32768 && y1 - y0 < 32768) {
             f.origin_x = x0, f.origin_y = y0;
             f.width = static_cast<int>(x1 - x0 + 1), f.height = static_cast<int>(y1 - y0 + 1);
             return f;
@@ -235,7 +242,7 @@ Factorization factorize(const SceneData& scene, const std::vector<const MeshData
                 std::to_string(static_cast<long long>(x1 - x0 + 1)) + "x" +
                 std::to_string(static_cast<long long>(y1 - y0 + 1)) + " pixels, more than the renderer allows; " +
                 "lower sampling_rate or use None to match the output resolution");
-        double shrink = std::sqrt(kMaxIntermediatePixels / pixels) * 0.95;
+        double shrink = std::sqrt(limit / pixels) * 0.95;
         shrink = std::min(shrink, 0.95);
         f.scale_i *= shrink, f.scale_j *= shrink;
     }

@@ -92,6 +92,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     workers.wake();  // kept helpers sleep between renders; they get up while the view is factorised
     const Factorization f = factorize(scene, prep.meshes, prep.view, settings);
     stats["principal_axis"] = f.axis;
+    stats["rays_lost"] = f.rays_lost ? 1.0 : 0.0;
     stats["intermediate_width"] = f.width;
     stats["intermediate_height"] = f.height;
     stats["sampling_rate_i"] = f.scale_i;

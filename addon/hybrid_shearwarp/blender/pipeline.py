@@ -50,10 +50,16 @@ def render_depsgraph(
     progress(0.2)
     if cancelled():
         return None
+    stats: dict[str, Any] = {}
     try:
-        image = render(exported.scene, exported.camera, **exported.settings)
+        image = render(exported.scene, exported.camera, stats=stats, **exported.settings)
     except ValueError as exc:
         raise SceneError(f"the renderer rejected the scene: {exc}") from None
+    if stats.get("rays_lost"):
+        exported.warnings.append(
+            "the camera is inside the scene's content with a view too wide for shear-warp: rays more than 90 degrees "
+            "from the volume's principal axis are not rendered, so parts of the image may stay empty (narrow the "
+            "field of view below about 53 degrees, or move the camera out of the volume)")
     rendered_at = time.perf_counter()
     if cancelled():  # the native render itself cannot be interrupted; its result is dropped
         return None

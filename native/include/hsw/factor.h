@@ -57,6 +57,9 @@ struct Factorization {
     double scale_i = 1, scale_j = 1;    // intermediate pixels per unit of i and j on the base plane
     double origin_x = 0, origin_y = 0;  // x = scale_i * b_i - origin_x (b: base-plane point)
     int width = 0, height = 0;          // intermediate image size
+    // Perspective with content around the eye and some of the view's rays more than 90 degrees from the principal
+    // axis: what those rays would see is not rendered (shear-warp composites along the axis).
+    bool rays_lost = false;
     Affine2 warp_i, warp_j, warp_w, warp_valid;  // output pixel -> base plane: b = (warp_i, warp_j) / warp_w
 
     double key(double k) const { return sign * k; }
@@ -100,5 +103,8 @@ std::vector<ClipPlane> guard_band(const Factorization& f, double margin);
 
 // Largest intermediate image the renderer allocates (pixels).
 constexpr double kMaxIntermediatePixels = 48.0 * 1024 * 1024;
+// Largest intermediate image an automatic sampling rate makes, in output pixels (views from outside the content
+// need up to 6).
+constexpr double kMaxOversampling = 16.0;
 
 }  // namespace hsw
