@@ -118,6 +118,9 @@ struct DrawnTriangle {
 // Per worker: scratch for clipping, and the polygon to fill. Cache-line aligned: the polygon's vector is
 // written for every triangle, and two workers' vectors sharing a line made each thread's fill twice as slow.
 struct alignas(64) Setup {
+    // What polygons are clipped to: RasterInput::clip_planes, then the guard band's (which hold for the points
+    // the planes before them keep).
+    std::vector<ClipPlane> polygon_planes;
     std::vector<ClipVertex> poly, tmp;
     std::vector<ScreenVertex> screen;
 };
@@ -151,8 +154,7 @@ bool setup_polygon(const RasterInput& in, const MeshData& mesh, const ProjectedM
         v.source = idx[c];
         s.poly.push_back(v);
     }
-    clip_polygon(s.poly, in.clip_planes, s.tmp);
-    clip_polygon(s.poly, in.guard_planes, s.tmp);  // they hold for points the planes before keep
+    clip_polygon(s.poly, s.polygon_planes, s.tmp);
     if (s.poly.size() < 3) return false;
     for (const ClipVertex& v : s.poly) {
         ScreenVertex& sv = out.emplace_back();
@@ -166,7 +168,6 @@ bool setup_polygon(const RasterInput& in, const MeshData& mesh, const ProjectedM
     }
     return true;
 }
-
 
 // No column of pixel centres between a triangle's extreme x means nothing to fill (half open, as in y). Widened by
 // far more than the rounding of the fill's edge crossings, so that the test never drops what the fill would draw.
@@ -574,6 +575,10 @@ RasterCounts rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& work
     std::vector<ProjectedMesh> projected;
     for (const MeshData* mesh : meshes) projected.push_back(project_vertices(in, *mesh, workers));
     std::vector<Setup> setups(static_cast<std::size_t>(workers.size()));
+    std::vector<ClipPlane> polygon_planes = in.clip_planes;
+    if (std::isfinite(in.guard_margin))
+        for (const ClipPlane& plane : guard_band(f, in.guard_margin)) polygon_planes.push_back(plane);
+    for (Setup& s : setups) s.polygon_planes = polygon_planes;
     const std::size_t total = mesh_begin.back(), chunk = 4096;
     std::vector<std::vector<DrawnTriangle>> found((total + chunk - 1) / chunk);
     std::vector<std::size_t> culled(found.size(), 0);

@@ -128,12 +128,10 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
         zlists = std::make_unique<ZlistBuffer>(f.width, f.height, 16,
                                                static_cast<float>(settings.zlist_opacity_threshold),
                                                kept.zlists);
-        RasterInput in{&prep.meshes, &f, &prep.view, &prep.mesh_shader, {}, {}, 0};
+        // A guard band far enough out that it cuts next to nothing of an ordinary scene.
+        RasterInput in{&prep.meshes, &f, &prep.view, &prep.mesh_shader, {}, 1e5};
         in.clip_planes.push_back(to_permuted(prep.view.near_plane, f));
         if (f.perspective) in.clip_planes.push_back({{0, 0, -f.sign}, -f.sign * f.eye.z - 1e-6});
-        // Far enough out that it cuts next to nothing of an ordinary scene.
-        in.guard_margin = 1e5;
-        in.guard_planes = guard_band(f, in.guard_margin);
         const RasterCounts triangles = rasterize(in, *zlists, workers);
         stats["triangles_drawn"] = double(triangles.drawn);
         stats["triangles_culled"] = double(triangles.culled);

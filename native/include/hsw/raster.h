@@ -1,7 +1,7 @@
 #pragma once
 // Scan conversion of triangles into the zlist-buffer in the volume's sheared space: vertices go through the
-// same permutation and shear (and perspective scale) as the slices, are clipped against the near planes,
-// and are filled row by row with a half-open rule (x >= left, x < right; y >= top, y < bottom) evaluated
+// same permutation and shear (and perspective scale) as the slices, are clipped against the near planes (and a
+// guard band far around the image), and are filled row by row with a half-open rule (x >= left, x < right; y >= top, y < bottom) evaluated
 // identically for shared edges, so closed meshes are watertight with no double hits. Opaque closed meshes seen
 // from outside skip the triangles facing away from the eye (their own front hides them).
 #include <limits>
@@ -20,9 +20,9 @@ struct RasterInput {
     const CameraView* view;
     const Shader* shader;                 // lights lit meshes
     std::vector<ClipPlane> clip_planes;   // in permuted space
-    // Polygons are also clipped to these (guard_band(factor, guard_margin)), after clip_planes; a vertex that
-    // lies in the band needs no clipping (tested on its intermediate position).
-    std::vector<ClipPlane> guard_planes;
+    // Polygons are also clipped to the guard band this many pixels around the intermediate image (guard_band),
+    // so that none of their vertices lies far outside it; a vertex inside the band needs no clipping (tested on
+    // its intermediate position). Infinite: no band.
     double guard_margin = std::numeric_limits<double>::infinity();
 };
 
