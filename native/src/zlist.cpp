@@ -12,9 +12,7 @@ namespace hsw {
 void ZNodeArena::reset(NodeIndex band, NodeBudget& budget) {
     base_ = band << kLocalBits;
     budget_ = &budget;
-    used_ = 0;
-    free_ = kNoNode;
-    free_count_ = peak_ = 0;
+    state_ = State{};
 }
 
 void ZNodeArena::grow() {

@@ -48,39 +48,66 @@ struct NodeBudget {
 // band only; cache-line aligned so that neighbouring bands' arenas do not share lines (that false sharing once
 // cost an eighth of a hybrid frame).
 class alignas(64) ZNodeArena {
+    // What allocation changes.
+    struct State {
+        std::size_t used = 0;  // nodes handed out from the array (some may be on the free list)
+        NodeIndex free = kNoNode;
+        std::size_t free_count = 0, peak = 0;
+    };
+
 public:
     static constexpr int kLocalBits = 24;  // nodes per band: up to 2^24 - 1 (400 MB); bands: up to 256
-    // Room for `count` more nodes, and for the lines asked for ahead of them, without growing: allocate() takes
-    // it for granted, so that the fill's innermost loop does not test for it.
+    // Room for `count` more nodes, and for the lines asked for ahead of them, without growing: a RowFill takes it
+    // for granted, so that the fill's innermost loop does not test for it.
     void reserve(std::size_t count) {
-        while (used_ + count + kWriteAhead > nodes_.size()) grow();
+        while (state_.used + count + kWriteAhead > nodes_.size()) grow();
     }
-    // Inline: called for every fragment, within what reserve() made room for; no counter on the usual path (live
-    // nodes are the nodes handed out less those on the free list).
-    NodeIndex allocate() {
-        if (free_ != kNoNode) {
-            const NodeIndex index = free_;
-            free_ = at(index).next;
-            --free_count_;
-            return index;
+
+    // Allocation while one row is filled, within what reserve() made room for. The arena's state is copied into
+    // this object (kept in registers) and back when it goes: a fragment's colour is stored with memcpy, which may
+    // alias anything, so state read from the arena was reloaded and stored again for every fragment, a chain
+    // through memory that bounded the fill.
+    class RowFill {
+    public:
+        explicit RowFill(ZNodeArena& arena)
+            : arena_(arena), nodes_(arena.nodes_.data()), base_(arena.base_), state_(arena.state_) {}
+        ~RowFill() { arena_.state_ = state_; }
+        RowFill(const RowFill&) = delete;
+        RowFill& operator=(const RowFill&) = delete;
+        // Inline: called for every fragment; no counter on the usual path (live nodes are the nodes handed out
+        // less those on the free list).
+        NodeIndex allocate() {
+            if (state_.free != kNoNode) {
+                const NodeIndex index = state_.free;
+                state_.free = at(index).next;
+                --state_.free_count;
+                return index;
+            }
+            // New nodes are written in order, and the arena has left the caches since the last render (the
+            // frame's output passes through them): ask for the lines a few nodes ahead, to be written, so that
+            // the stores do not wait for them (scan conversion of the Fig. 4 props 10% faster).
+            __builtin_prefetch(nodes_ + state_.used + kWriteAhead, 1);
+            return base_ | static_cast<NodeIndex>(state_.used++);
         }
-        // New nodes are written in order, and the arena has left the caches since the last render (the frame's
-        // output passes through them): ask for the lines a few nodes ahead, to be written, so that the stores
-        // do not wait for them (scan conversion of the Fig. 4 props 10% faster).
-        __builtin_prefetch(nodes_.data() + used_ + kWriteAhead, 1);
-        return base_ | static_cast<NodeIndex>(used_++);
-    }
-    void release(NodeIndex index) {
-        peak_ = std::max(peak_, live());  // live only grows between releases: its peaks come before them
-        at(index).next = free_;
-        free_ = index;
-        ++free_count_;
-    }
-    ZNode& at(NodeIndex index) { return nodes_[index & kLocalMask]; }
+        void release(NodeIndex index) {
+            state_.peak = std::max(state_.peak, state_.used - state_.free_count);  // live only grows between releases
+            at(index).next = state_.free;
+            state_.free = index;
+            ++state_.free_count;
+        }
+        ZNode& at(NodeIndex index) const { return nodes_[index & kLocalMask]; }
+
+    private:
+        ZNodeArena& arena_;
+        ZNode* const nodes_;
+        const NodeIndex base_;
+        State state_;
+    };
+
     const ZNode& at(NodeIndex index) const { return nodes_[index & kLocalMask]; }
     void reset(NodeIndex band, NodeBudget& budget);  // forgets every node but keeps the memory for the next render
-    std::size_t live() const { return used_ - free_count_; }
-    std::size_t peak() const { return std::max(peak_, live()); }
+    std::size_t live() const { return state_.used - state_.free_count; }
+    std::size_t peak() const { return std::max(state_.peak, live()); }
 
 private:
     static constexpr NodeIndex kLocalMask = (NodeIndex(1) << kLocalBits) - 1;
@@ -88,9 +115,8 @@ private:
     void grow();  // throws std::length_error past kLocalMask nodes, or past the budget
     std::vector<ZNode> nodes_;
     NodeBudget* budget_ = nullptr;
-    std::size_t used_ = 0;
-    NodeIndex base_ = 0, free_ = kNoNode;  // base_: the band, in the high bits of every index
-    std::size_t free_count_ = 0, peak_ = 0;
+    NodeIndex base_ = 0;  // the band, in the high bits of every index
+    State state_;
 };
 
 // The zlist-buffer's memory, which a caller may keep between renders.
@@ -133,15 +159,16 @@ public:
         // The row's arrays and its band's arena at hand, not reloaded after every node written.
         NodeIndex* const heads = store_.heads.data() + row;
         float* const head_keys = store_.head_keys.data() + row;
-        ZNodeArena& arena = store_.arenas[band];
         ZlistStorage::RowState& state = store_.rows[static_cast<std::size_t>(y)];
         if (!state.ready) {
             std::fill_n(heads, width_, kNoNode);
             std::fill_n(head_keys, width_, std::numeric_limits<float>::infinity());
             state.ready = true;
         }
-        ZlistCounts& count = counts_[band];
-        arena.reserve(static_cast<std::size_t>(std::max(0, x_end - x_begin)));  // a node per pixel at most
+        store_.arenas[band].reserve(static_cast<std::size_t>(std::max(0, x_end - x_begin)));  // a node per pixel at most
+        // The band's arena state and counts in locals while the row is filled (see RowFill).
+        ZNodeArena::RowFill arena(store_.arenas[band]);
+        ZlistCounts count = counts_[band];
         float row_first = state.first_key;
         for (int x = x_begin; x < x_end; ++x) {
             float key;
@@ -158,6 +185,7 @@ public:
             head_keys[x] = key;
         }
         state.first_key = row_first;
+        counts_[band] = count;
     }
     const ZNode& node(NodeIndex index) const { return store_.arenas[index >> ZNodeArena::kLocalBits].at(index); }
     // Every list of row y lives in the arena of y's band (its thread filled them): walking a row's lists needs
@@ -186,7 +214,7 @@ public:
 private:
     // A fragment for a pixel whose list has nodes (`head`, `head_key`: its entries in the row's arrays). Inline in
     // the fill kernels, with the band's arena and counts at hand: no call and no lookups per joining fragment.
-    void insert_into_list(NodeIndex& head, float& head_key, ZNodeArena& arena, ZlistCounts& count, float key,
+    void insert_into_list(NodeIndex& head, float& head_key, ZNodeArena::RowFill& arena, ZlistCounts& count, float key,
                           Float4 colour) {
         const ZNode incoming{key, colour[0], colour[1], colour[2], colour[3], kNoNode};
         // Walk to the fragment's place, accumulating the opacity in front of it. The z-flag is the node where that
