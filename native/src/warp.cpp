@@ -54,7 +54,6 @@ private:
 struct WarpRows {
     const Factorization* factor;
     const Float4* image;  // the intermediate image, factor->width x factor->height
-    const int *lo_of_pair, *hi_of_pair;  // see warp()
     float lo_x, hi_x, lo_y, hi_y;        // the open box lookups may land in
     int width;                           // of the output
 };
@@ -64,8 +63,6 @@ HSW_CPU_CLONES void warp_row(const WarpRows& rows, std::size_t row_index, float*
     const Factorization& f = *rows.factor;
     const Float4* const image = rows.image;
     const int w = f.width, h = f.height, width = rows.width;
-    const int* const lo_of_pair = rows.lo_of_pair;
-    const int* const hi_of_pair = rows.hi_of_pair;
     const float lo_x = rows.lo_x, hi_x = rows.hi_x, lo_y = rows.lo_y, hi_y = rows.hi_y;
     auto texel = [&](int x, int y) {
         if (x < 0 || y < 0 || x >= w || y >= h) return Float4{0, 0, 0, 0};
@@ -113,31 +110,26 @@ HSW_CPU_CLONES void warp_row(const WarpRows& rows, std::size_t row_index, float*
     row.zeros(px_end, width);
     ni += di * px_begin, nj += dj * px_begin, nw += dw * px_begin, nv += dv * px_begin;
     // Magnified, neighbouring output pixels fall in the same cell of four texels: its bilinear form
-    // v = a + fx (b - a) + fy ((c - a) + fx (a - b - c + d)) is set up once per cell (at `cell`).
+    // v = a + fx (b - a) + fy ((c - a) + fx (a - b - c + d)) is set up once per cell (at `cell`). Empty cells
+    // are set up like the others: their texels are in the caches, and a test for them cost more than it saved.
     Float4 cell{-2, -2, 0, 0};  // the floor of the point it was set up for
-    bool cell_empty = true;
     Float4 base{}, along_x{}, along_y{}, cross{};
     // Bilinear lookup of a point (x, y, 0, 0) in the box.
-    auto lookup = [&, w, h, lo_of_pair, hi_of_pair](Float4 point) -> Float4 {
+    auto lookup = [&, w, h](Float4 point) -> Float4 {
         const Float4 floor = floor4(point);
         if (differ(floor, cell)) {
             cell = floor;
             const int x0 = static_cast<int>(floor[0]), y0 = static_cast<int>(floor[1]);  // in [-1, W - 1] x [-1, H - 1]
-            // Both rows empty around x0: nothing to fetch.
-            cell_empty = x0 + 1 < lo_of_pair[y0 + 1] || x0 > hi_of_pair[y0 + 1];
-            if (!cell_empty) {
-                Float4 a, b, c, d;
-                if (static_cast<unsigned>(x0) < static_cast<unsigned>(w - 1) &&
-                    static_cast<unsigned>(y0) < static_cast<unsigned>(h - 1)) {
-                    const Float4* p = image + static_cast<std::ptrdiff_t>(y0) * w + x0;
-                    a = p[0], b = p[1], c = p[w], d = p[w + 1];
-                } else {
-                    a = texel(x0, y0), b = texel(x0 + 1, y0), c = texel(x0, y0 + 1), d = texel(x0 + 1, y0 + 1);
-                }
-                base = a, along_x = b - a, along_y = c - a, cross = d - c - along_x;
+            Float4 a, b, c, d;
+            if (static_cast<unsigned>(x0) < static_cast<unsigned>(w - 1) &&
+                static_cast<unsigned>(y0) < static_cast<unsigned>(h - 1)) {
+                const Float4* p = image + static_cast<std::ptrdiff_t>(y0) * w + x0;
+                a = p[0], b = p[1], c = p[w], d = p[w + 1];
+            } else {
+                a = texel(x0, y0), b = texel(x0 + 1, y0), c = texel(x0, y0 + 1), d = texel(x0 + 1, y0 + 1);
             }
+            base = a, along_x = b - a, along_y = c - a, cross = d - c - along_x;
         }
-        if (cell_empty) return Float4{0, 0, 0, 0};
         const Float4 fraction = point - floor;
         const Float4 fx = __builtin_shuffle(fraction, Int4{0, 0, 0, 0});
         const Float4 fy = __builtin_shuffle(fraction, Int4{1, 1, 1, 1});
@@ -198,21 +190,9 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
         clear();
         return out;
     }
-    // Per pair of rows (y0, y0 + 1), y0 from -1 to H - 1 at index y0 + 1: the columns either row holds
-    // anything in (none: lo > hi), so that a lookup between two empty stretches stops after one test.
-    std::vector<int> pair_lo(static_cast<std::size_t>(H) + 1), pair_hi(static_cast<std::size_t>(H) + 1);
-    for (long long y0 = -1; y0 < H; ++y0) {
-        long long lo = W, hi = -1;
-        for (long long y = std::max(y0, 0LL); y <= std::min(y0 + 1, H - 1); ++y) {
-            const auto row = static_cast<std::size_t>(y);
-            lo = std::min(lo, row_lo[row]), hi = std::max(hi, row_hi[row]);
-        }
-        const auto pair = static_cast<std::size_t>(y0 + 1);
-        pair_lo[pair] = static_cast<int>(lo), pair_hi[pair] = static_cast<int>(hi);
-    }
     // Bilinear lookups reach one pixel beyond: the open box (lo - 1, hi + 1) in intermediate coordinates.
     const float lo_x = float(bx0 - 1), hi_x = float(bx1 + 1), lo_y = float(by0 - 1), hi_y = float(by1 + 1);
-    const WarpRows rows{&f, image, pair_lo.data(), pair_hi.data(), lo_x, hi_x, lo_y, hi_y, width};
+    const WarpRows rows{&f, image, lo_x, hi_x, lo_y, hi_y, width};
     workers.parallel_for(
         static_cast<std::size_t>(height),
         [&](std::size_t row_index, int) { warp_row(rows, row_index, out.row(static_cast<int>(row_index))); }, 8);
