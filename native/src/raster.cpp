@@ -327,7 +327,7 @@ enum class Varying { Key, KeyAndColour, Highlight, Everything };
 
 // Lit colour = straight colour * gain + highlight, for triangles whose shading does not vary.
 struct AffineShading {
-    float gain[3] = {1, 1, 1}, highlight[3] = {0, 0, 0};
+    Float4 gain{1, 1, 1, 0}, highlight{0, 0, 0, 0};
 };
 
 // A value at the mesh triangle's corners, blended by barycentric coordinates: v0 + b1 (v1 - v0) + b2 (v2 - v0).
@@ -406,7 +406,7 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
         unit_normal(ts.normal, 0, 0, ts.unit_normal);
         if (ts.rgba.constant()) {
             ts.kind = Varying::Highlight;  // only in perspective: orthographic flat triangles are kind Key
-            in.shader->diffuse_gain(ts.unit_normal, ts.shading.gain);
+            ts.shading.gain = in.shader->diffuse_gain(ts.unit_normal);
         }
     }
     return ts;
@@ -441,7 +441,7 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
     Float4 flat{};  // the fragment's lit colour and opacity when they do not vary (kind Highlight: but for it)
     if constexpr (Kind == Varying::Key || Kind == Varying::Highlight) {
         if (!(ts.colour[3] > 0)) return;  // a fully transparent triangle has nothing to composite
-        for (int ch = 0; ch < 3; ++ch) flat[ch] = ts.colour[ch] * ts.shading.gain[ch] + ts.shading.highlight[ch];
+        flat = Float4{ts.colour[0], ts.colour[1], ts.colour[2], 0} * ts.shading.gain + ts.shading.highlight;
         flat[3] = ts.colour[3];
     }
     const EdgeTable edges(t.v);
@@ -466,11 +466,9 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                 colour = flat;
                 return true;
             } else if constexpr (Kind == Varying::Highlight) {
-                float to_eye[3], highlight[3];
+                float to_eye[3];
                 eye_direction(*t.in->view, ts, here[1] * inv, here[2] * inv, to_eye);
-                t.in->shader->specular_highlight(ts.unit_normal, to_eye, highlight);
-                colour = flat;
-                for (int ch = 0; ch < 3; ++ch) colour[ch] += highlight[ch];
+                colour = flat + t.in->shader->specular_highlight(ts.unit_normal, to_eye);  // fourth lane + 0
                 return true;
             } else {
                 const double b1 = here[1] * inv, b2 = here[2] * inv;
@@ -484,8 +482,9 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                     for (int q = 0; q < 3; ++q) rgba[q] = static_cast<float>(ts.rgba.at(q, b1, b2));
                     rgba[3] = static_cast<float>(std::min(alpha, 1.0));
                 }
+                const Float4 straight{rgba[0], rgba[1], rgba[2], 0};
                 if constexpr (Kind == Varying::KeyAndColour) {
-                    for (int ch = 0; ch < 3; ++ch) colour[ch] = rgba[ch] * ts.shading.gain[ch] + ts.shading.highlight[ch];
+                    colour = straight * ts.shading.gain + ts.shading.highlight;
                 } else {
                     // Kind Everything is lit, in single precision like the image (a fragment's latency is mostly
                     // this: square roots and divisions, then the light loop).
@@ -494,7 +493,7 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                         std::copy(ts.unit_normal, ts.unit_normal + 3, normal);
                     else
                         unit_normal(ts.normal, b1, b2, normal);
-                    float gain[3], highlight[3];
+                    Float4 gain, highlight;
                     if constexpr (Perspective) {
                         float to_eye[3];
                         eye_direction(*t.in->view, ts, b1, b2, to_eye);
@@ -502,7 +501,7 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                     } else {
                         t.in->shader->affine(normal, nullptr, gain, highlight);  // the camera's direction
                     }
-                    for (int ch = 0; ch < 3; ++ch) colour[ch] = rgba[ch] * gain[ch] + highlight[ch];
+                    colour = straight * gain + highlight;
                 }
                 colour[3] = rgba[3];
                 return true;

@@ -14,11 +14,8 @@ Shader make_shader(const SceneData& scene, bool enabled, Vec3 camera_forward) {
     s.usual_to_eye = camera_forward * -1.0;  // exactly what CameraView::to_eye gives orthographic cameras
     for (const LightData& light : lights) {
         const Vec3 half = normalized(light.to_light + s.usual_to_eye);
-        Shader::Light terms;
-        for (int q = 0; q < 3; ++q)
-            terms.to_light[q] = static_cast<float>(light.to_light[q]), terms.color[q] = static_cast<float>(light.color[q]),
-            terms.usual_half[q] = static_cast<float>(half[q]);
-        s.light_terms.push_back(terms);
+        auto lanes = [](Vec3 v) { return Float4{static_cast<float>(v.x), static_cast<float>(v.y), static_cast<float>(v.z), 0}; };
+        s.light_terms.push_back({lanes(light.to_light), lanes(light.color), lanes(half)});
     }
     const MaterialData& m = scene.material;
     s.ambient = static_cast<float>(m.ambient), s.diffuse = static_cast<float>(m.diffuse);
@@ -61,10 +58,9 @@ VoxelShading::VoxelShading(const Shader& shader, Vec3 to_eye, float color_scale,
     : unpack{color_scale * kPackedUnit, color_scale * kPackedUnit, color_scale * kPackedUnit, kPackedUnit} {
     table.allocate(kNoNormal + 1);
     workers.parallel_for(kNoNormal + 1, [&](std::size_t index, int) {
-        float gain[3], highlight[3];
-        shader.affine(decode_normal(static_cast<std::uint32_t>(index)), to_eye, gain, highlight);
-        table[index].gain = Float4{gain[0], gain[1], gain[2], 0};
-        table[index].highlight = Float4{highlight[0], highlight[1], highlight[2], 1};
+        Entry& entry = table[index];
+        shader.affine(decode_normal(static_cast<std::uint32_t>(index)), to_eye, entry.gain, entry.highlight);
+        entry.highlight[3] = 1;
     }, 256);
 }
 

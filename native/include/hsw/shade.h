@@ -17,60 +17,63 @@ struct Shader {
     bool enabled = true;
     Vec3 usual_to_eye;  // the camera's own view direction (every orthographic fragment uses it)
     // What lighting reads, in single precision like the image: per light its direction, colour and half vector
-    // for usual_to_eye; the material; its shininess when a whole number up to 256 (raised by squaring), else -1.
+    // for usual_to_eye (fourth lanes 0); the material; its shininess when a whole number up to 256 (raised by
+    // squaring), else -1.
     struct Light {
-        float to_light[3], color[3], usual_half[3];
+        Float4 to_light, color, usual_half;
     };
     std::vector<Light> light_terms;
     float ambient = 0, diffuse = 0, specular = 0, shininess = 0;
     int whole_shininess = -1;
 
-    // Lighting is affine in the colour: lit = c * gain + highlight, per channel, for a unit normal `n` (zero: no
-    // orientation, lit as if facing each light) seen from the unit direction `to_eye`. Inline: the voxel shading
-    // table and every lit fragment call it.
-    void affine(Vec3 n, Vec3 to_eye, float gain[3], float highlight[3]) const {
+    // Lighting is affine in the colour: lit = c * gain + highlight, per channel (fourth lanes 0), for a unit
+    // normal `n` (zero: no orientation, lit as if facing each light) seen from the unit direction `to_eye`.
+    // Inline: the voxel shading table and every lit fragment call it.
+    void affine(Vec3 n, Vec3 to_eye, Float4& gain, Float4& highlight) const {
         const float nv[3] = {static_cast<float>(n.x), static_cast<float>(n.y), static_cast<float>(n.z)};
         const bool usual = to_eye.x == usual_to_eye.x && to_eye.y == usual_to_eye.y && to_eye.z == usual_to_eye.z;
         const float eye[3] = {static_cast<float>(to_eye.x), static_cast<float>(to_eye.y), static_cast<float>(to_eye.z)};
         affine(nv, usual ? nullptr : eye, gain, highlight);
     }
     // The same in single precision, as the fill of lit fragments calls it: `to_eye` null for usual_to_eye.
-    void affine(const float nv[3], const float* to_eye, float gain[3], float highlight[3]) const {
-        diffuse_gain(nv, gain);
-        specular_highlight(nv, to_eye, highlight);
+    void affine(const float nv[3], const float* to_eye, Float4& gain, Float4& highlight) const {
+        gain = diffuse_gain(nv);
+        highlight = specular_highlight(nv, to_eye);
     }
     // The parts of that: the gain does not depend on the view (a flat triangle's is the same at every fragment).
-    void diffuse_gain(const float nv[3], float gain[3]) const {
-        float sum[3] = {0, 0, 0};
+    Float4 diffuse_gain(const float nv[3]) const {
+        if (!enabled) return Float4{1, 1, 1, 0};
+        Float4 sum{0, 0, 0, 0};
         const bool facing = oriented(nv);
-        for (const Light& light : light_terms) {
-            const float lambert = facing ? std::fabs(dot3(nv, light.to_light)) : 1.0f;
-            for (int ch = 0; ch < 3; ++ch) sum[ch] += light.color[ch] * lambert;
-        }
-        for (int ch = 0; ch < 3; ++ch) gain[ch] = enabled ? ambient + diffuse * sum[ch] : 1.0f;
+        for (const Light& light : light_terms)
+            sum += light.color * splat(facing ? std::fabs(dot3(nv, light.to_light)) : 1.0f);
+        return splat(ambient) * Float4{1, 1, 1, 0} + splat(diffuse) * sum;
     }
-    void specular_highlight(const float nv[3], const float* to_eye, float highlight[3]) const {
-        float sum[3] = {0, 0, 0};
+    Float4 specular_highlight(const float nv[3], const float* to_eye) const {
+        Float4 sum{0, 0, 0, 0};
         if (enabled && oriented(nv) && specular > 0)
             for (const Light& light : light_terms) {
-                float half[3];
-                for (int q = 0; q < 3; ++q) half[q] = to_eye ? light.to_light[q] + to_eye[q] : light.usual_half[q];
-                if (to_eye) normalize3(half);
-                const float shine = raised(std::fabs(dot3(nv, half)));
-                for (int ch = 0; ch < 3; ++ch) sum[ch] += light.color[ch] * shine;
+                Float4 half = light.usual_half;
+                if (to_eye) {
+                    float h[3] = {light.to_light[0] + to_eye[0], light.to_light[1] + to_eye[1],
+                                  light.to_light[2] + to_eye[2]};
+                    normalize3(h);
+                    half = Float4{h[0], h[1], h[2], 0};
+                }
+                sum += light.color * splat(raised(std::fabs(dot3(nv, half))));
             }
-        for (int ch = 0; ch < 3; ++ch) highlight[ch] = specular * sum[ch];
+        return splat(specular) * sum;
     }
     // Lights the straight colour `c`.
     void shade(const float c[3], Vec3 n, Vec3 to_eye, float out[3]) const {
-        float gain[3], highlight[3];
+        Float4 gain, highlight;
         affine(n, to_eye, gain, highlight);
         for (int ch = 0; ch < 3; ++ch) out[ch] = c[ch] * gain[ch] + highlight[ch];
     }
 
 private:
-    static float dot3(const float a[3], const float b[3]) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
-    static bool oriented(const float nv[3]) { return dot3(nv, nv) > 0.25f; }  // else lit as if facing each light
+    static float dot3(const float a[3], Float4 b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+    static bool oriented(const float nv[3]) { return nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2] > 0.25f; }  // else lit as if facing each light
     // x ** shininess, by squaring for the usual whole exponents.
     float raised(float x) const {
         if (whole_shininess < 0) return std::pow(x, shininess);

@@ -76,17 +76,20 @@ public:
         RowFill& operator=(const RowFill&) = delete;
         // Inline: called for every fragment; no counter on the usual path (live nodes are the nodes handed out
         // less those on the free list).
-        NodeIndex allocate() {
+        // A node's index, and where it is (`node`).
+        NodeIndex allocate(ZNode*& node) {
             if (state_.free != kNoNode) {
                 const NodeIndex index = state_.free;
-                state_.free = at(index).next;
+                node = &at(index);
+                state_.free = node->next;
                 --state_.free_count;
                 return index;
             }
             // New nodes are written in order, and the arena has left the caches since the last render (the
             // frame's output passes through them): ask for the lines a few nodes ahead, to be written, so that
             // the stores do not wait for them (scan conversion of the Fig. 4 props 10% faster).
-            __builtin_prefetch(nodes_ + state_.used + kWriteAhead, 1);
+            node = nodes_ + state_.used;
+            __builtin_prefetch(node + kWriteAhead, 1);
             return base_ | static_cast<NodeIndex>(state_.used++);
         }
         void release(NodeIndex index) {
@@ -179,10 +182,10 @@ public:
                 insert_into_list(heads[x], head_keys[x], arena, count, key, colour);
                 continue;
             }
-            const NodeIndex node = arena.allocate();
-            write(arena.at(node), key, colour);
-            heads[x] = node;
+            ZNode* node;
+            heads[x] = arena.allocate(node);
             head_keys[x] = key;
+            write(*node, key, colour);
         }
         state.first_key = row_first;
         counts_[band] = count;
@@ -234,9 +237,10 @@ private:
             previous = following, following = node.next;
         }
         ++count.joined;
-        const NodeIndex index = arena.allocate();
-        write(arena.at(index), key, colour);
-        arena.at(index).next = following;
+        ZNode* added;
+        const NodeIndex index = arena.allocate(added);
+        write(*added, key, colour);
+        added->next = following;
         if (previous == kNoNode)
             head = index, head_key = key;
         else
