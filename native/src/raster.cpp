@@ -115,6 +115,18 @@ struct DrawnTriangle {
     int first_band, last_band;
 };
 
+// Fragments of one span lit ahead of their insertion (see light_span), per worker.
+struct SpanLighting {
+    std::vector<Float4> normal, to_eye;  // per group of four fragments: their x, y and z in lanes
+    std::vector<Float4> straight, lit;   // per fragment: straight colour and opacity; lit colour and opacity
+    std::vector<unsigned char> valid;    // per fragment: whether there is one (in front of the eye, not transparent)
+    void resize(std::size_t padded) {
+        if (lit.size() >= padded) return;
+        normal.resize(3 * padded / 4), to_eye.resize(3 * padded / 4);
+        straight.resize(padded), lit.resize(padded), valid.resize(padded);
+    }
+};
+
 // Per worker: scratch for clipping, and the polygon to fill. Cache-line aligned: the polygon's vector is
 // written for every triangle, and two workers' vectors sharing a line made each thread's fill twice as slow.
 struct alignas(64) Setup {
@@ -123,6 +135,7 @@ struct alignas(64) Setup {
     std::vector<ClipPlane> polygon_planes;
     std::vector<ClipVertex> poly, tmp;
     std::vector<ScreenVertex> screen;
+    SpanLighting span;
 };
 
 // Clipped polygon of one triangle in intermediate coordinates; false when nothing is left.
@@ -412,12 +425,6 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
     return ts;
 }
 
-// Perspective: towards the eye from the fragment at barycentrics (b1, b2), unit length in single precision.
-void eye_direction(const CameraView& view, const TriangleShading& ts, double b1, double b2, float out[3]) {
-    for (int q = 0; q < 3; ++q) out[q] = static_cast<float>(view.eye[q] - ts.position.at(q, b1, b2));
-    normalize3(out);
-}
-
 struct TriangleFill {
     const RasterInput* in;
     const TriangleShading* shading;
@@ -425,7 +432,70 @@ struct TriangleFill {
     Plane2 w;
     std::array<Plane2, kAttrs> attr;  // key * w, b1 * w, b2 * w
     int row_begin, row_end, width;
+    SpanLighting* span;  // the worker's (kinds Highlight and Everything)
 };
+
+// Kinds Highlight and Everything light the fragments of a span of at least kLitAheadSpan pixels before they are
+// inserted, four at a time (lane by lane as Shader::affine lights one, so each comes out the same): a fragment's
+// lighting is a long chain of square roots and divisions, and four side by side take little longer than one.
+// Lit planes in perspective: scan conversion -31%; the Fig. 4 sphere's spans are shorter and lit one by one.
+constexpr int kLitAheadSpan = 4;
+
+template <bool Perspective, Varying Kind>
+void light_span(const TriangleFill& t, double ww, const double* interpolants, int count, SpanLighting& out) {
+    const TriangleShading& ts = *t.shading;
+    const Shader& shader = *t.in->shader;
+    const std::size_t padded = (static_cast<std::size_t>(count) + 3) & ~std::size_t{3};
+    out.resize(padded);
+    double val[kAttrs];
+    std::copy(interpolants, interpolants + kAttrs, val);
+    // Per fragment, as the insertion steps through them: the barycentrics, the straight colour, and the
+    // unnormalised normal and direction to the eye, lane by lane.
+    for (std::size_t i = 0; i < padded; ++i) {
+        const bool in_front = !Perspective || ww > 0;
+        const double inv = Perspective && in_front ? 1.0 / ww : 1.0;
+        const double b1 = val[1] * inv, b2 = val[2] * inv;
+        for (int q = 0; q < kAttrs; ++q) val[q] += t.attr[q].vx;
+        if constexpr (Perspective) ww += t.w.vx;
+        bool valid = in_front && i < static_cast<std::size_t>(count);
+        Float4 straight = Float4{ts.colour[0], ts.colour[1], ts.colour[2], ts.colour[3]};
+        if (Kind == Varying::Everything && !ts.one_colour) {
+            const double alpha = ts.rgba.at(3, b1, b2);
+            valid = valid && alpha > 0;
+            for (int q = 0; q < 3; ++q) straight[q] = static_cast<float>(ts.rgba.at(q, b1, b2));
+            straight[3] = static_cast<float>(std::min(alpha, 1.0));
+        } else {
+            valid = valid && ts.colour[3] > 0;
+        }
+        out.valid[i] = valid;
+        out.straight[i] = straight;
+        const std::size_t lane = i & 3, group = 3 * (i >> 2);
+        for (int q = 0; q < 3; ++q) {
+            out.normal[group + q][lane] =
+                ts.flat ? ts.unit_normal[q] : static_cast<float>(ts.normal.at(q, b1, b2));
+            if constexpr (Perspective) out.to_eye[group + q][lane] = static_cast<float>(t.in->view->eye[q] - ts.position.at(q, b1, b2));
+        }
+    }
+    for (std::size_t first = 0; first < padded; first += 4) {
+        Float4* const normal = &out.normal[3 * (first >> 2)];
+        Float4* const to_eye = Perspective ? &out.to_eye[3 * (first >> 2)] : nullptr;
+        if (!ts.flat) normalize_lanes(normal);
+        if (Perspective) normalize_lanes(to_eye);
+        Float4 gain[4], highlight[4];
+        shader.specular_highlight4(normal, to_eye, highlight);
+        if constexpr (Kind == Varying::Highlight) {
+            for (int i = 0; i < 4; ++i) gain[i] = ts.shading.gain;
+        } else {
+            shader.diffuse_gain4(normal, gain);
+        }
+        for (std::size_t i = 0; i < 4; ++i) {
+            const Float4 straight = out.straight[first + i];
+            Float4 lit = Float4{straight[0], straight[1], straight[2], 0} * gain[i] + highlight[i];
+            lit[3] = straight[3];
+            out.lit[first + i] = lit;
+        }
+    }
+}
 
 template <bool Perspective, Varying Kind>
 void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
@@ -438,9 +508,10 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
     double ymin = std::min({a.y, b.y, c.y}), ymax = std::max({a.y, b.y, c.y});
     int y0 = clamped_int(std::ceil(ymin), t.row_begin, t.row_end);
     int y1 = clamped_int(std::ceil(ymax), t.row_begin, t.row_end);
-    Float4 flat{};  // the fragment's lit colour and opacity when they do not vary (kind Highlight: but for it)
-    if constexpr (Kind == Varying::Key || Kind == Varying::Highlight) {
-        if (!(ts.colour[3] > 0)) return;  // a fully transparent triangle has nothing to composite
+    // A fully transparent triangle of one colour has nothing to composite.
+    if ((Kind == Varying::Key || Kind == Varying::Highlight) && !(ts.colour[3] > 0)) return;
+    Float4 flat{};  // kind Key: the fragments' lit colour and opacity
+    if constexpr (Kind == Varying::Key) {
         flat = Float4{ts.colour[0], ts.colour[1], ts.colour[2], 0} * ts.shading.gain + ts.shading.highlight;
         flat[3] = ts.colour[3];
     }
@@ -454,7 +525,13 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
         for (int q = 0; q < used; ++q) val[q] = t.attr[q].v0 + t.attr[q].vx * dx0 + t.attr[q].vy * dy;
         // Fragment x of the span, in order: false where there is none (behind the eye, or fully transparent:
         // nothing to composite). The interpolants step once per pixel, fragment or not.
+        constexpr bool lit = Kind == Varying::Highlight || Kind == Varying::Everything;
+        // Spans of a few pixels (a dense mesh's) are lit fragment by fragment: four lanes would mostly idle.
+        const bool lit_ahead = lit && x1 - x0 >= kLitAheadSpan;
+        if (lit_ahead) light_span<Perspective, Kind>(t, ww, val, x1 - x0, *t.span);
+        std::size_t fragment = 0;  // of the span (kinds lit ahead)
         zlists.insert_row(y, x0, x1, [&](float& key, Float4& colour) {
+            const std::size_t i = lit_ahead ? fragment++ : 0;
             const bool in_front = !Perspective || ww > 0;
             const double inv = Perspective && in_front ? 1.0 / ww : 1.0;
             double here[used];  // this pixel's interpolants; the next pixel's are stepped to at once
@@ -465,45 +542,40 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
             if constexpr (Kind == Varying::Key) {
                 colour = flat;
                 return true;
-            } else if constexpr (Kind == Varying::Highlight) {
-                float to_eye[3];
-                eye_direction(*t.in->view, ts, here[1] * inv, here[2] * inv, to_eye);
-                colour = flat + t.in->shader->specular_highlight(ts.unit_normal, to_eye);  // fourth lane + 0
-                return true;
-            } else {
+            } else if (lit_ahead) {
+                colour = t.span->lit[i];
+                return t.span->valid[i] != 0;
+            } else if constexpr (lit) {
                 const double b1 = here[1] * inv, b2 = here[2] * inv;
-                float rgba[4];
-                if (Kind == Varying::Everything && ts.one_colour) {
-                    if (!(ts.colour[3] > 0)) return false;
-                    std::copy(ts.colour, ts.colour + 4, rgba);
-                } else {
+                Float4 straight{ts.colour[0], ts.colour[1], ts.colour[2], ts.colour[3]};
+                if (Kind == Varying::Everything && !ts.one_colour) {
                     const double alpha = ts.rgba.at(3, b1, b2);
                     if (!(alpha > 0)) return false;
-                    for (int q = 0; q < 3; ++q) rgba[q] = static_cast<float>(ts.rgba.at(q, b1, b2));
-                    rgba[3] = static_cast<float>(std::min(alpha, 1.0));
+                    for (int q = 0; q < 3; ++q) straight[q] = static_cast<float>(ts.rgba.at(q, b1, b2));
+                    straight[3] = static_cast<float>(std::min(alpha, 1.0));
+                } else if (!(ts.colour[3] > 0)) {
+                    return false;
                 }
-                const Float4 straight{rgba[0], rgba[1], rgba[2], 0};
-                if constexpr (Kind == Varying::KeyAndColour) {
-                    colour = straight * ts.shading.gain + ts.shading.highlight;
-                } else {
-                    // Kind Everything is lit, in single precision like the image (a fragment's latency is mostly
-                    // this: square roots and divisions, then the light loop).
-                    float normal[3];
-                    if (ts.flat)
-                        std::copy(ts.unit_normal, ts.unit_normal + 3, normal);
-                    else
-                        unit_normal(ts.normal, b1, b2, normal);
-                    Float4 gain, highlight;
-                    if constexpr (Perspective) {
-                        float to_eye[3];
-                        eye_direction(*t.in->view, ts, b1, b2, to_eye);
-                        t.in->shader->affine(normal, to_eye, gain, highlight);
-                    } else {
-                        t.in->shader->affine(normal, nullptr, gain, highlight);  // the camera's direction
-                    }
-                    colour = straight * gain + highlight;
+                float normal[3], to_eye[3];
+                for (int q = 0; q < 3; ++q) {
+                    normal[q] = ts.flat ? ts.unit_normal[q] : static_cast<float>(ts.normal.at(q, b1, b2));
+                    if constexpr (Perspective) to_eye[q] = static_cast<float>(t.in->view->eye[q] - ts.position.at(q, b1, b2));
                 }
-                colour[3] = rgba[3];
+                if (!ts.flat) normalize3(normal);
+                if constexpr (Perspective) normalize3(to_eye);
+                const Float4 gain = Kind == Varying::Highlight ? ts.shading.gain : t.in->shader->diffuse_gain(normal);
+                colour = Float4{straight[0], straight[1], straight[2], 0} * gain +
+                         t.in->shader->specular_highlight(normal, Perspective ? to_eye : nullptr);
+                colour[3] = straight[3];
+                return true;
+            } else {  // kind KeyAndColour
+                const double b1 = here[1] * inv, b2 = here[2] * inv;
+                const double alpha = ts.rgba.at(3, b1, b2);
+                if (!(alpha > 0)) return false;
+                const Float4 straight{static_cast<float>(ts.rgba.at(0, b1, b2)), static_cast<float>(ts.rgba.at(1, b1, b2)),
+                                      static_cast<float>(ts.rgba.at(2, b1, b2)), 0};
+                colour = straight * ts.shading.gain + ts.shading.highlight;
+                colour[3] = static_cast<float>(std::min(alpha, 1.0));
                 return true;
             }
         });
@@ -512,13 +584,13 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
 
 void rasterize_triangle(const RasterInput& in, const TriangleShading& ts, const ScreenVertex& a,
                         const ScreenVertex& b, const ScreenVertex& c, int row_begin, int row_end, ZlistBuffer& zlists,
-                        int width) {
+                        int width, SpanLighting& span) {
     double det = (b.x - a.x) * (c.y - a.y) - (c.x - a.x) * (b.y - a.y);
     if (!(std::fabs(det) > 1e-300)) return;  // degenerate: covers no pixel centre
     const bool perspective = in.view->perspective;
     TriangleFill t;  // every field set below (no clearing pass first: most triangles draw a pixel or two)
     t.in = &in, t.shading = &ts, t.v[0] = &a, t.v[1] = &b, t.v[2] = &c;
-    t.row_begin = row_begin, t.row_end = row_end, t.width = width;
+    t.row_begin = row_begin, t.row_end = row_end, t.width = width, t.span = &span;
     const double inv_det = 1.0 / det;
     if (perspective) t.w = plane_through(a, b, c, a.w, b.w, c.w, inv_det);  // orthographic fills never read it
     for (int q = 0; q < (ts.kind == Varying::Key ? 1 : kAttrs); ++q)
@@ -629,7 +701,8 @@ RasterCounts rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& work
             if (!setup_polygon(in, mesh, projected[d.mesh], d.triangle, setup)) continue;
             const TriangleShading ts = triangle_shading(in, mesh, d.triangle);
             for (std::size_t v = 1; v + 1 < poly.size(); ++v)
-                rasterize_triangle(in, ts, poly[0], poly[v], poly[v + 1], row_begin, row_end, zlists, f.width);
+                rasterize_triangle(in, ts, poly[0], poly[v], poly[v + 1], row_begin, row_end, zlists, f.width,
+                                   setup.span);
         }
     });
     return {drawn.size(), std::accumulate(culled.begin(), culled.end(), std::size_t{0})};

@@ -1,4 +1,5 @@
 #pragma once
+#include <cstdint>
 // Small fixed-size linear algebra used by every stage (double precision for geometry set-up).
 #include <algorithm>
 #include <array>
@@ -140,6 +141,22 @@ inline void normalize3(float v[3]) {
         const float inverse = 1.0f / std::sqrt(length2);
         for (int q = 0; q < 3; ++q) v[q] *= inverse;
     }
+}
+
+// Four directions at once, lane i of v[0], v[1], v[2] being direction i's x, y and z: normalize3 lane by lane, with
+// the same operations (so each lane comes out exactly as normalize3 makes it).
+typedef std::int32_t Int4 __attribute__((vector_size(16)));
+inline Float4 dot_lanes(const Float4 a[3], const Float4 b[3]) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+inline void normalize_lanes(Float4 v[3]) {
+    const Float4 length2 = dot_lanes(v, v);
+#if defined(__SSE__)
+    const Float4 root = __builtin_ia32_sqrtps(length2);
+#else
+    const Float4 root{std::sqrt(length2[0]), std::sqrt(length2[1]), std::sqrt(length2[2]), std::sqrt(length2[3])};
+#endif
+    const Float4 inverse = splat(1.0f) / root;
+    const Int4 nonzero = length2 > splat(0.0f);
+    for (int q = 0; q < 3; ++q) v[q] = nonzero ? v[q] * inverse : v[q];
 }
 
 // "Over" for front-to-back compositing of premultiplied colour.

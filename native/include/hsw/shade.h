@@ -64,6 +64,36 @@ struct Shader {
             }
         return splat(specular) * sum;
     }
+    // The same for four fragments at once, lane by lane with the same operations as above (so that each comes
+    // out exactly as affine() makes it): lanes of n[0], n[1], n[2] are the unit normals' x, y, z, and of
+    // to_eye[0..2] the directions' (null: usual_to_eye); gain[i] and highlight[i] are lane i's.
+    void diffuse_gain4(const Float4 n[3], Float4 gain[4]) const {
+        Float4 sum[4] = {};
+        const Int4 facing = oriented_lanes(n);
+        for (const Light& light : light_terms) {
+            const Float4 to_light[3] = {splat(light.to_light[0]), splat(light.to_light[1]), splat(light.to_light[2])};
+            const Float4 lambert = facing ? magnitude(dot_lanes(n, to_light)) : splat(1.0f);
+            for (int i = 0; i < 4; ++i) sum[i] += light.color * splat(lambert[i]);
+        }
+        for (int i = 0; i < 4; ++i)
+            gain[i] = enabled ? splat(ambient) * Float4{1, 1, 1, 0} + splat(diffuse) * sum[i] : Float4{1, 1, 1, 0};
+    }
+    void specular_highlight4(const Float4 n[3], const Float4* to_eye, Float4 highlight[4]) const {
+        Float4 sum[4] = {};
+        if (enabled && specular > 0) {
+            const Int4 facing = oriented_lanes(n);
+            for (const Light& light : light_terms) {
+                Float4 half[3];
+                for (int q = 0; q < 3; ++q) half[q] = to_eye ? splat(light.to_light[q]) + to_eye[q] : splat(light.usual_half[q]);
+                if (to_eye) normalize_lanes(half);
+                const Float4 shine = raised_lanes(magnitude(dot_lanes(n, half)));
+                for (int i = 0; i < 4; ++i)
+                    if (facing[i]) sum[i] += light.color * splat(shine[i]);
+            }
+        }
+        for (int i = 0; i < 4; ++i) highlight[i] = splat(specular) * sum[i];
+    }
+
     // Lights the straight colour `c`.
     void shade(const float c[3], Vec3 n, Vec3 to_eye, float out[3]) const {
         Float4 gain, highlight;
@@ -74,6 +104,15 @@ struct Shader {
 private:
     static float dot3(const float a[3], Float4 b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
     static bool oriented(const float nv[3]) { return nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2] > 0.25f; }  // else lit as if facing each light
+    static Int4 oriented_lanes(const Float4 n[3]) { return dot_lanes(n, n) > splat(0.25f); }
+    static Float4 magnitude(Float4 v) { return reinterpret_cast<Float4>(reinterpret_cast<Int4>(v) & 0x7FFFFFFF); }
+    Float4 raised_lanes(Float4 x) const {
+        if (whole_shininess < 0) return Float4{raised(x[0]), raised(x[1]), raised(x[2]), raised(x[3])};
+        Float4 result = splat(1.0f), base = x;
+        for (unsigned e = static_cast<unsigned>(whole_shininess); e; e >>= 1, base *= base)
+            if (e & 1) result *= base;
+        return result;
+    }
     // x ** shininess, by squaring for the usual whole exponents.
     float raised(float x) const {
         if (whole_shininess < 0) return std::pow(x, shininess);
