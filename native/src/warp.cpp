@@ -4,6 +4,8 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <limits>
+#include <tuple>
 
 #if defined(__SSE4_1__)
 #include <smmintrin.h>
@@ -105,6 +107,39 @@ HSW_CPU_CLONES void warp_row(const WarpRows& rows, std::size_t row_index, float*
         // are monotonic in px), so that the loop below needs no test.
         while (px_begin < px_end && !in_box(at(px_begin))) ++px_begin;
         while (px_end > px_begin && !in_box(at(px_end - 1))) --px_end;
+    } else {
+        // Perspective: the row's line maps to a line, and the pixels whose point lies in the box, on the side of
+        // the eye, to an interval of px on either side of where the denominator changes sign. Each condition is
+        // a half-line in px once multiplied by the denominator (of sign s): solved in double, widened by two
+        // pixels for rounding, and the loop below tests every pixel in it exactly.
+        double first = std::numeric_limits<double>::infinity(), last = -first;
+        for (const double s : {1.0, -1.0}) {
+            double lo = -1.0, hi = double(width);
+            auto keep = [&](double a, double b) {  // px where a + b px > 0
+                if (b == 0) {
+                    if (!(a > 0)) lo = hi + 1;
+                } else if (b > 0) {
+                    lo = std::max(lo, -a / b);
+                } else {
+                    hi = std::min(hi, -a / b);
+                }
+            };
+            keep(s * nw, s * dw);
+            keep(nv, dv);
+            for (const auto& [n, dn, scale, origin, box_lo, box_hi] :
+                 {std::tuple{ni, di, f.scale_i, f.origin_x, lo_x, hi_x}, std::tuple{nj, dj, f.scale_j, f.origin_y, lo_y, hi_y}}) {
+                const double below = double(box_lo) + origin, above = double(box_hi) + origin;
+                keep(s * (scale * n - below * nw), s * (scale * dn - below * dw));
+                keep(s * (above * nw - scale * n), s * (above * dw - scale * dn));
+            }
+            if (lo <= hi) first = std::min(first, lo), last = std::max(last, hi);
+        }
+        if (!(first <= last)) {
+            row.zeros(0, width);
+            return;
+        }
+        px_begin = clamped_int(std::floor(first) - 2, 0, width);
+        px_end = clamped_int(std::ceil(last) + 3, px_begin, width);
     }
     row.zeros(0, px_begin);
     row.zeros(px_end, width);
