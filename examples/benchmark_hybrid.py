@@ -1,7 +1,9 @@
 """What props cost: brainsmall alone vs with the paper's Fig. 4 props vs with a 100k-triangle translucent prop
 inside (not a test; prints a side-by-side table with ratios measured in one run).
 
-    python examples/benchmark_hybrid.py [--size 512] [--frames 24] [--threads 1] [--repeats 3] [--chunk 8]
+    python examples/benchmark_hybrid.py [--size 512] [--frames 24] [--threads 1] [--repeats 3] [--chunk 8] [--fov 28]
+
+Orthographic views unless --fov gives a perspective camera's field of view (degrees), as Blender's cameras are.
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=3, help="passes over the views (default 3)")
     parser.add_argument("--chunk", type=int, default=8, help="views per scene in a round (default 8)")
+    parser.add_argument("--fov", type=float, default=None, help="perspective views with this field of view")
     args = parser.parse_args()
     if not paper_figures.BRAINSMALL.exists():
         print(f"brainsmall.den not found at {paper_figures.BRAINSMALL}: nothing to benchmark")
@@ -73,8 +76,11 @@ def main() -> int:
     for n in range(args.frames):
         a = np.radians(360.0 * n / args.frames)
         eye = (4 * extent * np.sin(a), -4 * extent * np.cos(a), 0.6 * extent)
-        cameras.append(hsw.Camera.look_at(eye, (0, 0, 0), width=args.size, height=args.size, ortho_scale=extent))
-    print(f"brainsmall at {args.size}x{args.size}, {args.frames} views around the head, threads={args.threads}, "
+        cameras.append(hsw.Camera.look_at(eye, (0, 0, 0), width=args.size, height=args.size,
+                                          ortho_scale=None if args.fov else extent, fov_degrees=args.fov))
+    projection = f"perspective ({args.fov:g} degrees)" if args.fov else "orthographic"
+    print(f"brainsmall at {args.size}x{args.size}, {args.frames} {projection} views around the head, "
+          f"threads={args.threads}, "
           "VolPack's classification (min voxel opacity 0.05, max ray opacity 0.95);\n"
           f"median ms per frame over {args.repeats} passes; rounds of {args.chunk} views per scene in turn, ratio ="
           " median of the rounds' ratios")
