@@ -516,6 +516,11 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
         flat[3] = ts.colour[3];
     }
     const EdgeTable edges(t.v);
+    // The steps along a row, in locals: the fragments' stores (memcpy) may alias anything the fill reads
+    // through a pointer, which was then reloaded for every fragment.
+    double step[used];
+    for (int q = 0; q < used; ++q) step[q] = t.attr[q].vx;
+    const double w_step = Perspective ? t.w.vx : 0.0;  // orthographic fills leave t.w unset
     for (int y = y0, x0, x1; y < y1; ++y) {
         if (!edges.row_span(y, t.width, x0, x1)) continue;
         // Step the interpolants along the span (premultiplied by w, see ScreenVertex).
@@ -535,8 +540,8 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
             const bool in_front = !Perspective || ww > 0;
             const double inv = Perspective && in_front ? 1.0 / ww : 1.0;
             double here[used];  // this pixel's interpolants; the next pixel's are stepped to at once
-            for (int q = 0; q < used; ++q) here[q] = val[q], val[q] += t.attr[q].vx;
-            if constexpr (Perspective) ww += t.w.vx;
+            for (int q = 0; q < used; ++q) here[q] = val[q], val[q] += step[q];
+            if constexpr (Perspective) ww += w_step;
             if (!in_front) return false;
             key = static_cast<float>(here[0] * inv);
             if constexpr (Kind == Varying::Key) {

@@ -78,7 +78,7 @@ public:
         // less those on the free list).
         // A node's index, and where it is (`node`).
         NodeIndex allocate(ZNode*& node) {
-            if (state_.free != kNoNode) {
+            if (__builtin_expect(state_.free != kNoNode, 0)) {  // only the z-flag rule frees nodes
                 const NodeIndex index = state_.free;
                 node = &at(index);
                 state_.free = node->next;
