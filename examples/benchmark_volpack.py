@@ -535,7 +535,7 @@ def main(argv: list[str] | None = None) -> int:
                       for first in range(0, args.frames, args.chunk)]
             volpack, entry, rows = combine_rounds(rounds)
             results["volumes"][tag] = entry
-            print_table(tag, rows, volpack, entry["ours"], cores, args)
+            print_table(tag, rows, volpack, entry["ours"], cores, args, targets=dims == parse_dims(ORIGINAL))
             if volpack is not None and volpack["frame"]:
                 print("  " + check_camera(next(iter(volpack["frame"].values())), dims))
     if args.out is not None:
@@ -626,7 +626,9 @@ def combine_rounds(rounds: list[dict[str, Any]]) -> tuple[dict[str, Any] | None,
 
 
 def print_table(tag: str, rows: list[dict[str, Any]], volpack: dict[str, Any] | None,
-                ours: dict[str, Any], cores: int, args: argparse.Namespace) -> None:
+                ours: dict[str, Any], cores: int, args: argparse.Namespace, targets: bool) -> None:
+    """`targets`: the issue's targets are for this volume (brainsmall itself); upsampled ones are
+    reported against the same bounds for comparison."""
     print()
     who = f"VolPack {args.volpack_color} shader (1 thread)" if volpack is not None else "VolPack absent"
     print(f"brainsmall {tag}: {who} vs ours (1 thread / all {cores} cores); median ms/frame, "
@@ -678,7 +680,8 @@ def print_table(tag: str, rows: list[dict[str, Any]], volpack: dict[str, Any] | 
         if r["size"] != 512 or "volpack" not in r or "sr1_t1" not in r:
             continue
         one, all_ = r["sr1_t1_ratio"], r["sr1_t0_ratio"]
-        line = (f"  targets at 512 px, sampling_rate=1: 1 thread {one:.2f}x (<= 1.0x: "
+        heading = "targets" if targets else "for comparison (the targets are brainsmall's)"
+        line = (f"  {heading} at 512 px, sampling_rate=1: 1 thread {one:.2f}x (<= 1.0x: "
                 f"{'met' if one <= 1.0 else 'NOT met'}), all cores {all_:.2f}x (<= 0.6x: "
                 f"{'met' if all_ <= 0.6 else 'NOT met'})")
         if classify is not None and volpack is not None:
