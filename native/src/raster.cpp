@@ -119,11 +119,12 @@ struct DrawnTriangle {
 struct SpanLighting {
     std::vector<Float4> normal, to_eye;  // per group of four fragments: their x, y and z in lanes
     std::vector<Float4> straight, lit;   // per fragment: straight colour and opacity; lit colour and opacity
+    std::vector<float> key;              // per fragment: its depth key
     std::vector<unsigned char> valid;    // per fragment: whether there is one (in front of the eye, not transparent)
     void resize(std::size_t padded) {
         if (lit.size() >= padded) return;
         normal.resize(3 * padded / 4), to_eye.resize(3 * padded / 4);
-        straight.resize(padded), lit.resize(padded), valid.resize(padded);
+        straight.resize(padded), lit.resize(padded), key.resize(padded), valid.resize(padded);
     }
 };
 
@@ -455,6 +456,7 @@ void light_span(const TriangleFill& t, double ww, const double* interpolants, in
         const bool in_front = !Perspective || ww > 0;
         const double inv = Perspective && in_front ? 1.0 / ww : 1.0;
         const double b1 = val[1] * inv, b2 = val[2] * inv;
+        out.key[i] = static_cast<float>(val[0] * inv);
         for (int q = 0; q < kAttrs; ++q) val[q] += t.attr[q].vx;
         if constexpr (Perspective) ww += t.w.vx;
         bool valid = in_front && i < static_cast<std::size_t>(count);
@@ -536,7 +538,11 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
         if (lit_ahead) light_span<Perspective, Kind>(t, ww, val, x1 - x0, *t.span);
         std::size_t fragment = 0;  // of the span (kinds lit ahead)
         zlists.insert_row(y, x0, x1, [&](float& key, Float4& colour) {
-            const std::size_t i = lit_ahead ? fragment++ : 0;
+            if (lit_ahead) {
+                const std::size_t i = fragment++;
+                key = t.span->key[i], colour = t.span->lit[i];
+                return t.span->valid[i] != 0;
+            }
             const bool in_front = !Perspective || ww > 0;
             const double inv = Perspective && in_front ? 1.0 / ww : 1.0;
             double here[used];  // this pixel's interpolants; the next pixel's are stepped to at once
@@ -547,9 +553,6 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
             if constexpr (Kind == Varying::Key) {
                 colour = flat;
                 return true;
-            } else if (lit_ahead) {
-                colour = t.span->lit[i];
-                return t.span->valid[i] != 0;
             } else if constexpr (lit) {
                 const double b1 = here[1] * inv, b2 = here[2] * inv;
                 Float4 straight{ts.colour[0], ts.colour[1], ts.colour[2], ts.colour[3]};
