@@ -83,7 +83,11 @@ inline void volume_piece(Float4& acc, Float4 sample, float a, float b, float lo,
     composite_over(acc, corrected(sample, length >= 1.0f ? e : e * length));
 }
 
-inline void fragment_over(Float4& acc, const ZNode& n) { composite_over(acc, Float4{n.r * n.a, n.g * n.a, n.b * n.a, n.a}); }
+inline void fragment_over(Float4& acc, const ZNode& n) {
+    Float4 colour;  // premultiplied
+    std::memcpy(&colour, &n.r, sizeof colour);
+    composite_over(acc, colour);
+}
 
 struct Interval {
     int lo, hi;

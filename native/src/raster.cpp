@@ -118,7 +118,7 @@ struct DrawnTriangle {
 // Fragments of one span lit ahead of their insertion (see light_span), per worker.
 struct SpanLighting {
     std::vector<Float4> normal, to_eye;  // per group of four fragments: their x, y and z in lanes
-    std::vector<Float4> straight, lit;   // per fragment: straight colour and opacity; lit colour and opacity
+    std::vector<Float4> straight, lit;   // per fragment: straight colour and opacity; lit and premultiplied
     std::vector<float> key;              // per fragment: its depth key
     std::vector<unsigned char> valid;    // per fragment: whether there is one (in front of the eye, not transparent)
     void resize(std::size_t padded) {
@@ -492,9 +492,8 @@ void light_span(const TriangleFill& t, double ww, const double* interpolants, in
         }
         for (std::size_t i = 0; i < 4; ++i) {
             const Float4 straight = out.straight[first + i];
-            Float4 lit = Float4{straight[0], straight[1], straight[2], 0} * gain[i] + highlight[i];
-            lit[3] = straight[3];
-            out.lit[first + i] = lit;
+            out.lit[first + i] =
+                premultiplied(Float4{straight[0], straight[1], straight[2], 0} * gain[i] + highlight[i], straight[3]);
         }
     }
 }
@@ -512,11 +511,10 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
     int y1 = clamped_int(std::ceil(ymax), t.row_begin, t.row_end);
     // A fully transparent triangle of one colour has nothing to composite.
     if ((Kind == Varying::Key || Kind == Varying::Highlight) && !(ts.colour[3] > 0)) return;
-    Float4 flat{};  // kind Key: the fragments' lit colour and opacity
-    if constexpr (Kind == Varying::Key) {
-        flat = Float4{ts.colour[0], ts.colour[1], ts.colour[2], 0} * ts.shading.gain + ts.shading.highlight;
-        flat[3] = ts.colour[3];
-    }
+    Float4 flat{};  // kind Key: the fragments' lit colour, premultiplied
+    if constexpr (Kind == Varying::Key)
+        flat = premultiplied(Float4{ts.colour[0], ts.colour[1], ts.colour[2], 0} * ts.shading.gain + ts.shading.highlight,
+                             ts.colour[3]);
     const EdgeTable edges(t.v);
     // The steps along a row, in locals: the fragments' stores (memcpy) may alias anything the fill reads
     // through a pointer, which was then reloaded for every fragment.
@@ -572,9 +570,9 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                 if (!ts.flat) normalize3(normal);
                 if constexpr (Perspective) normalize3(to_eye);
                 const Float4 gain = Kind == Varying::Highlight ? ts.shading.gain : t.in->shader->diffuse_gain(normal);
-                colour = Float4{straight[0], straight[1], straight[2], 0} * gain +
-                         t.in->shader->specular_highlight(normal, Perspective ? to_eye : nullptr);
-                colour[3] = straight[3];
+                colour = premultiplied(Float4{straight[0], straight[1], straight[2], 0} * gain +
+                                           t.in->shader->specular_highlight(normal, Perspective ? to_eye : nullptr),
+                                       straight[3]);
                 return true;
             } else {  // kind KeyAndColour
                 const double b1 = here[1] * inv, b2 = here[2] * inv;
@@ -582,8 +580,8 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                 if (!(alpha > 0)) return false;
                 const Float4 straight{static_cast<float>(ts.rgba.at(0, b1, b2)), static_cast<float>(ts.rgba.at(1, b1, b2)),
                                       static_cast<float>(ts.rgba.at(2, b1, b2)), 0};
-                colour = straight * ts.shading.gain + ts.shading.highlight;
-                colour[3] = static_cast<float>(std::min(alpha, 1.0));
+                colour = premultiplied(straight * ts.shading.gain + ts.shading.highlight,
+                                       static_cast<float>(std::min(alpha, 1.0)));
                 return true;
             }
         });

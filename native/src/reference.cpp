@@ -74,7 +74,8 @@ void mesh_hits(const PreparedScene& prep, Vec3 o, Vec3 d, double t_min, std::vec
                 n = normalized(s);
             }
             const Float4 c = shade_hit(prep.mesh_shader, mesh.lit, rgba, n, o + d * t, prep.view);
-            hits.push_back({t, ZNode{float(t), c[0], c[1], c[2], c[3], kNoNode}});
+            const Float4 lit = premultiplied(c, c[3]);
+            hits.push_back({t, ZNode{float(t), lit[0], lit[1], lit[2], lit[3], kNoNode}});
         }
     }
     std::sort(hits.begin(), hits.end(), [](const Hit& a, const Hit& b) {
@@ -202,7 +203,7 @@ Image render_reference(const SceneData& scene, const RenderSettings& settings, d
                         t = hits[h].t;
                     }
                     const ZNode& n = hits[h].fragment;
-                    composite_over(acc, Float4{n.r * n.a, n.g * n.a, n.b * n.a, n.a});
+                    composite_over(acc, Float4{n.r, n.g, n.b, n.a});
                 }
             };
             double t = -std::numeric_limits<double>::infinity();

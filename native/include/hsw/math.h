@@ -159,6 +159,13 @@ inline void normalize_lanes(Float4 v[3]) {
     for (int q = 0; q < 3; ++q) v[q] = nonzero ? v[q] * inverse : v[q];
 }
 
+// A lit colour (fourth lane ignored) of opacity `alpha`, premultiplied.
+inline Float4 premultiplied(Float4 colour, float alpha) {
+    Float4 p = colour * splat(alpha);
+    p[3] = alpha;
+    return p;
+}
+
 // "Over" for front-to-back compositing of premultiplied colour.
 inline void composite_over(Float4& acc, Float4 sample) { acc += splat(1.0f - acc[3]) * sample; }
 

@@ -23,7 +23,7 @@ constexpr NodeIndex kNoNode = 0xFFFFFFFFu;
 
 struct ZNode {
     float key;         // depth along the compositing direction (sign * k)
-    float r, g, b, a;  // lit straight colour and opacity
+    float r, g, b, a;  // lit colour premultiplied by its opacity, and the opacity (as compositing reads them)
     NodeIndex next;    // kNoNode: the last of its list
 };
 
@@ -153,7 +153,7 @@ public:
     int band_rows() const { return band_rows_; }
     // Inserts the fragments of pixels [x_begin, x_end) of row y, left to right: `fragment_at(key, colour)` is
     // called once per pixel, in order, and returns false where the pixel has none, else sets its depth and
-    // straight colour and opacity. Only the thread owning y's band may call this. A pixel's first fragment is
+    // premultiplied colour and opacity. Only the thread owning y's band may call this. A pixel's first fragment is
     // placed here (the usual case), the others by insert_into_list.
     template <class FragmentAt>
     void insert_row(int y, int x_begin, int x_end, FragmentAt&& fragment_at) {
