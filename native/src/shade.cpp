@@ -2,7 +2,9 @@
 
 #include "hsw/parallel.h"
 
+#include <algorithm>
 #include <cmath>
+#include <vector>
 
 namespace hsw {
 
@@ -54,14 +56,50 @@ Vec3 decode_normal(std::uint32_t code) {
     return normalized(n);
 }
 
+namespace {
+
+// Every code's unit normal in single precision, as Shader::affine takes it: decoded once per process (the
+// encoding is fixed), not for every render's table.
+const std::vector<float>& decoded_normals() {
+    static const std::vector<float> normals = [] {
+        std::vector<float> out(3 * (kNoNormal + 1));
+        for (std::uint32_t code = 0; code <= kNoNormal; ++code) {
+            const Vec3 n = decode_normal(code);
+            out[3 * code] = static_cast<float>(n.x), out[3 * code + 1] = static_cast<float>(n.y);
+            out[3 * code + 2] = static_cast<float>(n.z);
+        }
+        return out;
+    }();
+    return normals;
+}
+
+}  // namespace
+
 VoxelShading::VoxelShading(const Shader& shader, Vec3 to_eye, float color_scale, Workers& workers)
     : unpack{color_scale * kPackedUnit, color_scale * kPackedUnit, color_scale * kPackedUnit, kPackedUnit} {
-    table.allocate(kNoNormal + 1);
-    workers.parallel_for(kNoNormal + 1, [&](std::size_t index, int) {
-        Entry& entry = table[index];
-        shader.affine(decode_normal(static_cast<std::uint32_t>(index)), to_eye, entry.gain, entry.highlight);
-        entry.highlight[3] = 1;
-    }, 256);
+    constexpr std::size_t kCodes = kNoNormal + 1;
+    table.allocate(kCodes);
+    const std::vector<float>& normals = decoded_normals();
+    // Four codes at a time, each lit exactly as Shader::affine lights one (see diffuse_gain4).
+    const bool usual = to_eye.x == shader.usual_to_eye.x && to_eye.y == shader.usual_to_eye.y &&
+                       to_eye.z == shader.usual_to_eye.z;
+    const Float4 eye[3] = {splat(static_cast<float>(to_eye.x)), splat(static_cast<float>(to_eye.y)),
+                           splat(static_cast<float>(to_eye.z))};
+    workers.parallel_for((kCodes + 3) / 4, [&](std::size_t group, int) {
+        Float4 n[3];
+        for (std::size_t lane = 0; lane < 4; ++lane) {
+            const std::size_t code = std::min(4 * group + lane, kCodes - 1);  // the last group is padded
+            for (int q = 0; q < 3; ++q) n[q][lane] = normals[3 * code + static_cast<std::size_t>(q)];
+        }
+        Float4 gain[4], highlight[4];
+        shader.diffuse_gain4(n, gain);
+        shader.specular_highlight4(n, usual ? nullptr : eye, highlight);
+        for (std::size_t lane = 0; lane < 4 && 4 * group + lane < kCodes; ++lane) {
+            Entry& entry = table[4 * group + lane];
+            entry.gain = gain[lane], entry.highlight = highlight[lane];
+            entry.highlight[3] = 1;
+        }
+    }, 64);
 }
 
 }  // namespace hsw
