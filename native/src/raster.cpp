@@ -442,6 +442,26 @@ struct TriangleFill {
 // Lit planes in perspective: scan conversion -31%; the Fig. 4 sphere's spans are shorter and lit one by one.
 constexpr int kLitAheadSpan = 4;
 
+// What lighting a fragment of kind Highlight or Everything at barycentrics (b1, b2) starts from: its straight
+// colour and opacity, its normal (flat triangles: the face's, unit length; else blended, not yet unit length) and
+// in perspective its direction to the eye (not yet unit length). False where it is fully transparent.
+template <bool Perspective, Varying Kind>
+bool surface_at(const TriangleShading& ts, const CameraView& view, double b1, double b2, Float4& straight,
+                float normal[3], float to_eye[3]) {
+    for (int q = 0; q < 3; ++q) {
+        normal[q] = ts.flat ? ts.unit_normal[q] : static_cast<float>(ts.normal.at(q, b1, b2));
+        if constexpr (Perspective) to_eye[q] = static_cast<float>(view.eye[q] - ts.position.at(q, b1, b2));
+    }
+    straight = Float4{ts.colour[0], ts.colour[1], ts.colour[2], ts.colour[3]};
+    if (Kind == Varying::Everything && !ts.one_colour) {
+        const double alpha = ts.rgba.at(3, b1, b2);
+        for (int q = 0; q < 3; ++q) straight[q] = static_cast<float>(ts.rgba.at(q, b1, b2));
+        straight[3] = static_cast<float>(std::min(alpha, 1.0));
+        return alpha > 0;
+    }
+    return ts.colour[3] > 0;
+}
+
 template <bool Perspective, Varying Kind>
 void light_span(const TriangleFill& t, double ww, const double* interpolants, int count, SpanLighting& out) {
     const TriangleShading& ts = *t.shading;
@@ -459,24 +479,13 @@ void light_span(const TriangleFill& t, double ww, const double* interpolants, in
         out.key[i] = static_cast<float>(val[0] * inv);
         for (int q = 0; q < kAttrs; ++q) val[q] += t.attr[q].vx;
         if constexpr (Perspective) ww += t.w.vx;
-        bool valid = in_front && i < static_cast<std::size_t>(count);
-        Float4 straight = Float4{ts.colour[0], ts.colour[1], ts.colour[2], ts.colour[3]};
-        if (Kind == Varying::Everything && !ts.one_colour) {
-            const double alpha = ts.rgba.at(3, b1, b2);
-            valid = valid && alpha > 0;
-            for (int q = 0; q < 3; ++q) straight[q] = static_cast<float>(ts.rgba.at(q, b1, b2));
-            straight[3] = static_cast<float>(std::min(alpha, 1.0));
-        } else {
-            valid = valid && ts.colour[3] > 0;
-        }
-        out.valid[i] = valid;
+        Float4 straight;
+        float normal[3], to_eye[3] = {0, 0, 0};
+        const bool opaque_enough = surface_at<Perspective, Kind>(ts, *t.in->view, b1, b2, straight, normal, to_eye);
+        out.valid[i] = opaque_enough && in_front && i < static_cast<std::size_t>(count);
         out.straight[i] = straight;
         const std::size_t lane = i & 3, group = 3 * (i >> 2);
-        for (int q = 0; q < 3; ++q) {
-            out.normal[group + q][lane] =
-                ts.flat ? ts.unit_normal[q] : static_cast<float>(ts.normal.at(q, b1, b2));
-            if constexpr (Perspective) out.to_eye[group + q][lane] = static_cast<float>(t.in->view->eye[q] - ts.position.at(q, b1, b2));
-        }
+        for (int q = 0; q < 3; ++q) out.normal[group + q][lane] = normal[q], out.to_eye[group + q][lane] = to_eye[q];
     }
     for (std::size_t first = 0; first < padded; first += 4) {
         Float4* const normal = &out.normal[3 * (first >> 2)];
@@ -552,21 +561,10 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                 colour = flat;
                 return true;
             } else if constexpr (lit) {
-                const double b1 = here[1] * inv, b2 = here[2] * inv;
-                Float4 straight{ts.colour[0], ts.colour[1], ts.colour[2], ts.colour[3]};
-                if (Kind == Varying::Everything && !ts.one_colour) {
-                    const double alpha = ts.rgba.at(3, b1, b2);
-                    if (!(alpha > 0)) return false;
-                    for (int q = 0; q < 3; ++q) straight[q] = static_cast<float>(ts.rgba.at(q, b1, b2));
-                    straight[3] = static_cast<float>(std::min(alpha, 1.0));
-                } else if (!(ts.colour[3] > 0)) {
-                    return false;
-                }
+                Float4 straight;
                 float normal[3], to_eye[3];
-                for (int q = 0; q < 3; ++q) {
-                    normal[q] = ts.flat ? ts.unit_normal[q] : static_cast<float>(ts.normal.at(q, b1, b2));
-                    if constexpr (Perspective) to_eye[q] = static_cast<float>(t.in->view->eye[q] - ts.position.at(q, b1, b2));
-                }
+                if (!surface_at<Perspective, Kind>(ts, *t.in->view, here[1] * inv, here[2] * inv, straight, normal, to_eye))
+                    return false;
                 if (!ts.flat) normalize3(normal);
                 if constexpr (Perspective) normalize3(to_eye);
                 const Float4 gain = Kind == Varying::Highlight ? ts.shading.gain : t.in->shader->diffuse_gain(normal);
