@@ -522,8 +522,8 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
     if ((Kind == Varying::Key || Kind == Varying::Highlight) && !(ts.colour[3] > 0)) return;
     Float4 flat{};  // kind Key: the fragments' lit colour, premultiplied
     if constexpr (Kind == Varying::Key)
-        flat = premultiplied(Float4{ts.colour[0], ts.colour[1], ts.colour[2], 0} * ts.shading.gain + ts.shading.highlight,
-                             ts.colour[3]);
+        flat = premultiplied(
+            Float4{ts.colour[0], ts.colour[1], ts.colour[2], 0} * ts.shading.gain + ts.shading.highlight, ts.colour[3]);
     const EdgeTable edges(t.v);
     // The steps along a row, in locals: the fragments' stores (memcpy) may alias anything the fill reads
     // through a pointer, which was then reloaded for every fragment.
@@ -563,8 +563,8 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
             } else if constexpr (lit) {
                 Float4 straight;
                 float normal[3], to_eye[3];
-                if (!surface_at<Perspective, Kind>(ts, *t.in->view, here[1] * inv, here[2] * inv, straight, normal, to_eye))
-                    return false;
+                const double b1 = here[1] * inv, b2 = here[2] * inv;
+                if (!surface_at<Perspective, Kind>(ts, *t.in->view, b1, b2, straight, normal, to_eye)) return false;
                 if (!ts.flat) normalize3(normal);
                 if constexpr (Perspective) normalize3(to_eye);
                 const Float4 gain = Kind == Varying::Highlight ? ts.shading.gain : t.in->shader->diffuse_gain(normal);
@@ -576,7 +576,8 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                 const double b1 = here[1] * inv, b2 = here[2] * inv;
                 const double alpha = ts.rgba.at(3, b1, b2);
                 if (!(alpha > 0)) return false;
-                const Float4 straight{static_cast<float>(ts.rgba.at(0, b1, b2)), static_cast<float>(ts.rgba.at(1, b1, b2)),
+                const Float4 straight{static_cast<float>(ts.rgba.at(0, b1, b2)),
+                                      static_cast<float>(ts.rgba.at(1, b1, b2)),
                                       static_cast<float>(ts.rgba.at(2, b1, b2)), 0};
                 colour = premultiplied(straight * ts.shading.gain + ts.shading.highlight,
                                        static_cast<float>(std::min(alpha, 1.0)));

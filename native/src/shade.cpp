@@ -16,7 +16,9 @@ Shader make_shader(const SceneData& scene, bool enabled, Vec3 camera_forward) {
     s.usual_to_eye = camera_forward * -1.0;  // exactly what CameraView::to_eye gives orthographic cameras
     for (const LightData& light : lights) {
         const Vec3 half = normalized(light.to_light + s.usual_to_eye);
-        auto lanes = [](Vec3 v) { return Float4{static_cast<float>(v.x), static_cast<float>(v.y), static_cast<float>(v.z), 0}; };
+        auto lanes = [](Vec3 v) {
+            return Float4{static_cast<float>(v.x), static_cast<float>(v.y), static_cast<float>(v.z), 0};
+        };
         s.light_terms.push_back({lanes(light.to_light), lanes(light.color), lanes(half)});
     }
     const MaterialData& m = scene.material;

@@ -17,7 +17,6 @@ namespace hsw {
 
 namespace {
 
-typedef std::int32_t Int4 __attribute__((vector_size(16)));
 
 // Lane-wise floor: one instruction with SSE4.1 (x86-64-v2, which Blender itself requires on x86).
 inline Float4 floor4(Float4 p) {
@@ -126,8 +125,8 @@ HSW_CPU_CLONES void warp_row(const WarpRows& rows, std::size_t row_index, float*
             };
             keep(s * nw, s * dw);
             keep(nv, dv);
-            for (const auto& [n, dn, scale, origin, box_lo, box_hi] :
-                 {std::tuple{ni, di, f.scale_i, f.origin_x, lo_x, hi_x}, std::tuple{nj, dj, f.scale_j, f.origin_y, lo_y, hi_y}}) {
+            for (const auto& [n, dn, scale, origin, box_lo, box_hi] : {std::tuple{ni, di, f.scale_i, f.origin_x, lo_x, hi_x},
+                                                                      std::tuple{nj, dj, f.scale_j, f.origin_y, lo_y, hi_y}}) {
                 const double below = double(box_lo) + origin, above = double(box_hi) + origin;
                 keep(s * (scale * n - below * nw), s * (scale * dn - below * dw));
                 keep(s * (above * nw - scale * n), s * (above * dw - scale * dn));

@@ -1,8 +1,8 @@
 #pragma once
-#include <cstdint>
 // Small fixed-size linear algebra used by every stage (double precision for geometry set-up).
 #include <algorithm>
 #include <array>
+#include <cstdint>
 #include <cmath>
 #include <stdexcept>
 
@@ -116,6 +116,7 @@ struct Mat4 {
 
 // Four packed floats for the compositing kernels (premultiplied r, g, b, alpha).
 typedef float Float4 __attribute__((vector_size(16)));
+typedef std::int32_t Int4 __attribute__((vector_size(16)));  // lane masks of Float4 comparisons
 
 // A kernel that gains from AVX2 and FMA is compiled a second time for x86-64-v3 (2013 on), and the dynamic loader
 // picks the build this CPU runs (GCC function multiversioning); elsewhere it is built once, for the baseline.
@@ -143,10 +144,9 @@ inline void normalize3(float v[3]) {
     }
 }
 
-// Four directions at once, lane i of v[0], v[1], v[2] being direction i's x, y and z: normalize3 lane by lane, with
-// the same operations (so each lane comes out exactly as normalize3 makes it).
-typedef std::int32_t Int4 __attribute__((vector_size(16)));
+// Four directions at once, lane i of v[0], v[1], v[2] being direction i's x, y and z.
 inline Float4 dot_lanes(const Float4 a[3], const Float4 b[3]) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+// normalize3 lane by lane, with the same operations (so each lane comes out exactly as normalize3 makes it).
 inline void normalize_lanes(Float4 v[3]) {
     const Float4 length2 = dot_lanes(v, v);
 #if defined(__SSE__)

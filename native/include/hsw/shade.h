@@ -84,7 +84,8 @@ struct Shader {
             const Int4 facing = oriented_lanes(n);
             for (const Light& light : light_terms) {
                 Float4 half[3];
-                for (int q = 0; q < 3; ++q) half[q] = to_eye ? splat(light.to_light[q]) + to_eye[q] : splat(light.usual_half[q]);
+                for (int q = 0; q < 3; ++q)
+                    half[q] = to_eye ? splat(light.to_light[q]) + to_eye[q] : splat(light.usual_half[q]);
                 if (to_eye) normalize_lanes(half);
                 const Float4 shine = raised_lanes(magnitude(dot_lanes(n, half)));
                 for (int i = 0; i < 4; ++i)
@@ -103,7 +104,8 @@ struct Shader {
 
 private:
     static float dot3(const float a[3], Float4 b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
-    static bool oriented(const float nv[3]) { return nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2] > 0.25f; }  // else lit as if facing each light
+    // Whether a normal has an orientation (else it is lit as if facing each light).
+    static bool oriented(const float nv[3]) { return nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2] > 0.25f; }
     static Int4 oriented_lanes(const Float4 n[3]) { return dot_lanes(n, n) > splat(0.25f); }
     static Float4 magnitude(Float4 v) { return reinterpret_cast<Float4>(reinterpret_cast<Int4>(v) & 0x7FFFFFFF); }
     Float4 raised_lanes(Float4 x) const {

@@ -168,7 +168,8 @@ public:
             std::fill_n(head_keys, width_, std::numeric_limits<float>::infinity());
             state.ready = true;
         }
-        store_.arenas[band].reserve(static_cast<std::size_t>(std::max(0, x_end - x_begin)));  // a node per pixel at most
+        // A node per pixel at most.
+        store_.arenas[band].reserve(static_cast<std::size_t>(std::max(0, x_end - x_begin)));
         // The band's arena state and counts in locals while the row is filled (see RowFill).
         ZNodeArena::RowFill arena(store_.arenas[band]);
         ZlistCounts count = counts_[band];
