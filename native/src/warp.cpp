@@ -5,7 +5,6 @@
 #include <cstdint>
 #include <cstring>
 #include <limits>
-#include <tuple>
 
 #if defined(__SSE4_1__)
 #include <smmintrin.h>
@@ -123,14 +122,16 @@ HSW_CPU_CLONES void warp_row(const WarpRows& rows, std::size_t row_index, float*
                     hi = std::min(hi, -a / b);
                 }
             };
+            // box_lo < scale * n / w - origin < box_hi, for n = n0 + dn px and w = nw + dw px of sign s.
+            auto within = [&](double n0, double dn, double scale, double origin, float box_lo, float box_hi) {
+                const double below = double(box_lo) + origin, above = double(box_hi) + origin;
+                keep(s * (scale * n0 - below * nw), s * (scale * dn - below * dw));
+                keep(s * (above * nw - scale * n0), s * (above * dw - scale * dn));
+            };
             keep(s * nw, s * dw);
             keep(nv, dv);
-            for (const auto& [n, dn, scale, origin, box_lo, box_hi] : {std::tuple{ni, di, f.scale_i, f.origin_x, lo_x, hi_x},
-                                                                      std::tuple{nj, dj, f.scale_j, f.origin_y, lo_y, hi_y}}) {
-                const double below = double(box_lo) + origin, above = double(box_hi) + origin;
-                keep(s * (scale * n - below * nw), s * (scale * dn - below * dw));
-                keep(s * (above * nw - scale * n), s * (above * dw - scale * dn));
-            }
+            within(ni, di, f.scale_i, f.origin_x, lo_x, hi_x);
+            within(nj, dj, f.scale_j, f.origin_y, lo_y, hi_y);
             if (lo <= hi) first = std::min(first, lo), last = std::max(last, hi);
         }
         if (!(first <= last)) {
@@ -217,7 +218,8 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
     long long bx0 = W, bx1 = -1, by0 = H, by1 = -1;
     for (long long y = 0; y < H; ++y)
         if (row_hi[static_cast<std::size_t>(y)] >= 0) {
-            bx0 = std::min(bx0, row_lo[static_cast<std::size_t>(y)]), bx1 = std::max(bx1, row_hi[static_cast<std::size_t>(y)]);
+            const std::size_t row = static_cast<std::size_t>(y);
+            bx0 = std::min(bx0, row_lo[row]), bx1 = std::max(bx1, row_hi[row]);
             by0 = std::min(by0, y), by1 = y;
         }
     if (bx1 < 0) {
