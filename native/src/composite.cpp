@@ -38,11 +38,18 @@ inline float fast_opacity(float a, float e) {
     const float log2m = z * (2.8853900818f + z2 * (0.9617966939f + z2 * (0.5770780164f + z2 * (0.4121985831f + z2 * 0.3205988980f))));
     const float y = e * (exponent + log2m);  // log2 of the transmittance, <= 0
     if (y < -125.0f) return 1.0f;
-    const float whole = std::floor(y), f = y - whole;
-    // 2^f on [0, 1): Taylor series to f^7.
-    const float p = 1.0f + f * (0.6931471806f + f * (0.2402265070f + f * (0.0555041087f + f * (0.0096181291f +
-                        f * (0.0013333558f + f * (0.0001540353f + f * 0.0000152527f))))));
-    return 1.0f - p * bits_to_float((static_cast<std::int32_t>(whole) + 127) << 23);
+    // 2^y = 2^n 2^f with n = round(y) and f in [-0.5, 0.5]: adding 1.5 * 2^23 rounds y to a whole number held in
+    // the low bits of the sum. 2^f: degree 5 (a Chebyshev fit, relative error 2.3e-7), its terms paired to keep
+    // the chain short (in perspective every sample takes this path: -3% of a frame against Taylor to f^7).
+    const float shifted = y + 12582912.0f;
+    const float f = y - (shifted - 12582912.0f);
+    std::int32_t whole;
+    std::memcpy(&whole, &shifted, sizeof whole);
+    whole -= 0x4B400000;  // the bits of 1.5 * 2^23
+    const float f2 = f * f;
+    const float p = (1.0f + f * 0.6931471825f) + f2 * ((0.2402221113f + f * 0.0555034056f) +
+                                                        f2 * (0.0096707633f + f * 0.0013395280f));
+    return 1.0f - p * bits_to_float((whole + 127) << 23);
 }
 
 // A sample whose opacity is per unit length, made to stand for `e` unit lengths.
