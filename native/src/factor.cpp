@@ -180,7 +180,7 @@ Factorization factorize(const SceneData& scene, const std::vector<const MeshData
                 frustum.unbounded = true;
         }
     f.rays_lost = content.unbounded && frustum.unbounded;
-    if (content.unbounded && frustum.unbounded) {
+    if (f.rays_lost) {
         // Camera inside the content with a view wider than the base plane: cover the visible hits generously.
         double bx, by;
         if (to_base(0.5 * W, 0.5 * H, bx, by)) frustum.add(bx, by);

@@ -82,9 +82,8 @@ VoxelShading::VoxelShading(const Shader& shader, Vec3 to_eye, float color_scale,
     constexpr std::size_t kCodes = kNoNormal + 1;
     table.allocate(kCodes);
     const std::vector<float>& normals = decoded_normals();
-    // Four codes at a time, each lit exactly as Shader::affine lights one (see diffuse_gain4).
-    const bool usual = to_eye.x == shader.usual_to_eye.x && to_eye.y == shader.usual_to_eye.y &&
-                       to_eye.z == shader.usual_to_eye.z;
+    // Four codes at a time, each lit exactly as Shader::affine lights one.
+    const bool usual = shader.usual(to_eye);
     const Float4 eye[3] = {splat(static_cast<float>(to_eye.x)), splat(static_cast<float>(to_eye.y)),
                            splat(static_cast<float>(to_eye.z))};
     workers.parallel_for((kCodes + 3) / 4, [&](std::size_t group, int) {

@@ -16,7 +16,6 @@ namespace hsw {
 
 namespace {
 
-
 // Lane-wise floor: one instruction with SSE4.1 (x86-64-v2, which Blender itself requires on x86).
 inline Float4 floor4(Float4 p) {
 #if defined(__SSE4_1__)

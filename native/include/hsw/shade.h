@@ -31,9 +31,12 @@ struct Shader {
     // Inline: the voxel shading table and every lit fragment call it.
     void affine(Vec3 n, Vec3 to_eye, Float4& gain, Float4& highlight) const {
         const float nv[3] = {static_cast<float>(n.x), static_cast<float>(n.y), static_cast<float>(n.z)};
-        const bool usual = to_eye.x == usual_to_eye.x && to_eye.y == usual_to_eye.y && to_eye.z == usual_to_eye.z;
         const float eye[3] = {static_cast<float>(to_eye.x), static_cast<float>(to_eye.y), static_cast<float>(to_eye.z)};
-        affine(nv, usual ? nullptr : eye, gain, highlight);
+        affine(nv, usual(to_eye) ? nullptr : eye, gain, highlight);
+    }
+    // Whether `to_eye` is the camera's own view direction (its half vectors are then those held per light).
+    bool usual(Vec3 to_eye) const {
+        return to_eye.x == usual_to_eye.x && to_eye.y == usual_to_eye.y && to_eye.z == usual_to_eye.z;
     }
     // The same in single precision, as the fill of lit fragments calls it: `to_eye` null for usual_to_eye.
     void affine(const float nv[3], const float* to_eye, Float4& gain, Float4& highlight) const {
@@ -41,32 +44,23 @@ struct Shader {
         highlight = specular_highlight(nv, to_eye);
     }
     // The parts of that: the gain does not depend on the view (a flat triangle's is the same at every fragment).
+    // One fragment is lit as lane 0 of four (below), so that one and four at a time come out the same.
     Float4 diffuse_gain(const float nv[3]) const {
-        if (!enabled) return Float4{1, 1, 1, 0};
-        Float4 sum{0, 0, 0, 0};
-        const bool facing = oriented(nv);
-        for (const Light& light : light_terms)
-            sum += light.color * splat(facing ? std::fabs(dot3(nv, light.to_light)) : 1.0f);
-        return splat(ambient) * Float4{1, 1, 1, 0} + splat(diffuse) * sum;
+        const Float4 n[3] = {splat(nv[0]), splat(nv[1]), splat(nv[2])};
+        Float4 gain[4];
+        diffuse_gain4(n, gain);
+        return gain[0];
     }
     Float4 specular_highlight(const float nv[3], const float* to_eye) const {
-        Float4 sum{0, 0, 0, 0};
-        if (enabled && oriented(nv) && specular > 0)
-            for (const Light& light : light_terms) {
-                Float4 half = light.usual_half;
-                if (to_eye) {
-                    float h[3] = {light.to_light[0] + to_eye[0], light.to_light[1] + to_eye[1],
-                                  light.to_light[2] + to_eye[2]};
-                    normalize3(h);
-                    half = Float4{h[0], h[1], h[2], 0};
-                }
-                sum += light.color * splat(raised(std::fabs(dot3(nv, half))));
-            }
-        return splat(specular) * sum;
+        const Float4 n[3] = {splat(nv[0]), splat(nv[1]), splat(nv[2])};
+        Float4 eye[3] = {};
+        if (to_eye) eye[0] = splat(to_eye[0]), eye[1] = splat(to_eye[1]), eye[2] = splat(to_eye[2]);
+        Float4 highlight[4];
+        specular_highlight4(n, to_eye ? eye : nullptr, highlight);
+        return highlight[0];
     }
-    // The same for four fragments at once, lane by lane with the same operations as above (so that each comes
-    // out exactly as affine() makes it): lanes of n[0], n[1], n[2] are the unit normals' x, y, z, and of
-    // to_eye[0..2] the directions' (null: usual_to_eye); gain[i] and highlight[i] are lane i's.
+    // Four fragments at once: lanes of n[0], n[1], n[2] are the unit normals' x, y, z, and of to_eye[0..2] the
+    // directions' (null: usual_to_eye); gain[i] and highlight[i] are lane i's.
     void diffuse_gain4(const Float4 n[3], Float4 gain[4]) const {
         Float4 sum[4] = {};
         const Int4 facing = oriented_lanes(n);
@@ -103,9 +97,7 @@ struct Shader {
     }
 
 private:
-    static float dot3(const float a[3], Float4 b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
     // Whether a normal has an orientation (else it is lit as if facing each light).
-    static bool oriented(const float nv[3]) { return nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2] > 0.25f; }
     static Int4 oriented_lanes(const Float4 n[3]) { return dot_lanes(n, n) > splat(0.25f); }
     static Float4 magnitude(Float4 v) { return reinterpret_cast<Float4>(reinterpret_cast<Int4>(v) & 0x7FFFFFFF); }
     Float4 raised_lanes(Float4 x) const {

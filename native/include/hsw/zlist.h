@@ -74,9 +74,8 @@ public:
         ~RowFill() { arena_.state_ = state_; }
         RowFill(const RowFill&) = delete;
         RowFill& operator=(const RowFill&) = delete;
-        // Inline: called for every fragment; no counter on the usual path (live nodes are the nodes handed out
-        // less those on the free list).
-        // A node's index, and where it is (`node`).
+        // A node's index, and where it is (`node`). Inline: called for every fragment; no counter on the usual
+        // path (live nodes are the nodes handed out less those on the free list).
         NodeIndex allocate(ZNode*& node) {
             if (__builtin_expect(state_.free != kNoNode, 0)) {  // only the z-flag rule frees nodes
                 const NodeIndex index = state_.free;
