@@ -546,7 +546,8 @@ private:
             const ZNodeArena& arena = in_.zlists->row_arena(y);
             const NodeIndex* const cursor = in_.zlists->consumed_heads(y);
             Float4* const image_row = &st_.image[row_start];
-            for (int x = 0; x < width; ++x) {
+            const auto [x_begin, x_end] = in_.zlists->row_pixels(y);
+            for (int x = x_begin; x < x_end; ++x) {
                 NodeIndex n = cursor[x];
                 if (n == kNoNode) continue;
                 Float4 acc = image_row[x];  // in a register while the list is walked

@@ -8,6 +8,7 @@
 #include <atomic>
 #include <cstring>
 #include <limits>
+#include <utility>
 #include <vector>
 
 #include "hsw/math.h"
@@ -131,6 +132,7 @@ struct ZlistStorage {
     struct RowState {
         float first_key;
         bool ready;
+        int x_begin, x_end;  // the pixels given fragments lie in [x_begin, x_end)
     };
     std::vector<RowState> rows;
     std::vector<ZNodeArena> arenas;  // one per band of rows
@@ -166,7 +168,9 @@ public:
             std::fill_n(heads, width_, kNoNode);
             std::fill_n(head_keys, width_, std::numeric_limits<float>::infinity());
             state.ready = true;
+            state.x_begin = x_begin, state.x_end = x_end;
         }
+        state.x_begin = std::min(state.x_begin, x_begin), state.x_end = std::max(state.x_end, x_end);
         // A node per pixel at most.
         store_.arenas[band].reserve(static_cast<std::size_t>(std::max(0, x_end - x_begin)));
         // The band's arena state and counts in locals while the row is filled (see RowFill).
@@ -195,6 +199,12 @@ public:
     // only that arena, not a lookup of the band per node.
     const ZNodeArena& row_arena(int y) const { return store_.arenas[static_cast<std::size_t>(y >> band_shift_)]; }
     float row_first_key(int y) const { return store_.rows[static_cast<std::size_t>(y)].first_key; }
+    // The pixels [begin, end) of row y that may hold fragments (none outside; only meaningful for a row that holds
+    // fragments).
+    std::pair<int, int> row_pixels(int y) const {
+        const ZlistStorage::RowState& state = store_.rows[static_cast<std::size_t>(y)];
+        return {state.x_begin, state.x_end};
+    }
     // Per pixel of a row that holds fragments (row_first_key < +inf; other rows' are not set up), the head of its
     // list and the head's key (+inf: none; kept beside the head because the compositor reads every pixel's first
     // key, and the nodes lie scattered through the arenas). Compositing walks each list once, front to back,
