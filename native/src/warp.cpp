@@ -5,7 +5,6 @@
 #include <cstdint>
 #include <cstring>
 #include <limits>
-#include <type_traits>
 
 #if defined(__SSE4_1__)
 #include <smmintrin.h>
@@ -92,14 +91,12 @@ HSW_CPU_CLONES void warp_row(const WarpRows& rows, std::size_t row_index, float*
     auto at = [&](int px) { return start + step * splat(float(px)); };
     auto in_box = [&](Float4 p) { return p[0] > lo_x && p[1] > lo_y && p[0] < hi_x && p[1] < hi_y; };
     int px_begin = 0, px_end = width;
-    // Orthographic: the pixels [begin, end) of this row (within [begin, end) as given) whose point passes the box
-    // test `inside`, for a box [lo, hi] per axis: an interval of px, as x and y are monotonic in px. Solved in
-    // double, then made exact with the lookup's own arithmetic.
-    auto pixels_inside = [&](float lo_x, float hi_x, float lo_y, float hi_y, auto inside, int& begin, int& end) {
-        double first = begin, last = end - 1;
+    if (!f.perspective) {
+        // Pixels of this row whose lookup lands inside the box: an interval of px per axis.
+        double first = 0, last = width - 1;
         auto clip = [&](double start, double step, double lo, double hi) {
             if (step == 0) {
-                if (!(start >= lo && start <= hi)) last = -1;
+                if (!(start > lo && start < hi)) last = -1;
                 return;
             }
             double a = (lo - start) / step, b = (hi - start) / step;
@@ -108,20 +105,14 @@ HSW_CPU_CLONES void warp_row(const WarpRows& rows, std::size_t row_index, float*
         clip(start[0], step[0], lo_x, hi_x);
         clip(start[1], step[1], lo_y, hi_y);
         if (last < first) {
-            end = begin;
-            return;
-        }
-        begin = static_cast<int>(first), end = static_cast<int>(last) + 1;
-        while (begin < end && !inside(at(begin))) ++begin;
-        while (end > begin && !inside(at(end - 1))) --end;
-    };
-    if (!f.perspective) {
-        // The pixels whose lookup lands inside the box, so that the loop below needs no test.
-        pixels_inside(lo_x, hi_x, lo_y, hi_y, in_box, px_begin, px_end);
-        if (px_begin == px_end) {
             row.zeros(0, width);
             return;
         }
+        px_begin = static_cast<int>(first), px_end = static_cast<int>(last) + 1;
+        // Made exact with the lookup's own arithmetic (the box test passes on an interval of px, as x and y
+        // are monotonic in px), so that the loop below needs no test.
+        while (px_begin < px_end && !in_box(at(px_begin))) ++px_begin;
+        while (px_end > px_begin && !in_box(at(px_end - 1))) --px_end;
     } else {
         // Perspective: the row's line maps to a line, and the pixels whose point lies in the box, on the side of
         // the eye, to an interval of px on either side of where the denominator changes sign. Each condition is
@@ -166,16 +157,15 @@ HSW_CPU_CLONES void warp_row(const WarpRows& rows, std::size_t row_index, float*
     // are set up like the others: their texels are in the caches, and a test for them cost more than it saved.
     Float4 cell{-2, -2, 0, 0};  // the floor of the point it was set up for
     Float4 base{}, along_x{}, along_y{}, cross{};
-    // Bilinear lookup of a point (x, y, 0, 0) in the box; `interior` (std::true_type) where its cell is known to
-    // lie within the image, which spares the cell set-up its bounds tests.
-    auto lookup = [&, w, h](Float4 point, auto interior) -> Float4 {
+    // Bilinear lookup of a point (x, y, 0, 0) in the box.
+    auto lookup = [&, w, h](Float4 point) -> Float4 {
         const Float4 floor = floor4(point);
         if (differ(floor, cell)) {
             cell = floor;
             const int x0 = static_cast<int>(floor[0]), y0 = static_cast<int>(floor[1]);  // in [-1, W - 1] x [-1, H - 1]
             Float4 a, b, c, d;
-            if (decltype(interior)::value || (static_cast<unsigned>(x0) < static_cast<unsigned>(w - 1) &&
-                                              static_cast<unsigned>(y0) < static_cast<unsigned>(h - 1))) {
+            if (static_cast<unsigned>(x0) < static_cast<unsigned>(w - 1) &&
+                static_cast<unsigned>(y0) < static_cast<unsigned>(h - 1)) {
                 const Float4* p = image + static_cast<std::ptrdiff_t>(y0) * w + x0;
                 a = p[0], b = p[1], c = p[w], d = p[w + 1];
             } else {
@@ -191,21 +181,9 @@ HSW_CPU_CLONES void warp_row(const WarpRows& rows, std::size_t row_index, float*
     if (!f.perspective) {
         // px as a float, stepped by adding one (exact: images are at most 16384 wide): at(px) without a
         // conversion per pixel.
-        int px = px_begin;
         Float4 column = splat(float(px_begin));
-        auto lookups = [&](int end, auto interior) {
-            for (; px < end; ++px, column += splat(1.0f)) row.put_ahead(px, lookup(start + step * column, interior));
-        };
-        // Most of a row's cells lie within the image: only the pixels near the content box's edges (which are
-        // the image's where props fill it) test theirs.
-        int interior_begin = px_begin, interior_end = px_end;
-        pixels_inside(0.0f, float(w - 1), 0.0f, float(h - 1), [&](Float4 p) {
-            return p[0] >= 0 && p[1] >= 0 && p[0] < float(w - 1) && p[1] < float(h - 1);
-        }, interior_begin, interior_end);
-        if (interior_begin == interior_end) interior_begin = interior_end = px_end;
-        lookups(interior_begin, std::false_type{});
-        lookups(interior_end, std::true_type{});
-        lookups(px_end, std::false_type{});
+        for (int px = px_begin; px < px_end; ++px, column += splat(1.0f))
+            row.put_ahead(px, lookup(start + step * column));
         return;
     }
     for (int px = px_begin; px < px_end; ++px, ni += di, nj += dj, nw += dw, nv += dv) {
@@ -216,7 +194,7 @@ HSW_CPU_CLONES void warp_row(const WarpRows& rows, std::size_t row_index, float*
         const double inv = 1.0 / nw;
         const Float4 point{static_cast<float>(f.scale_i * (ni * inv) - f.origin_x),
                            static_cast<float>(f.scale_j * (nj * inv) - f.origin_y), 0, 0};
-        row.put(px, in_box(point) ? lookup(point, std::false_type{}) : Float4{0, 0, 0, 0});
+        row.put(px, in_box(point) ? lookup(point) : Float4{0, 0, 0, 0});
     }
 }
 
