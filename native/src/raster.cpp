@@ -445,11 +445,13 @@ constexpr int kLitAheadSpan = 4;
 // What lighting a fragment of kind Highlight or Everything at barycentrics (b1, b2) starts from: its straight
 // colour and opacity, its normal (flat triangles: the face's, unit length; else blended, not yet unit length) and
 // in perspective its direction to the eye (not yet unit length). False where it is fully transparent.
+// Inlined where the fragments are stepped through (as a call it was a fifth of a lit perspective fill).
 template <bool Perspective, Varying Kind>
-bool surface_at(const TriangleShading& ts, const CameraView& view, double b1, double b2, Float4& straight,
-                float normal[3], float to_eye[3]) {
+__attribute__((always_inline)) inline bool surface_at(const TriangleShading& ts, const CameraView& view, double b1,
+                                                      double b2, Float4& straight, float normal[3], float to_eye[3]) {
+    const bool flat = Kind == Varying::Highlight || ts.flat;  // kind Highlight is flat by definition
     for (int q = 0; q < 3; ++q) {
-        normal[q] = ts.flat ? ts.unit_normal[q] : static_cast<float>(ts.normal.at(q, b1, b2));
+        normal[q] = flat ? ts.unit_normal[q] : static_cast<float>(ts.normal.at(q, b1, b2));
         if constexpr (Perspective) to_eye[q] = static_cast<float>(view.eye[q] - ts.position.at(q, b1, b2));
     }
     straight = Float4{ts.colour[0], ts.colour[1], ts.colour[2], ts.colour[3]};
@@ -470,6 +472,10 @@ void light_span(const TriangleFill& t, double ww, const double* interpolants, in
     out.resize(padded);
     double val[kAttrs];
     std::copy(interpolants, interpolants + kAttrs, val);
+    // A flat triangle's normal and a triangle's one colour are the same in every lane: not stored per fragment.
+    const bool flat = Kind == Varying::Highlight || ts.flat;
+    const bool one_colour = Kind == Varying::Highlight || ts.one_colour;
+    const Float4 colour{ts.colour[0], ts.colour[1], ts.colour[2], ts.colour[3]};
     // Per fragment, as the insertion steps through them: the barycentrics, the straight colour, and the
     // unnormalised normal and direction to the eye, lane by lane.
     for (std::size_t i = 0; i < padded; ++i) {
@@ -483,14 +489,18 @@ void light_span(const TriangleFill& t, double ww, const double* interpolants, in
         float normal[3], to_eye[3] = {0, 0, 0};
         const bool opaque_enough = surface_at<Perspective, Kind>(ts, *t.in->view, b1, b2, straight, normal, to_eye);
         out.valid[i] = opaque_enough && in_front && i < static_cast<std::size_t>(count);
-        out.straight[i] = straight;
+        if (!one_colour) out.straight[i] = straight;
         const std::size_t lane = i & 3, group = 3 * (i >> 2);
-        for (int q = 0; q < 3; ++q) out.normal[group + q][lane] = normal[q], out.to_eye[group + q][lane] = to_eye[q];
+        for (int q = 0; q < 3; ++q) {
+            if (!flat) out.normal[group + q][lane] = normal[q];
+            if constexpr (Perspective) out.to_eye[group + q][lane] = to_eye[q];
+        }
     }
+    Float4 flat_normal[3] = {splat(ts.unit_normal[0]), splat(ts.unit_normal[1]), splat(ts.unit_normal[2])};
     for (std::size_t first = 0; first < padded; first += 4) {
-        Float4* const normal = &out.normal[3 * (first >> 2)];
+        Float4* const normal = flat ? flat_normal : &out.normal[3 * (first >> 2)];
         Float4* const to_eye = Perspective ? &out.to_eye[3 * (first >> 2)] : nullptr;
-        if (!ts.flat) normalize_lanes(normal);
+        if (!flat) normalize_lanes(normal);
         if (Perspective) normalize_lanes(to_eye);
         Float4 gain[4], highlight[4];
         shader.specular_highlight4(normal, to_eye, highlight);
@@ -500,7 +510,7 @@ void light_span(const TriangleFill& t, double ww, const double* interpolants, in
             shader.diffuse_gain4(normal, gain);
         }
         for (std::size_t i = 0; i < 4; ++i) {
-            const Float4 straight = out.straight[first + i];
+            const Float4 straight = one_colour ? colour : out.straight[first + i];
             out.lit[first + i] =
                 premultiplied(Float4{straight[0], straight[1], straight[2], 0} * gain[i] + highlight[i], straight[3]);
         }
