@@ -120,7 +120,9 @@ struct SpanLighting {
     std::vector<Float4> normal, to_eye;  // per group of four fragments: their x, y and z in lanes
     std::vector<Float4> straight, lit;   // per fragment: straight colour and opacity; lit and premultiplied
     std::vector<float> key;              // per fragment: its depth key
-    std::vector<unsigned char> valid;    // per fragment: whether there is one (in front of the eye, not transparent)
+    // Per fragment: whether there is one (in front of the eye, not transparent). Not a char: a char store may alias
+    // anything, and the compiler then reloaded every value of the span loop after it.
+    std::vector<std::uint32_t> valid;
     void resize(std::size_t padded) {
         if (lit.size() >= padded) return;
         normal.resize(3 * padded / 4), to_eye.resize(3 * padded / 4);
