@@ -51,7 +51,7 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     std::size_t pixels = static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_);
     store_.heads.resize(pixels);
     store_.head_keys.resize(pixels);
-    store_.rows.assign(static_cast<std::size_t>(height_), {std::numeric_limits<float>::infinity(), false, 0, 0});
+    store_.rows.assign(static_cast<std::size_t>(height_), {std::numeric_limits<float>::infinity(), false, width_, 0});
 }
 
 std::size_t ZlistBuffer::live_nodes() const {

@@ -100,17 +100,13 @@ private:
     // Whether a normal has an orientation (else it is lit as if facing each light).
     static Int4 oriented_lanes(const Float4 n[3]) { return dot_lanes(n, n) > splat(0.25f); }
     static Float4 magnitude(Float4 v) { return reinterpret_cast<Float4>(reinterpret_cast<Int4>(v) & 0x7FFFFFFF); }
+    // x ** shininess lane by lane, by squaring for the usual whole exponents.
     Float4 raised_lanes(Float4 x) const {
-        if (whole_shininess < 0) return Float4{raised(x[0]), raised(x[1]), raised(x[2]), raised(x[3])};
+        if (whole_shininess < 0) {
+            auto raised = [this](float v) { return std::pow(v, shininess); };
+            return Float4{raised(x[0]), raised(x[1]), raised(x[2]), raised(x[3])};
+        }
         Float4 result = splat(1.0f), base = x;
-        for (unsigned e = static_cast<unsigned>(whole_shininess); e; e >>= 1, base *= base)
-            if (e & 1) result *= base;
-        return result;
-    }
-    // x ** shininess, by squaring for the usual whole exponents.
-    float raised(float x) const {
-        if (whole_shininess < 0) return std::pow(x, shininess);
-        float result = 1, base = x;
         for (unsigned e = static_cast<unsigned>(whole_shininess); e; e >>= 1, base *= base)
             if (e & 1) result *= base;
         return result;

@@ -132,7 +132,7 @@ struct ZlistStorage {
     struct RowState {
         float first_key;
         bool ready;
-        int x_begin, x_end;  // the pixels given fragments lie in [x_begin, x_end)
+        int x_begin, x_end;  // the pixels given fragments lie in [x_begin, x_end) (empty: width, 0)
     };
     std::vector<RowState> rows;
     std::vector<ZNodeArena> arenas;  // one per band of rows
@@ -168,7 +168,6 @@ public:
             std::fill_n(heads, width_, kNoNode);
             std::fill_n(head_keys, width_, std::numeric_limits<float>::infinity());
             state.ready = true;
-            state.x_begin = x_begin, state.x_end = x_end;
         }
         state.x_begin = std::min(state.x_begin, x_begin), state.x_end = std::max(state.x_end, x_end);
         // A node per pixel at most.
