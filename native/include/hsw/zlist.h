@@ -87,7 +87,8 @@ public:
             }
             // New nodes are written in order, and the arena has left the caches since the last render (the
             // frame's output passes through them): ask for the lines a few nodes ahead, to be written, so that
-            // the stores do not wait for them (scan conversion of the Fig. 4 props 10% faster).
+            // the stores do not wait for them (scan conversion of the Fig. 4 props 10% faster; 96 nodes ahead
+            // rather than 32, more lines in flight at once: another -0.01 ms, in-process A/B).
             node = nodes_ + state_.used;
             __builtin_prefetch(node + kWriteAhead, 1);
             return base_ | static_cast<NodeIndex>(state_.used++);
@@ -114,7 +115,7 @@ public:
 
 private:
     static constexpr NodeIndex kLocalMask = (NodeIndex(1) << kLocalBits) - 1;
-    static constexpr std::size_t kWriteAhead = 32;  // nodes: 12 cache lines
+    static constexpr std::size_t kWriteAhead = 96;  // nodes: 36 cache lines
     void grow();  // throws std::length_error past kLocalMask nodes, or past the budget
     std::vector<ZNode> nodes_;
     NodeBudget* budget_ = nullptr;
