@@ -86,6 +86,15 @@ def test_bad_settings():
         hsw.render("scene", camera)
 
 
+def test_reference_step_too_fine_to_end():
+    # A step this small does not move a ray's parameter (t + step == t): the ray caster would never finish.
+    scene = hsw.Scene(volume=hsw.Volume(np.ones((4, 4, 4), np.uint8), EYE4))
+    for step in (1e-300, 1e-4):  # 1e-4 < 1/1024 of the unit spacing
+        with pytest.raises(ValueError, match="too fine"):
+            hsw.render_reference(scene, _camera(8, 8), step=step)
+    assert hsw.render_reference(scene, _camera(8, 8), step=1 / 1000).shape == (8, 8, 4)
+
+
 def test_sampling_rate_that_needs_an_absurd_intermediate_image():
     volume = hsw.Volume(np.ones((128, 128, 128), np.uint8), EYE4)
     camera = hsw.Camera.look_at((400, -600, 200), (64, 64, 64), width=64, height=64, ortho_scale=240)

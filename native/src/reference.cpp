@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <sstream>
+#include <stdexcept>
 
 #include "hsw/parallel.h"
 #include "hsw/render.h"
@@ -140,7 +142,15 @@ Image render_reference(const SceneData& scene, const RenderSettings& settings, d
     DenseVolume dense;
     if (scene.volume) {
         dense = dense_volume(*scene.volume, prep, workers);
-        if (!(step > 0)) step = scene.volume->min_spacing() / 4;
+        const double spacing = scene.volume->min_spacing();
+        if (!(step > 0)) step = spacing / 4;
+        // Finer steps add nothing but time, and one too small to move a ray's parameter would never end.
+        if (step < spacing / 1024) {
+            std::ostringstream message;
+            message << "render_reference step " << step << " is too fine: at least 1/1024 of the smallest voxel "
+                    << "spacing (" << spacing << "); the default is a quarter of it";
+            throw std::invalid_argument(message.str());
+        }
     }
     const float max_opacity = static_cast<float>(settings.max_ray_opacity);
     Image out(scene.width, scene.height);
