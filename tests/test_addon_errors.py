@@ -76,6 +76,11 @@ def test_volume_object_with_zero_scale(demo, tmp_path):
     _both_fail(tmp_path, "Volume object 'Blob': ")
 
 
+def test_camera_with_zero_scale(demo, tmp_path):
+    demo.camera.scale = (1.0, 1.0, 0.0)
+    _both_fail(tmp_path, "Camera 'Camera': its transform cannot be inverted")
+
+
 def test_empty_render_border(demo, tmp_path):
     render = demo.scene.render
     render.use_border = True

@@ -10,6 +10,7 @@ import pytest
 from mathutils import Matrix
 
 import hybrid_shearwarp as hsw
+from addon_helpers import image_pixels
 from hybrid_shearwarp.blender import volumes
 from hybrid_shearwarp.blender.export import export_scene
 
@@ -120,6 +121,21 @@ def test_text_and_curves_come_through_their_evaluated_mesh_once(empty_blender, b
     text.data.body = "Hi"
     demo.scene.collection.objects.link(text)
     assert _triangle_count(_export()) > base
+
+
+def test_meshes_without_faces_draw_nothing_and_stop_nothing(demo):
+    # An empty mesh has no position attribute and a mesh of loose edges no corners: reading either failed the
+    # whole render.
+    bpy.ops.hybrid_shearwarp.render_image()
+    before = image_pixels()
+    base = _triangle_count(_export())
+    loose = bpy.data.meshes.new("Loose")
+    loose.from_pydata([(0, 0, 0), (1, 0, 0), (0, 1, 0)], [(0, 1), (1, 2)], [])
+    for name, mesh in (("Empty", bpy.data.meshes.new("Empty")), ("Loose", loose)):
+        demo.scene.collection.objects.link(bpy.data.objects.new(name, mesh))
+    assert _triangle_count(_export()) == base
+    bpy.ops.hybrid_shearwarp.render_image()
+    np.testing.assert_array_equal(image_pixels(), before)
 
 
 def test_objects_hidden_from_renders_are_skipped_by_the_operator(demo):

@@ -174,7 +174,11 @@ def _export_camera(depsgraph: Any, camera: Any, layout: FrameLayout) -> Camera:
     render = depsgraph.scene.render
     projection = camera.calc_matrix_camera(depsgraph, x=layout.frame_width, y=layout.frame_height,
                                            scale_x=render.pixel_aspect_x, scale_y=render.pixel_aspect_y)
-    world_to_camera = np.array(camera.matrix_world.inverted())
+    try:
+        world_to_camera = np.array(camera.matrix_world.inverted())
+    except ValueError:  # "matrix does not have an inverse"
+        raise SceneError(f"Camera '{camera.name}': its transform cannot be inverted (a scale of 0 on some axis, "
+                         "on the camera or a parent); give it a non-zero scale") from None
     return Camera(world_to_camera, layout.crop_matrix() @ np.array(projection), layout.width, layout.height)
 
 

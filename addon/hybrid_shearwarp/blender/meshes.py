@@ -34,6 +34,11 @@ def triangulate(mesh: Any) -> TriangleMesh:
     """Read an (evaluated) mesh with ``foreach_get`` only: no per-element Python."""
     mesh.calc_loop_triangles()
     n_verts, n_corners, n_tris = len(mesh.vertices), len(mesh.loops), len(mesh.loop_triangles)
+    if n_tris == 0:
+        # Nothing to draw (no vertices, or only loose edges and points): such a mesh has no corner attribute,
+        # nor a position attribute when it is empty, to read.
+        return TriangleMesh(np.empty((0, 3), np.float32), np.empty(0, np.int32), np.empty((0, 3), np.float32),
+                            np.empty((0, 3), np.int32), np.empty(0, np.int32))
     positions = np.empty(n_verts * 3, np.float32)
     mesh.attributes["position"].data.foreach_get("vector", positions)
     corner_verts = np.empty(n_corners, np.int32)
