@@ -129,7 +129,8 @@ def test_render_border_renders_the_same_pixels_as_the_full_frame(demo, tmp_path,
 
 
 def test_exported_camera_projects_like_blender(demo, blender_scene):
-    """Sensor fit, shift, pixel aspect and resolution percentage, against bpy_extras' own projection."""
+    """Sensor fit, shift, pixel aspect, resolution percentage and the camera object's scale (which Blender's
+    renderers ignore), against bpy_extras' own projection."""
     from bpy_extras.object_utils import world_to_camera_view
     from mathutils import Vector
 
@@ -137,6 +138,7 @@ def test_exported_camera_projects_like_blender(demo, blender_scene):
     scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 90, 120, 50
     scene.render.pixel_aspect_x = 1.5
     camera.data.sensor_fit, camera.data.shift_x, camera.data.shift_y = "VERTICAL", 0.1, -0.05
+    camera.scale = (1.0, 2.5, 0.4)
     for camera_type in ("PERSP", "ORTHO"):
         camera.data.type = camera_type
         exported = export_scene(bpy.context.evaluated_depsgraph_get())

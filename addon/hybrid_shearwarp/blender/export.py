@@ -175,7 +175,8 @@ def _export_camera(depsgraph: Any, camera: Any, layout: FrameLayout) -> Camera:
     projection = camera.calc_matrix_camera(depsgraph, x=layout.frame_width, y=layout.frame_height,
                                            scale_x=render.pixel_aspect_x, scale_y=render.pixel_aspect_y)
     try:
-        world_to_camera = np.array(camera.matrix_world.inverted())
+        # Blender's renderers ignore the camera object's scale (its axes are normalised first).
+        world_to_camera = np.array(camera.matrix_world.normalized().inverted())
     except ValueError:  # "matrix does not have an inverse"
         raise SceneError(f"Camera '{camera.name}': its transform cannot be inverted (a scale of 0 on some axis, "
                          "on the camera or a parent); give it a non-zero scale") from None
