@@ -172,6 +172,20 @@ def test_dicom_truncated_and_malformed_files(tmp_path: Path) -> None:
         read_volume_arrays(tmp_path / "n")
 
 
+def test_dicom_file_named_as_dicom_but_cut_short_is_reported(tmp_path: Path) -> None:
+    # Shorter than the DICOM preamble it is not a DICOM file, and other files of a folder are ignored: without a
+    # word the series would silently lose its last slice.
+    pydicom = pytest.importorskip("pydicom")
+    files = write_dicom_series(tmp_path / "s", ramp((4, 8, 8)), origin=(0, 0, 0), axes=np.eye(3),
+                               pixel_spacing=(1, 1), slice_step=1.0, series_uid="1.2.3.7")
+    last = max(files, key=lambda f: float(pydicom.dcmread(f).ImagePositionPatient[2]))
+    last.write_bytes(last.read_bytes()[:60])
+    (tmp_path / "s" / "notes.txt").write_text("not DICOM, and not named so: ignored")
+    with pytest.warns(UserWarning, match=rf"skipped 1 file\(s\) named as DICOM .*: {last.name}$"):
+        data, _ = read_volume_arrays(tmp_path / "s")
+    assert data.shape[0] == 3
+
+
 # ---------------------------------------------------------------------------------------------------- NIfTI
 
 

@@ -26,6 +26,7 @@ LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
 # Tolerances for "the same" orientation (direction cosines), pixel spacing (relative) and slice step (mm).
 _ORIENTATION_TOL = 1e-4
 _SPACING_TOLERANCE = 1e-4
+_DICOM_SUFFIXES = (".dcm", ".dicom", ".ima")
 _STEP_TOLERANCE_MM = 0.02
 _STEP_TOLERANCE_RELATIVE = 0.01
 
@@ -71,13 +72,22 @@ def _scan(path: Path) -> dict[str, list[tuple[Path, Any]]]:
     """Image headers (no pixels) grouped by SeriesInstanceUID, largest series first."""
     pydicom = require("pydicom", "pydicom", path)
     series: dict[str, list[tuple[Path, Any]]] = {}
+    unreadable: list[str] = []
     for file in _candidate_files(path):
         if not is_dicom_file(file):
+            # Other files are ignored (folders hold reports, thumbnails, XML...), but one named as DICOM is
+            # likely a truncated slice: the series would lose it with no word.
+            if file.suffix.lower() in _DICOM_SUFFIXES:
+                unreadable.append(file.name)
             continue
         with reading(file, "the DICOM header"):
             ds = pydicom.dcmread(file, stop_before_pixels=True)
         if "Rows" in ds:  # image objects only (not reports, structure sets, presentation states...)
             series.setdefault(str(ds.get("SeriesInstanceUID", "")), []).append((file, ds))
+    if unreadable:
+        listed = ", ".join(unreadable[:5]) + (f" and {len(unreadable) - 5} more" if len(unreadable) > 5 else "")
+        warnings.warn(f"{path}: skipped {len(unreadable)} file(s) named as DICOM that are not DICOM files "
+                      f"(truncated or damaged?): {listed}", stacklevel=4)
     return dict(sorted(series.items(), key=lambda item: -len(item[1])))
 
 
