@@ -395,6 +395,14 @@ def test_raw_bad_layouts(tmp_path: Path) -> None:
     assert_raises_quickly("needs 8,000,000,000,000,000 bytes", path, shape=(100000,) * 3, dtype="float64")
 
 
+def test_a_volume_one_voxel_thick_is_reported(tmp_path: Path) -> None:
+    # It spans the voxel centres (the API's model): a single slice has no depth and renders invisible.
+    with pytest.warns(UserWarning, match=r"one voxel thick along z \(3 x 2 x 1 voxels\).*renders invisible"):
+        data, _ = read_volume_arrays(write_image(tmp_path / "one.png", ramp((2, 3), np.uint8)))
+    assert data.shape == (1, 2, 3)
+
+
+@pytest.mark.filterwarnings("ignore:.*one voxel thick")
 def test_raw_dtypes_are_narrowed_to_the_renderers(tmp_path: Path) -> None:
     path = tmp_path / "v.raw"
     (ramp((2, 3, 4), np.float64) - 5).tofile(path)
