@@ -344,6 +344,15 @@ def test_several_volumes_render_the_first_by_name_and_report_the_others(demo, bl
     bpy.ops.render.render()  # a warning, not an error
 
 
+def test_a_grid_one_voxel_thick_is_reported(demo, blender_scene, tmp_path):
+    path = str(tmp_path / "slab.vdb")
+    blender_scene.write_vdb(path, np.ones((5, 4, 1), np.float32))
+    demo.volume.data.filepath = path
+    assert _export().warnings == ["Volume object 'Blob': grid 'density' is one voxel thick along z (its active "
+                                  "voxels): a volume spans its voxel centres, so it has no depth there and renders "
+                                  "invisible"]
+
+
 def test_default_transfer_fits_any_value_range(empty_blender, blender_scene, tmp_path):
     demo = blender_scene.build_demo_scene(str(tmp_path))
     demo.volume.data.filepath = str(tmp_path / "offset.vdb")

@@ -263,6 +263,11 @@ def _read_volume(name: str, instance: Any, warnings: list[str]) -> _ExportedVolu
         volume = dense.volume(np.array(instance.matrix_world))
     except ValueError as exc:
         raise SceneError(f"Volume object '{name}': {exc}") from None
+    flat = [axis for axis, n in zip("xyz", volume.shape, strict=True) if n == 1]
+    if flat:
+        warnings.append(f"Volume object '{name}': grid '{grid_name}' is one voxel thick along {' and '.join(flat)}"
+                        " (its active voxels): a volume spans its voxel centres, so it has no depth there and"
+                        " renders invisible")
     return _ExportedVolume(name, volume, transfer_from_settings(settings, dense.value_range, name),
                            settings.shading)
 

@@ -129,7 +129,7 @@ def read_volume_arrays(path: str | os.PathLike[str], **options: Any) -> tuple[np
         pool[axis, axis], pool[axis, 3] = f, (f - 1) / 2
     matrix = matrix @ pool
     matrix[:3] *= scale
-    flat = [axis for axis, n in zip("zyx", data.shape) if n == 1]
+    flat = [axis for axis, n in zip("zyx", data.shape[:3], strict=True) if n == 1]
     if flat:
         warnings.warn(f"{path}: the volume is one voxel thick along {' and '.join(flat)} ({data.shape[2]} x "
                       f"{data.shape[1]} x {data.shape[0]} voxels): it spans the voxel centres, so it has no depth "
