@@ -141,7 +141,6 @@ Image render_reference(const SceneData& scene, const RenderSettings& settings, d
     const CameraView& view = prep.view;
     DenseVolume dense;
     if (scene.volume) {
-        dense = dense_volume(*scene.volume, prep, workers);
         const double spacing = scene.volume->min_spacing();
         if (!(step > 0)) step = spacing / 4;
         // Finer steps add nothing but time, and one too small to move a ray's parameter would never end.
@@ -151,6 +150,7 @@ Image render_reference(const SceneData& scene, const RenderSettings& settings, d
                     << "spacing (" << spacing << "); the default is a quarter of it";
             throw std::invalid_argument(message.str());
         }
+        dense = dense_volume(*scene.volume, prep, workers);
     }
     const float max_opacity = static_cast<float>(settings.max_ray_opacity);
     Image out(scene.width, scene.height);

@@ -26,9 +26,10 @@ LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
 # Tolerances for "the same" orientation (direction cosines), pixel spacing (relative) and slice step (mm).
 _ORIENTATION_TOL = 1e-4
 _SPACING_TOLERANCE = 1e-4
-_DICOM_SUFFIXES = (".dcm", ".dicom", ".ima")
 _STEP_TOLERANCE_MM = 0.02
 _STEP_TOLERANCE_RELATIVE = 0.01
+# Names of files meant to be DICOM: one that is not (cut short, damaged) is reported rather than ignored.
+_DICOM_SUFFIXES = (".dcm", ".dicom", ".ima")
 
 
 def is_dicom_file(path: Path) -> bool:
