@@ -203,6 +203,84 @@ def test_faces_pick_their_material_slot_and_no_material_is_grey(demo):
     np.testing.assert_allclose(_export().scene.meshes[0].colors[:, :3], 0.8)
 
 
+def _colour_attribute_material(layer_name: str = "", alpha: float = 1.0):
+    """Principled BSDF with its Base Color from a Color Attribute node (as vertex painting or an import sets up)."""
+    material = _material(PRINCIPLED, Alpha=alpha)
+    tree = material.node_tree
+    node = tree.nodes.new("ShaderNodeVertexColor")
+    node.layer_name = layer_name
+    tree.links.new(node.outputs["Color"], tree.nodes["Principled BSDF"].inputs["Base Color"])
+    return material
+
+
+def _coloured_quad(domain: str, data_type: str, name: str = "Col"):
+    """A quad in the XZ plane, x in [-1, 1], whose colour attribute is red at x < 0 and blue at x > 0 (corners
+    and points alike), with a third flat-grey face beside it using a second material slot."""
+    mesh = bpy.data.meshes.new("Painted")
+    mesh.from_pydata([(-1, 0, -1), (1, 0, -1), (1, 0, 1), (-1, 0, 1), (2, 0, -1), (3, 0, -1), (3, 0, 1)], [],
+                     [(0, 1, 2, 3), (4, 5, 6)])
+    attribute = mesh.color_attributes.new(name, data_type, domain)
+    xs = [mesh.vertices[v].co.x for v in (range(len(mesh.vertices)) if domain == "POINT" else
+                                         (loop.vertex_index for loop in mesh.loops))]
+    colours = np.array([(1.0, 0.0, 0.0, 1.0) if x < 0 else (0.0, 0.0, 1.0, 1.0) for x in xs], np.float32)
+    attribute.data.foreach_set("color", colours.ravel())
+    obj = bpy.data.objects.new("Painted", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+@pytest.mark.parametrize(("domain", "data_type"), [("POINT", "FLOAT_COLOR"), ("CORNER", "BYTE_COLOR")])
+def test_colour_attributes_colour_each_corner(demo, domain, data_type):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    obj = _coloured_quad(domain, data_type)
+    obj.data.materials.append(_colour_attribute_material(alpha=0.5))
+    obj.data.materials.append(_material("ShaderNodeBsdfDiffuse", Color=(0.5, 0.5, 0.5, 1.0)))
+    obj.data.polygons[1].material_index = 1
+    meshes = {mesh.name: mesh for mesh in _export().scene.meshes}
+    assert len(meshes["lit surfaces"].triangles) == 1  # the grey face keeps its flat colour
+    painted = meshes["lit surfaces, colour attributes"]
+    assert painted.per_vertex_colors and len(painted.triangles) == 2
+    used = np.unique(painted.triangles)
+    for vertex, rgba in zip(painted.vertices[used], painted.colors[used], strict=True):
+        expected = (1.0, 0.0, 0.0, 0.5) if vertex[0] < 0 else (0.0, 0.0, 1.0, 0.5)
+        np.testing.assert_allclose(rgba, expected, atol=1e-6)
+    # A Color Attribute node naming an attribute the mesh lacks reads black, as in Blender.
+    obj.data.materials[0] = _colour_attribute_material("Missing")
+    missing = {mesh.name: mesh for mesh in _export().scene.meshes}["lit surfaces, colour attributes"]
+    np.testing.assert_allclose(missing.colors[np.unique(missing.triangles)], [(0.0, 0.0, 0.0, 1.0)] * 4)
+
+
+def test_a_painted_smooth_solid_stays_a_solid(demo):
+    demo.plane.hide_render = True
+    sphere = demo.sphere.data
+    attribute = sphere.color_attributes.new("Col", "FLOAT_COLOR", "POINT")
+    attribute.data.foreach_set("color", np.tile((0.2, 0.9, 0.3, 1.0), len(sphere.vertices)).astype(np.float32))
+    sphere.materials[0] = _colour_attribute_material()
+    exported = _export()
+    (mesh,) = exported.scene.meshes
+    assert mesh.per_vertex_colors and len(mesh.vertices) == len(sphere.vertices)  # indexed by vertex, not corner
+    stats: dict = {}
+    hsw.render(exported.scene, exported.camera, stats=stats, **exported.settings)
+    assert stats["triangles_culled"] > 0
+
+
+def test_painted_colours_reach_the_image(demo):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    demo.volume.hide_render = True
+    obj = _coloured_quad("POINT", "FLOAT_COLOR")
+    obj.data.materials.append(_colour_attribute_material())
+    obj.location = (0.0, 0.0, 0.0)
+    bpy.ops.hybrid_shearwarp.render_image()
+    image = image_pixels()
+    covered = image[..., 3] > 0.99
+    reddish = covered & (image[..., 0] > 2 * image[..., 2])
+    bluish = covered & (image[..., 2] > 2 * image[..., 0])
+    assert reddish.sum() > 20 and bluish.sum() > 20
+    columns = np.nonzero(covered)[1]
+    left, right = np.nonzero(reddish)[1], np.nonzero(bluish)[1]
+    assert left.mean() < columns.mean() < right.mean()  # red where x < 0, left in the image
+
+
 def test_lights(demo):
     (sun,) = _export().scene.lights
     np.testing.assert_allclose(sun.to_light, np.array(demo.sun.matrix_world.col[2][:3]), atol=1e-9)

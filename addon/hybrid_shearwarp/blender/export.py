@@ -123,7 +123,7 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
     camera = _export_camera(depsgraph, camera_object.evaluated_get(depsgraph), layout)
     hidden = _render_hidden_test(scene) if depsgraph.mode == "VIEWPORT" else (lambda instance: False)
     collector = MeshCollector()
-    triangulated: dict[int, TriangleMesh] = {}
+    triangulated: dict[tuple[int, bool], TriangleMesh] = {}
     volume_names: list[str] = []
     planes: dict[tuple[float, ...], CuttingPlane] = {}
     lights: list[_LightSource] = []
@@ -143,10 +143,12 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
             plane = _cutting_plane(owner.name, owner.hybrid_shearwarp, matrix_world)
             planes[plane.point + plane.normal] = plane
         elif role == "MESH":
-            key = obj.data.as_pointer()
+            materials = _materials(obj)
+            # Colour attributes are read only for the meshes whose materials show them.
+            key = (obj.data.as_pointer(), collector.shows_attributes(materials))
             if key not in triangulated:
-                triangulated[key] = triangulate(obj.data)
-            collector.add(owner.name, triangulated[key], matrix_world, _materials(obj))
+                triangulated[key] = triangulate(obj.data, colors=key[1])
+            collector.add(owner.name, triangulated[key], matrix_world, materials)
         elif role == "VOLUME":
             volume_names.append(owner.name)
 

@@ -4,7 +4,9 @@ The renderer takes one straight RGBA colour per triangle, lit or unlit. From a m
 Principled BSDF -> Base Color and Alpha (Transmission Weight makes it translucent, keeping ``GLASS_OPACITY``
 so glass stays visible); Diffuse BSDF -> Color; Glass BSDF -> Color at ``GLASS_OPACITY``; Transparent BSDF ->
 invisible; Emission -> Color x Strength, unlit. A socket counts when it is unlinked or fed by an RGB or Value
-node; anything else (textures, mixes, groups) falls back to the viewport colour (``diffuse_color``).
+node; a colour socket fed by a Color Attribute node takes that attribute's colour corner by corner (painted or
+imported vertex colours); anything else (textures, mixes, groups) falls back to the viewport colour
+(``diffuse_color``).
 """
 
 from __future__ import annotations
@@ -21,6 +23,9 @@ _OUTPUT_TARGETS = ("ALL", "CYCLES", "EEVEE")
 class SurfaceColor:
     rgba: tuple[float, float, float, float]
     lit: bool = True
+    # The colour attribute whose RGB, times ``rgba``'s, colours each corner ("": the mesh's default one, as a
+    # Color Attribute node with no name reads); None: the flat colour alone.
+    attribute: str | None = None
 
 
 def surface_color(material: Any) -> SurfaceColor:
@@ -30,22 +35,24 @@ def surface_color(material: Any) -> SurfaceColor:
     shader = _surface_shader(material)
     kind = shader.bl_idname if shader is not None else ""
     if kind == "ShaderNodeBsdfPrincipled":
-        rgb = _constant(shader.inputs["Base Color"]) or viewport
+        rgb, attribute = _colour(shader.inputs["Base Color"], viewport)
         alpha = _constant(shader.inputs["Alpha"])
         alpha = viewport[3] if alpha is None else alpha[0]
         transmission = (_constant(shader.inputs["Transmission Weight"]) or (0.0,))[0]
         opacity = alpha * (1.0 - transmission * (1.0 - GLASS_OPACITY))
-        return SurfaceColor(_rgba(rgb, opacity))
+        return SurfaceColor(_rgba(rgb, opacity), attribute=attribute)
     if kind == "ShaderNodeBsdfDiffuse":
-        return SurfaceColor(_rgba(_constant(shader.inputs["Color"]) or viewport, viewport[3]))
+        rgb, attribute = _colour(shader.inputs["Color"], viewport)
+        return SurfaceColor(_rgba(rgb, viewport[3]), attribute=attribute)
     if kind == "ShaderNodeBsdfGlass":
-        return SurfaceColor(_rgba(_constant(shader.inputs["Color"]) or viewport, GLASS_OPACITY))
+        rgb, attribute = _colour(shader.inputs["Color"], viewport)
+        return SurfaceColor(_rgba(rgb, GLASS_OPACITY), attribute=attribute)
     if kind == "ShaderNodeBsdfTransparent":
         return SurfaceColor(_rgba(viewport, 0.0))
     if kind == "ShaderNodeEmission":
-        rgb = _constant(shader.inputs["Color"]) or viewport
+        rgb, attribute = _colour(shader.inputs["Color"], viewport)
         strength = (_constant(shader.inputs["Strength"]) or (1.0,))[0]
-        return SurfaceColor(_rgba([max(0.0, c * strength) for c in rgb[:3]], 1.0), lit=False)
+        return SurfaceColor(_rgba([max(0.0, c * strength) for c in rgb[:3]], 1.0), lit=False, attribute=attribute)
     return SurfaceColor(_rgba(viewport, viewport[3]))
 
 
@@ -100,6 +107,14 @@ def _constant(socket: Any) -> tuple[float, ...] | None:
         value = node.outputs[0].default_value
         return tuple(value) if hasattr(value, "__len__") else (float(value),) * 3
     return None
+
+
+def _colour(socket: Any, viewport: tuple[float, ...]) -> tuple[tuple[float, ...], str | None]:
+    """A colour socket's constant colour, or white and the name of the colour attribute feeding it."""
+    node = _source_node(socket)
+    if node is not None and node.bl_idname == "ShaderNodeVertexColor":
+        return (1.0, 1.0, 1.0), node.layer_name
+    return _constant(socket) or viewport, None
 
 
 def _rgba(rgb: tuple[float, ...] | list[float], alpha: float) -> tuple[float, float, float, float]:

@@ -3,7 +3,8 @@
 Where every corner of a vertex has the vertex's normal (smooth shading without sharp edges, or one flat face),
 triangles index the mesh's vertices: a third of the data, and the renderer recognises a closed opaque object as a
 solid and skips its back faces. Elsewhere they index mesh *corners*, so that flat and custom-split normals come
-through exactly. Every triangle carries its material's flat colour.
+through exactly. Every triangle carries its material's flat colour, or, where the material's colour comes from a
+Color Attribute node, that colour attribute's colour at each corner.
 """
 
 from __future__ import annotations
@@ -28,10 +29,14 @@ class TriangleMesh:
     corner_normals: np.ndarray  # (L, 3) float32
     triangles: np.ndarray  # (M, 3) int32 corner indices
     material_indices: np.ndarray  # (M,) int32
+    corner_colors: dict[str, np.ndarray] = field(default_factory=dict)  # colour attribute -> (L, 4) linear RGBA
+    point_colors: frozenset[str] = frozenset()  # those of them stored per vertex
+    default_color: str = ""  # the colour attribute a Color Attribute node without a name reads
 
 
-def triangulate(mesh: Any) -> TriangleMesh:
-    """Read an (evaluated) mesh with ``foreach_get`` only: no per-element Python."""
+def triangulate(mesh: Any, colors: bool = False) -> TriangleMesh:
+    """Read an (evaluated) mesh with ``foreach_get`` only: no per-element Python; its colour attributes too when
+    ``colors``."""
     mesh.calc_loop_triangles()
     n_verts, n_corners, n_tris = len(mesh.vertices), len(mesh.loops), len(mesh.loop_triangles)
     if n_tris == 0:
@@ -55,8 +60,24 @@ def triangulate(mesh: Any) -> TriangleMesh:
         triangle_faces = np.empty(n_tris, np.int32)
         mesh.loop_triangle_polygons.foreach_get("value", triangle_faces)
         material_indices = per_face[triangle_faces]
+    corner_colors, point_colors = _corner_colors(mesh, corner_verts) if colors else ({}, frozenset())
     return TriangleMesh(positions.reshape(-1, 3), corner_verts, corner_normals.reshape(-1, 3),
-                        triangles.reshape(-1, 3), material_indices)
+                        triangles.reshape(-1, 3), material_indices, corner_colors, point_colors,
+                        mesh.color_attributes.default_color_name or "")
+
+
+def _corner_colors(mesh: Any, corner_verts: np.ndarray) -> tuple[dict[str, np.ndarray], frozenset[str]]:
+    """The mesh's colour attributes on points or corners, corner by corner (scene-linear, as bpy reads both
+    float and byte colours); face-domain ones are left out (their colour is the flat one)."""
+    colors: dict[str, np.ndarray] = {}
+    for attribute in mesh.color_attributes:
+        if attribute.domain not in ("POINT", "CORNER"):
+            continue
+        values = np.empty(len(attribute.data) * 4, np.float32)
+        attribute.data.foreach_get("color", values)
+        values = values.reshape(-1, 4)
+        colors[attribute.name] = values[corner_verts] if attribute.domain == "POINT" else values
+    return colors, frozenset(a.name for a in mesh.color_attributes if a.domain == "POINT")
 
 
 @dataclass
@@ -65,6 +86,33 @@ class _Chunk:
     normals: np.ndarray
     triangles: np.ndarray
     colors: np.ndarray
+
+
+def _attribute_colors(mesh: TriangleMesh, surfaces: list[SurfaceColor],
+                      slots: np.ndarray) -> tuple[np.ndarray | None, np.ndarray, bool]:
+    """Per corner, the colours of the triangles whose material takes a colour attribute (see
+    ``SurfaceColor.attribute``); which triangles those are; and whether they all read one per-vertex attribute
+    with one material (their colours then hold per vertex)."""
+    by_attribute = np.zeros(len(slots), bool)
+    corner_rgba = None
+    used = set()
+    for index, surface in enumerate(surfaces):
+        triangles = slots == index
+        if surface.attribute is None or not triangles.any():
+            continue
+        name = surface.attribute or mesh.default_color
+        values = mesh.corner_colors.get(name)
+        if corner_rgba is None:
+            corner_rgba = np.zeros((len(mesh.corner_verts), 4), np.float32)
+        corners = mesh.triangles[triangles].ravel()
+        # A missing attribute reads as black, as in Blender; colours may be any float.
+        rgb = np.nan_to_num(values[corners, :3], nan=0.0, posinf=0.0, neginf=0.0) if values is not None else 0.0
+        corner_rgba[corners, :3] = np.maximum(rgb, 0.0) * np.asarray(surface.rgba[:3], np.float32)
+        corner_rgba[corners, 3] = surface.rgba[3]
+        by_attribute |= triangles
+        used.add((surface, name))
+    per_vertex = len(used) == 1 and next(iter(used))[1] in mesh.point_colors
+    return corner_rgba, by_attribute, per_vertex
 
 
 def _vertex_normals(corner_verts: np.ndarray, corner_normals: np.ndarray, vertex_count: int) -> np.ndarray | None:
@@ -87,6 +135,7 @@ class MeshCollector:
     """Accumulates object instances in world space; ``meshes()`` merges them for the renderer."""
 
     _chunks: dict[bool, list[_Chunk]] = field(default_factory=lambda: {True: [], False: []})
+    _attribute_chunks: dict[bool, list[_Chunk]] = field(default_factory=lambda: {True: [], False: []})
     _colors: dict[int, SurfaceColor] = field(default_factory=dict)
     bounds_min: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
     bounds_max: np.ndarray = field(default_factory=lambda: np.full(3, -np.inf))
@@ -111,6 +160,8 @@ class MeshCollector:
         slots = np.clip(mesh.material_indices, 0, len(surfaces) - 1)
         colors, lit = palette[slots], lit_palette[slots]
         visible = colors[:, 3] > 0
+        corner_rgba, by_attribute, per_vertex = _attribute_colors(mesh, surfaces, slots)
+        corner_normals = normals
         vertex_normals = _vertex_normals(mesh.corner_verts, normals, len(world_positions))
         if vertex_normals is not None:
             vertices, normals, triangles = world_positions, vertex_normals, mesh.corner_verts[mesh.triangles]
@@ -118,8 +169,24 @@ class MeshCollector:
             vertices, triangles = world_positions[mesh.corner_verts], mesh.triangles
         for flag in (True, False):
             keep = visible & (lit == flag)
-            if keep.any():
-                self._chunks[flag].append(_Chunk(vertices, normals, triangles[keep], colors[keep]))
+            if (keep & ~by_attribute).any():
+                self._chunks[flag].append(_Chunk(vertices, normals, triangles[keep & ~by_attribute],
+                                                 colors[keep & ~by_attribute]))
+            if not (keep & by_attribute).any():
+                continue
+            if vertex_normals is not None and per_vertex:  # smooth, one colour per vertex: solids stay solids
+                vertex_rgba = np.zeros((len(world_positions), 4), np.float32)
+                corners = mesh.triangles[keep & by_attribute].ravel()
+                vertex_rgba[mesh.corner_verts[corners]] = corner_rgba[corners]
+                self._attribute_chunks[flag].append(_Chunk(world_positions, vertex_normals,
+                                                           triangles[keep & by_attribute], vertex_rgba))
+            else:
+                self._attribute_chunks[flag].append(_Chunk(world_positions[mesh.corner_verts], corner_normals,
+                                                           mesh.triangles[keep & by_attribute], corner_rgba))
+
+    def shows_attributes(self, materials: list[Any]) -> bool:
+        """Whether any of these materials takes its colour from a colour attribute."""
+        return any(self._surface(material).attribute is not None for material in materials)
 
     def _surface(self, material: Any) -> SurfaceColor:
         key = material.as_pointer() if material is not None else 0
@@ -129,30 +196,26 @@ class MeshCollector:
 
     def meshes(self) -> list[Mesh]:
         result = []
-        for lit, chunks in self._chunks.items():
-            if not chunks:
-                continue
-            starts = np.cumsum([0] + [len(c.vertices) for c in chunks[:-1]])
-            vertices = np.concatenate([c.vertices for c in chunks])
-            normals = np.concatenate([c.normals for c in chunks])
-            triangles = np.concatenate([c.triangles + start for c, start in zip(chunks, starts, strict=True)])
-            if len(vertices) == len(triangles):
-                # Colours come per triangle, and with as many vertices they would read as per vertex: one unused
-                # vertex more settles it.
-                vertices, normals = np.vstack([vertices, vertices[:1]]), np.vstack([normals, normals[:1]])
-            result.append(Mesh(
-                vertices,
-                triangles,
-                np.concatenate([c.colors for c in chunks]),
-                normals=normals,
-                lit=lit,
-                name="lit surfaces" if lit else "emitting surfaces",
-            ))
+        for per_vertex, groups in ((False, self._chunks), (True, self._attribute_chunks)):
+            for lit, chunks in groups.items():
+                if not chunks:
+                    continue
+                starts = np.cumsum([0] + [len(c.vertices) for c in chunks[:-1]])
+                vertices = np.concatenate([c.vertices for c in chunks])
+                normals = np.concatenate([c.normals for c in chunks])
+                triangles = np.concatenate([c.triangles + start for c, start in zip(chunks, starts, strict=True)])
+                if not per_vertex and len(vertices) == len(triangles):
+                    # Colours come per triangle, and with as many vertices they would read as per vertex: one
+                    # unused vertex more settles it.
+                    vertices, normals = np.vstack([vertices, vertices[:1]]), np.vstack([normals, normals[:1]])
+                name = "lit surfaces" if lit else "emitting surfaces"
+                result.append(Mesh(vertices, triangles, np.concatenate([c.colors for c in chunks]), normals=normals,
+                                   lit=lit, name=name + (", colour attributes" if per_vertex else "")))
         return result
 
     @property
     def is_empty(self) -> bool:
-        return not (self._chunks[True] or self._chunks[False])
+        return not any(self._chunks.values()) and not any(self._attribute_chunks.values())
 
 
 def _normal_matrix(linear: np.ndarray) -> np.ndarray:
