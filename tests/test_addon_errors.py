@@ -89,6 +89,11 @@ def test_empty_render_border(demo, tmp_path):
         bpy.ops.hybrid_shearwarp.render_image()
 
 
+def test_resolution_beyond_the_renderer(demo, tmp_path):
+    demo.scene.render.resolution_x, demo.scene.render.resolution_percentage = 20000, 100
+    _both_fail(tmp_path, r"Scene 'Scene': Camera image size must be .* got 20000x48; lower the resolution")
+
+
 def test_empty_grid_renders_the_rest_with_a_warning(demo, blender_scene, tmp_path):
     blender_scene.write_vdb(_new_vdb(demo, tmp_path), np.zeros((4, 4, 4), np.float32))
     assert bpy.ops.hybrid_shearwarp.render_image() == {"FINISHED"}

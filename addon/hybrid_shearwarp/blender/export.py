@@ -182,7 +182,11 @@ def _export_camera(depsgraph: Any, camera: Any, layout: FrameLayout) -> Camera:
     except ValueError:  # "matrix does not have an inverse"
         raise SceneError(f"Camera '{camera.name}': its transform cannot be inverted (a scale of 0 on some axis, "
                          "on the camera or a parent); give it a non-zero scale") from None
-    return Camera(world_to_camera, layout.crop_matrix() @ np.array(projection), layout.width, layout.height)
+    try:
+        return Camera(world_to_camera, layout.crop_matrix() @ np.array(projection), layout.width, layout.height)
+    except ValueError as exc:  # an image size beyond the renderer's
+        raise SceneError(f"Scene '{depsgraph.scene.name}': {exc}; lower the resolution (or its %), or render the "
+                         "frame in parts with the render border") from None
 
 
 def _render_settings(scene: Any) -> dict[str, Any]:
