@@ -94,6 +94,14 @@ def test_resolution_beyond_the_renderer(demo, tmp_path):
     _both_fail(tmp_path, r"Scene 'Scene': Camera image size must be .* got 20000x48; lower the resolution")
 
 
+def test_more_triangles_than_the_renderer_takes(demo, tmp_path, monkeypatch):
+    from hybrid_shearwarp.core.scene import Mesh
+
+    monkeypatch.setattr(Mesh, "MAX_TRIANGLES", 100)  # the demo's sphere has more; the real limit is 50 million
+    _both_fail(tmp_path, r"Scene 'Scene': the visible meshes together: Mesh 'lit surfaces': \d+ triangles exceeds the "
+                         r"limit of 100; hide some")
+
+
 def test_empty_grid_renders_the_rest_with_a_warning(demo, blender_scene, tmp_path):
     blender_scene.write_vdb(_new_vdb(demo, tmp_path), np.zeros((4, 4, 4), np.float32))
     assert bpy.ops.hybrid_shearwarp.render_image() == {"FINISHED"}

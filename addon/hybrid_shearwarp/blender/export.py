@@ -158,8 +158,13 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
     directional = [light.directional(bounds) for light in lights if light.energy > 0]
     if volume.volume is None and collector.is_empty:
         warnings.append(f"Scene '{scene.name}': nothing to render (no visible meshes or volumes)")
+    try:
+        meshes = collector.meshes()
+    except ValueError as exc:  # more triangles in all than a renderer mesh takes
+        raise SceneError(f"Scene '{scene.name}': the visible meshes together: {exc}; hide some, or lower their "
+                         "modifiers' render levels") from None
     return ExportedScene(
-        scene=Scene(volume=volume.volume, transfer=volume.transfer, meshes=collector.meshes(),
+        scene=Scene(volume=volume.volume, transfer=volume.transfer, meshes=meshes,
                     lights=directional, cutting_planes=list(planes.values()), shading=volume.shading),
         camera=camera,
         settings=_render_settings(scene),
