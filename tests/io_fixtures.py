@@ -8,8 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
-from pydicom.dataset import FileDataset, FileMetaDataset
-from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
+from pydicom.dataset import Dataset, FileDataset, FileMetaDataset
+from pydicom.sequence import Sequence as DicomSequence
+from pydicom.uid import CTImageStorage, EnhancedCTImageStorage, ExplicitVRLittleEndian, generate_uid
 
 LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0])
 
@@ -28,22 +29,35 @@ def _ds(values: Sequence[float]) -> list[str]:
     return [f"{v:.7g}" for v in values]
 
 
-def write_dicom_slice(path: Path, pixels: np.ndarray, *, position: Sequence[float],
-                      orientation: Sequence[float], pixel_spacing: Sequence[float], series_uid: str,
-                      instance: int, slope: float = 1.0, intercept: float = 0.0,
-                      description: str = "") -> Path:
-    """One single-frame CT image: ``pixels`` is (rows, columns) uint16 or int16."""
+def _ct_image(path: Path, sop_class: str, pixels: np.ndarray, series_uid: str, description: str) -> FileDataset:
+    """A CT image's file with its pixels, ``pixels`` (..., rows, columns) uint16 or int16; geometry to be added."""
     meta = FileMetaDataset()
-    meta.MediaStorageSOPClassUID = CTImageStorage
+    meta.MediaStorageSOPClassUID = sop_class
     meta.MediaStorageSOPInstanceUID = generate_uid()
     meta.TransferSyntaxUID = ExplicitVRLittleEndian
     ds = FileDataset(str(path), {}, file_meta=meta, preamble=b"\0" * 128)
-    ds.SOPClassUID = CTImageStorage
+    ds.SOPClassUID = sop_class
     ds.SOPInstanceUID = meta.MediaStorageSOPInstanceUID
     ds.StudyInstanceUID = "1.2.826.0.1.3680043.8.498.1"
     ds.SeriesInstanceUID = series_uid
     ds.SeriesDescription = description
     ds.Modality = "CT"
+    ds.Rows, ds.Columns = pixels.shape[-2:]
+    ds.SamplesPerPixel = 1
+    ds.PhotometricInterpretation = "MONOCHROME2"
+    ds.BitsAllocated = ds.BitsStored = 16
+    ds.HighBit = 15
+    ds.PixelRepresentation = 1 if pixels.dtype == np.int16 else 0
+    ds.PixelData = np.ascontiguousarray(pixels.astype(pixels.dtype.newbyteorder("<"))).tobytes()
+    return ds
+
+
+def write_dicom_slice(path: Path, pixels: np.ndarray, *, position: Sequence[float],
+                      orientation: Sequence[float], pixel_spacing: Sequence[float], series_uid: str,
+                      instance: int, slope: float = 1.0, intercept: float = 0.0,
+                      description: str = "") -> Path:
+    """One single-frame CT image: ``pixels`` is (rows, columns) uint16 or int16."""
+    ds = _ct_image(path, CTImageStorage, pixels, series_uid, description)
     ds.InstanceNumber = instance
     ds.ImagePositionPatient = _ds(position)
     ds.ImageOrientationPatient = _ds(orientation)
@@ -51,13 +65,41 @@ def write_dicom_slice(path: Path, pixels: np.ndarray, *, position: Sequence[floa
     ds.SliceThickness = "1"
     ds.RescaleSlope = f"{slope:.7g}"
     ds.RescaleIntercept = f"{intercept:.7g}"
-    ds.Rows, ds.Columns = pixels.shape
-    ds.SamplesPerPixel = 1
-    ds.PhotometricInterpretation = "MONOCHROME2"
-    ds.BitsAllocated = ds.BitsStored = 16
-    ds.HighBit = 15
-    ds.PixelRepresentation = 1 if pixels.dtype == np.int16 else 0
-    ds.PixelData = np.ascontiguousarray(pixels.astype(pixels.dtype.newbyteorder("<"))).tobytes()
+    ds.save_as(path, enforce_file_format=True)
+    return path
+
+
+def _item(**attributes: object) -> DicomSequence:
+    """A sequence of one item holding these attributes (a functional group macro)."""
+    item = Dataset()
+    for keyword, value in attributes.items():
+        setattr(item, keyword, value)
+    return DicomSequence([item])
+
+
+def write_enhanced_dicom(path: Path, stored: np.ndarray, *, origin: Sequence[float], axes: np.ndarray,
+                         pixel_spacing: Sequence[float], slice_step: float, series_uid: str, slope: float = 1.0,
+                         intercept: float = 0.0, frame_order: Sequence[int] | None = None) -> Path:
+    """One multi-frame (enhanced) CT image of ``stored`` (nz, rows, cols), the geometry of write_dicom_series:
+    frame n holds slice ``frame_order[n]``, its position in its per-frame functional group; orientation, pixel
+    spacing and rescale in the shared one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    order = list(range(len(stored))) if frame_order is None else list(frame_order)
+    ds = _ct_image(path, EnhancedCTImageStorage, stored[order], series_uid, "")
+    ds.NumberOfFrames = len(order)
+    shared = Dataset()
+    shared.PlaneOrientationSequence = _item(ImageOrientationPatient=_ds([*axes[:, 0], *axes[:, 1]]))
+    shared.PixelMeasuresSequence = _item(PixelSpacing=_ds(pixel_spacing), SliceThickness="1")
+    shared.PixelValueTransformationSequence = _item(RescaleSlope=f"{slope:.7g}", RescaleIntercept=f"{intercept:.7g}",
+                                                    RescaleType="HU")
+    ds.SharedFunctionalGroupsSequence = DicomSequence([shared])
+    frames = []
+    for k in order:
+        frame = Dataset()
+        position = np.asarray(origin, dtype=np.float64) + k * slice_step * axes[:, 2]
+        frame.PlanePositionSequence = _item(ImagePositionPatient=_ds(position))
+        frames.append(frame)
+    ds.PerFrameFunctionalGroupsSequence = DicomSequence(frames)
     ds.save_as(path, enforce_file_format=True)
     return path
 

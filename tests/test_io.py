@@ -27,6 +27,7 @@ from io_fixtures import (
     write_den,
     write_dicom_series,
     write_dicom_slice,
+    write_enhanced_dicom,
     write_image,
     write_image_pages,
 )
@@ -170,6 +171,25 @@ def test_dicom_truncated_and_malformed_files(tmp_path: Path) -> None:
                       orientation=(1, 0, 0, 0, 1, 0), pixel_spacing=(1, 1), series_uid="1.2.3.6", instance=1)
     with pytest.raises(ValueError, match=r"x\.dcm: ImagePositionPatient is missing or malformed"):
         read_volume_arrays(tmp_path / "n")
+
+
+def test_dicom_enhanced_multi_frame_image_reads_as_its_classic_series(tmp_path: Path) -> None:
+    stored = ramp((5, 6, 7), np.int16)
+    geometry = dict(origin=(3.0, -4.0, 5.0), axes=rotation(10.0, 20.0, 30.0), pixel_spacing=(0.8, 0.9),
+                    slice_step=1.5, slope=2.0, intercept=-1024.0)
+    classic = read_volume_arrays(write_dicom_series(tmp_path / "classic", stored, series_uid="1.2.3.30",
+                                                    **geometry)[0].parent)
+    # Frames out of order along the normal: sorted by their positions, as single-frame slices are.
+    enhanced = read_volume_arrays(write_enhanced_dicom(tmp_path / "enhanced" / "multi.dcm", stored,
+                                                       series_uid="1.2.3.31", frame_order=[3, 0, 4, 1, 2],
+                                                       **geometry))
+    np.testing.assert_array_equal(enhanced[0], classic[0])
+    np.testing.assert_allclose(enhanced[1], classic[1], atol=1e-9)
+    # Two frames at one position are reported with their frame numbers.
+    write_enhanced_dicom(tmp_path / "twice" / "multi.dcm", stored, series_uid="1.2.3.32", frame_order=[0, 1, 1, 2],
+                         **geometry)
+    with pytest.raises(ValueError, match=r"multi\.dcm \(frame 3\): at the same position as multi\.dcm \(frame 2\)"):
+        read_volume_arrays(tmp_path / "twice")
 
 
 def test_dicom_file_named_as_dicom_but_cut_short_is_reported(tmp_path: Path) -> None:

@@ -1,10 +1,11 @@
 """Volume files to voxels in patient RAS millimetres: ``load_volume`` and ``read_volume_arrays``.
 
-Formats: a DICOM series (a folder, or any file of the series), NIfTI (.nii, .nii.gz, .hdr/.img), NRRD (.nrrd,
-.nhdr), a multi-page TIFF or a folder of TIFF/PNG/JPEG slices, a headerless raw file and VolPack's .den. Each
-reader in ``readers/`` only checks its header when it opens a file; the voxels are then read slab by slab
-here, downsampled on the way if asked, into the smallest of the renderer's dtypes (uint8, uint16, int16,
-float32) that holds them exactly. A volume over ``max_voxels`` is refused before anything big is allocated.
+Formats: a DICOM series (a folder, or any file of the series; single-frame slices or enhanced multi-frame
+images), NIfTI (.nii, .nii.gz, .hdr/.img), NRRD (.nrrd, .nhdr), a multi-page TIFF or a folder of TIFF/PNG/JPEG
+slices, a headerless raw file and VolPack's .den. Each reader in ``readers/`` only checks its header when it
+opens a file; the voxels are then read slab by slab here, downsampled on the way if asked, into the smallest of
+the renderer's dtypes (uint8, uint16, int16, float32) that holds them exactly. A volume over ``max_voxels`` is
+refused before anything big is allocated.
 
 Options (an option given as ``None`` counts as not given):
 

@@ -1,4 +1,6 @@
-"""DICOM series through pydicom: one single-frame file per slice, as CT and MR scanners write them.
+"""DICOM series through pydicom: one single-frame file per slice, as CT and MR scanners write them, or
+multi-frame (enhanced) images whose frames are the slices (their geometry in the per-frame and shared functional
+groups), or both in one series.
 
 Geometry, as DICOM defines it (PS3.3 C.7.6.2): ImageOrientationPatient holds the direction of a row (the way
 the column index i grows) and of a column (the way the row index j grows) in patient LPS; PixelSpacing is
@@ -39,6 +41,58 @@ def is_dicom_file(path: Path) -> bool:
             return f.read(132)[128:] == b"DICM"
     except OSError:
         return False
+
+
+class _Frame:
+    """One frame of a multi-frame (enhanced) image, with the attributes a single-frame slice has at its top
+    level (ImagePositionPatient, ImageOrientationPatient, PixelSpacing, rescale...), read from the frame's own
+    functional groups, else the shared ones, else the image's top level."""
+
+    _MACROS = (("PlanePositionSequence", ("ImagePositionPatient",)),
+               ("PlaneOrientationSequence", ("ImageOrientationPatient",)),
+               ("PixelMeasuresSequence", ("PixelSpacing", "SliceThickness", "SpacingBetweenSlices")),
+               ("PixelValueTransformationSequence", ("RescaleSlope", "RescaleIntercept")))
+
+    def __init__(self, ds: Any, frame: int) -> None:
+        self.frame = frame
+        self._image = ds
+        groups = [g[frame] for g in (ds.get("PerFrameFunctionalGroupsSequence"),) if g and len(g) > frame]
+        groups += [g[0] for g in (ds.get("SharedFunctionalGroupsSequence"),) if g]
+        self._values: dict[str, Any] = {"NumberOfFrames": 1}
+        for sequence, keywords in self._MACROS:
+            for keyword in keywords:
+                for group in groups:
+                    items = group.get(sequence)
+                    if items and keyword in items[0]:
+                        self._values[keyword] = items[0].get(keyword)
+                        break
+
+    def get(self, keyword: str, default: Any = None) -> Any:
+        return self._values[keyword] if keyword in self._values else self._image.get(keyword, default)
+
+    def __getattr__(self, keyword: str) -> Any:
+        value = self.get(keyword)
+        if value is None:
+            raise AttributeError(keyword)
+        return value
+
+    def __contains__(self, keyword: str) -> bool:
+        return keyword in self._values or keyword in self._image
+
+
+def _frames(ds: Any) -> list[Any]:
+    """A classic single-frame image as it is; an enhanced (multi-frame) one as its frames."""
+    count = int(ds.get("NumberOfFrames", 1) or 1)
+    if count <= 1 and "PerFrameFunctionalGroupsSequence" not in ds:
+        return [ds]
+    return [_Frame(ds, frame) for frame in range(count)]
+
+
+def _where(entry: tuple[Path, Any], full: bool = True) -> str:
+    """A slice for messages: its file (path or name), and its frame in a multi-frame image."""
+    file, header = entry
+    name = str(file) if full else file.name
+    return f"{name} (frame {header.frame + 1})" if isinstance(header, _Frame) else name
 
 
 @dataclass(frozen=True)
@@ -84,7 +138,7 @@ def _scan(path: Path) -> dict[str, list[tuple[Path, Any]]]:
         with reading(file, "the DICOM header"):
             ds = pydicom.dcmread(file, stop_before_pixels=True)
         if "Rows" in ds:  # image objects only (not reports, structure sets, presentation states...)
-            series.setdefault(str(ds.get("SeriesInstanceUID", "")), []).append((file, ds))
+            series.setdefault(str(ds.get("SeriesInstanceUID", "")), []).extend((file, frame) for frame in _frames(ds))
     if unreadable:
         listed = ", ".join(unreadable[:5]) + (f" and {len(unreadable) - 5} more" if len(unreadable) > 5 else "")
         warnings.warn(f"{path}: skipped {len(unreadable)} file(s) named as DICOM that are not DICOM files "
@@ -149,8 +203,6 @@ def _geometry(headers: list[tuple[Path, Any]]) -> tuple[list[tuple[Path, Any]], 
     spacing = _vector(first, "PixelSpacing", 2, first_file)
     positions = []
     for file, ds in headers:
-        if int(ds.get("NumberOfFrames", 1) or 1) > 1:
-            raise VolumeReadError(f"{file}: multi-frame (enhanced) DICOM images are not supported yet")
         if int(ds.get("SamplesPerPixel", 1) or 1) != 1:
             raise VolumeReadError(f"{file}: colour DICOM images are not supported (CT and MR are greyscale)")
         mismatch = ""
@@ -179,7 +231,7 @@ def _geometry(headers: list[tuple[Path, Any]]) -> tuple[list[tuple[Path, Any]], 
         if along.min() < _STEP_TOLERANCE_MM:
             n = int(np.argmin(along))
             raise VolumeReadError(
-                f"{headers[n + 1][0]}: at the same position as {headers[n][0].name}, and "
+                f"{_where(headers[n + 1])}: at the same position as {_where(headers[n], full=False)}, and "
                 f"{int((along < _STEP_TOLERANCE_MM).sum())} slice(s) in all share a position with another "
                 "(several acquisitions or echoes in one series?)"
             )
@@ -188,8 +240,8 @@ def _geometry(headers: list[tuple[Path, Any]]) -> tuple[list[tuple[Path, Any]], 
         if deviation.max() > tolerance:
             n = int(np.argmax(deviation))
             raise VolumeReadError(
-                f"{headers[n + 1][0]}: uneven slice spacing: {np.linalg.norm(steps[n]):.4g} mm from "
-                f"{headers[n][0].name}, while the series averages {np.linalg.norm(step):.4g} mm "
+                f"{_where(headers[n + 1])}: uneven slice spacing: {np.linalg.norm(steps[n]):.4g} mm from "
+                f"{_where(headers[n], full=False)}, while the series averages {np.linalg.norm(step):.4g} mm "
                 "(a missing slice, or slices of several stacks in one series?)"
             )
     else:
@@ -211,11 +263,21 @@ def open_dicom(path: Path, series_uid: str | None = None) -> Iterator[Source]:
     headers, lps = _geometry(series[_choose(path, series, series_uid)])
     rows, cols = int(headers[0][1].Rows), int(headers[0][1].Columns)
 
+    decoded: dict[Path, np.ndarray] = {}  # the last multi-frame image's frames, read once for all of them
+
     def read_slab(k0: int, k1: int) -> np.ndarray:
         slices = []
         for file, header in headers[k0:k1]:
-            with reading(file, "the DICOM pixel data"):
-                pixels = pydicom.dcmread(file).pixel_array
+            if isinstance(header, _Frame):
+                if file not in decoded:
+                    decoded.clear()
+                    with reading(file, "the DICOM pixel data"):
+                        decoded[file] = pydicom.dcmread(file).pixel_array
+                frames = decoded[file]  # (frames, rows, columns), or (rows, columns) for a single frame
+                pixels = frames if frames.ndim == 2 else frames[header.frame]
+            else:
+                with reading(file, "the DICOM pixel data"):
+                    pixels = pydicom.dcmread(file).pixel_array
             if pixels.shape != (rows, cols):
                 raise VolumeReadError(f"{file}: pixel data of shape {pixels.shape}, expected {(rows, cols)}")
             slope, intercept = _rescale(header)
