@@ -135,10 +135,11 @@ def _scan(path: Path) -> dict[str, list[tuple[Path, Any]]]:
             if file.suffix.lower() in _DICOM_SUFFIXES:
                 unreadable.append(file.name)
             continue
-        with reading(file, "the DICOM header"):
+        with reading(file, "the DICOM header"):  # pydicom parses lazily: elements are read as they are used
             ds = pydicom.dcmread(file, stop_before_pixels=True)
-        if "Rows" in ds:  # image objects only (not reports, structure sets, presentation states...)
-            series.setdefault(str(ds.get("SeriesInstanceUID", "")), []).extend((file, frame) for frame in _frames(ds))
+            if "Rows" in ds:  # image objects only (not reports, structure sets, presentation states...)
+                uid = str(ds.get("SeriesInstanceUID", ""))
+                series.setdefault(uid, []).extend((file, frame) for frame in _frames(ds))
     if unreadable:
         listed = ", ".join(unreadable[:5]) + (f" and {len(unreadable) - 5} more" if len(unreadable) > 5 else "")
         warnings.warn(f"{path}: skipped {len(unreadable)} file(s) named as DICOM that are not DICOM files "
@@ -147,9 +148,10 @@ def _scan(path: Path) -> dict[str, list[tuple[Path, Any]]]:
 
 
 def _summary(uid: str, headers: list[tuple[Path, Any]]) -> DicomSeries:
-    ds = headers[0][1]
-    return DicomSeries(uid, str(ds.get("SeriesDescription", "")), str(ds.get("Modality", "")),
-                       tuple(f for f, _ in headers))
+    file, ds = headers[0]
+    with reading(file, "the DICOM header"):
+        description, modality = str(ds.get("SeriesDescription", "")), str(ds.get("Modality", ""))
+    return DicomSeries(uid, description, modality, tuple(dict.fromkeys(f for f, _ in headers)))
 
 
 def find_series(path: Path) -> list[DicomSeries]:
@@ -195,26 +197,35 @@ def _rescale(ds: Any) -> tuple[float, float]:
             float(intercept) if intercept not in (None, "") else 0.0)
 
 
+def _slice_position(file: Path, ds: Any, first_file: Path, size: tuple[int, int], orientation: np.ndarray,
+                    spacing: np.ndarray) -> np.ndarray:
+    """A slice's ImagePositionPatient, once it is checked to be a greyscale slice like the series' first."""
+    if int(ds.get("SamplesPerPixel", 1) or 1) != 1:
+        raise VolumeReadError(f"{file}: colour DICOM images are not supported (CT and MR are greyscale)")
+    rows, cols = size
+    mismatch = ""
+    if (int(ds.Rows), int(ds.Columns)) != (rows, cols):
+        mismatch = f"{ds.Columns}x{ds.Rows} pixels, but {first_file.name} has {cols}x{rows}"
+    elif np.abs(_vector(ds, "ImageOrientationPatient", 6, file) - orientation).max() > _ORIENTATION_TOL:
+        mismatch = f"ImageOrientationPatient differs from {first_file.name}'s"
+    elif (np.abs(_vector(ds, "PixelSpacing", 2, file) - spacing) > _SPACING_TOLERANCE * spacing).any():
+        mismatch = f"PixelSpacing differs from {first_file.name}'s"
+    if mismatch:
+        raise VolumeReadError(f"{file}: inconsistent slices in one series: {mismatch}")
+    return _vector(ds, "ImagePositionPatient", 3, file)
+
+
 def _geometry(headers: list[tuple[Path, Any]]) -> tuple[list[tuple[Path, Any]], np.ndarray]:
     """Slices sorted along the normal, and the index-to-LPS matrix."""
     first_file, first = headers[0]
-    rows, cols = int(first.Rows), int(first.Columns)
-    orientation = _vector(first, "ImageOrientationPatient", 6, first_file)
-    spacing = _vector(first, "PixelSpacing", 2, first_file)
+    with reading(first_file, "the DICOM header"):
+        rows, cols = int(first.Rows), int(first.Columns)
+        orientation = _vector(first, "ImageOrientationPatient", 6, first_file)
+        spacing = _vector(first, "PixelSpacing", 2, first_file)
     positions = []
     for file, ds in headers:
-        if int(ds.get("SamplesPerPixel", 1) or 1) != 1:
-            raise VolumeReadError(f"{file}: colour DICOM images are not supported (CT and MR are greyscale)")
-        mismatch = ""
-        if (int(ds.Rows), int(ds.Columns)) != (rows, cols):
-            mismatch = f"{ds.Columns}x{ds.Rows} pixels, but {first_file.name} has {cols}x{rows}"
-        elif np.abs(_vector(ds, "ImageOrientationPatient", 6, file) - orientation).max() > _ORIENTATION_TOL:
-            mismatch = f"ImageOrientationPatient differs from {first_file.name}'s"
-        elif (np.abs(_vector(ds, "PixelSpacing", 2, file) - spacing) > _SPACING_TOLERANCE * spacing).any():
-            mismatch = f"PixelSpacing differs from {first_file.name}'s"
-        if mismatch:
-            raise VolumeReadError(f"{file}: inconsistent slices in one series: {mismatch}")
-        positions.append(_vector(ds, "ImagePositionPatient", 3, file))
+        with reading(file, "the DICOM header"):  # pydicom parses lazily: a damaged element fails here
+            positions.append(_slice_position(file, ds, first_file, (rows, cols), orientation, spacing))
     row_dir, col_dir = orientation[:3], orientation[3:]
     normal = np.cross(row_dir, col_dir)
     if np.linalg.norm(row_dir) < 0.5 or np.linalg.norm(col_dir) < 0.5 or np.linalg.norm(normal) < 0.5:
@@ -280,7 +291,8 @@ def open_dicom(path: Path, series_uid: str | None = None) -> Iterator[Source]:
                     pixels = pydicom.dcmread(file).pixel_array
             if pixels.shape != (rows, cols):
                 raise VolumeReadError(f"{file}: pixel data of shape {pixels.shape}, expected {(rows, cols)}")
-            slope, intercept = _rescale(header)
+            with reading(file, "the DICOM header"):
+                slope, intercept = _rescale(header)
             if (slope, intercept) == (1.0, 0.0):
                 slices.append(pixels)
             elif slope.is_integer() and intercept.is_integer():  # integer HU stay integers (int16 storage)
