@@ -192,6 +192,19 @@ def test_dicom_enhanced_multi_frame_image_reads_as_its_classic_series(tmp_path: 
         read_volume_arrays(tmp_path / "twice")
 
 
+def test_dicom_enhanced_image_with_a_damaged_functional_group(tmp_path: Path) -> None:
+    # pydicom converts elements when they are first used, after the file is opened: the failure must still come
+    # out as a ValueError naming the file.
+    path = write_enhanced_dicom(tmp_path / "e" / "multi.dcm", ramp((3, 4, 5), np.int16), origin=(0, 0, 0),
+                                axes=np.eye(3), pixel_spacing=(1, 1), slice_step=1.0, series_uid="1.2.3.33")
+    data = path.read_bytes()
+    pixel_measures = b"\x28\x00\x10\x91SQ"  # (0028,9110) PixelMeasuresSequence, explicit VR little endian
+    assert pixel_measures in data
+    path.write_bytes(data.replace(pixel_measures, b"\x28\x00\x10\x91S\x1e"))
+    with pytest.raises(ValueError, match=r"multi\.dcm: cannot read the DICOM header"):
+        read_volume_arrays(tmp_path / "e")
+
+
 def test_dicom_file_named_as_dicom_but_cut_short_is_reported(tmp_path: Path) -> None:
     # Shorter than the DICOM preamble it is not a DICOM file, and other files of a folder are ignored: without a
     # word the series would silently lose its last slice.
