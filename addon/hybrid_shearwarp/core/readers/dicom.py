@@ -56,8 +56,9 @@ class _Frame:
     def __init__(self, ds: Any, frame: int) -> None:
         self.frame = frame
         self._image = ds
-        groups = [g[frame] for g in (ds.get("PerFrameFunctionalGroupsSequence"),) if g and len(g) > frame]
-        groups += [g[0] for g in (ds.get("SharedFunctionalGroupsSequence"),) if g]
+        per_frame = ds.get("PerFrameFunctionalGroupsSequence") or []
+        shared = ds.get("SharedFunctionalGroupsSequence") or []
+        groups = ([per_frame[frame]] if frame < len(per_frame) else []) + list(shared[:1])
         self._values: dict[str, Any] = {"NumberOfFrames": 1}
         for sequence, keywords in self._MACROS:
             for keyword in keywords:
