@@ -3,6 +3,8 @@ raises ValueError, never anything else (a crash in the native module would take 
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -57,6 +59,7 @@ def test_random_scenes_render_or_raise_value_error(seed):
         _random_render(rng)
 
 
+@functools.cache
 def _extreme_cases() -> dict[str, tuple[hsw.Scene, hsw.Camera]]:
     """Valid scenes and cameras at the edges of what the renderer takes (each first rendered in a process of its
     own, watching for crashes and hangs)."""

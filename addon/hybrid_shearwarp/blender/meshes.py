@@ -70,14 +70,18 @@ def _corner_colors(mesh: Any, corner_verts: np.ndarray) -> tuple[dict[str, np.nd
     """The mesh's colour attributes on points or corners, corner by corner (scene-linear, as bpy reads both
     float and byte colours); face-domain ones are left out (their colour is the flat one)."""
     colors: dict[str, np.ndarray] = {}
+    per_point: set[str] = set()
     for attribute in mesh.color_attributes:
         if attribute.domain not in ("POINT", "CORNER"):
             continue
         values = np.empty(len(attribute.data) * 4, np.float32)
         attribute.data.foreach_get("color", values)
         values = values.reshape(-1, 4)
-        colors[attribute.name] = values[corner_verts] if attribute.domain == "POINT" else values
-    return colors, frozenset(a.name for a in mesh.color_attributes if a.domain == "POINT")
+        if attribute.domain == "POINT":
+            values = values[corner_verts]
+            per_point.add(attribute.name)
+        colors[attribute.name] = values
+    return colors, frozenset(per_point)
 
 
 @dataclass

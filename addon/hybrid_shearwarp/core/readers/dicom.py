@@ -280,15 +280,14 @@ def open_dicom(path: Path, series_uid: str | None = None) -> Iterator[Source]:
     def read_slab(k0: int, k1: int) -> np.ndarray:
         slices = []
         for file, header in headers[k0:k1]:
-            if isinstance(header, _Frame):
-                if file not in decoded:
-                    decoded.clear()
-                    with reading(file, "the DICOM pixel data"):
+            with reading(file, "the DICOM pixel data"):
+                if isinstance(header, _Frame):
+                    if file not in decoded:
+                        decoded.clear()
                         decoded[file] = pydicom.dcmread(file).pixel_array
-                frames = decoded[file]  # (frames, rows, columns), or (rows, columns) for a single frame
-                pixels = frames if frames.ndim == 2 else frames[header.frame]
-            else:
-                with reading(file, "the DICOM pixel data"):
+                    frames = decoded[file]  # (frames, rows, columns), or (rows, columns) for a single frame
+                    pixels = frames if frames.ndim == 2 else frames[header.frame]
+                else:
                     pixels = pydicom.dcmread(file).pixel_array
             if pixels.shape != (rows, cols):
                 raise VolumeReadError(f"{file}: pixel data of shape {pixels.shape}, expected {(rows, cols)}")
