@@ -230,6 +230,35 @@ private:
     void insert_into_list(NodeIndex& head, float& head_key, ZNodeArena::RowFill& arena, ZlistCounts& count, float key,
                           Float4 colour) {
         const ZNode incoming{key, colour[0], colour[1], colour[2], colour[3], kNoNode};
+        ZNode& only = arena.at(head);
+        if (only.next == kNoNode) {
+            // The usual join (two props crossing): a list of one node, placed in front of it or behind it, as
+            // the walks below would do it.
+            const bool front = fragment_before(incoming, only);
+            if (!front && only.a >= threshold_) {
+                ++count.rejected;
+                return;
+            }
+            ++count.joined;
+            ZNode* added;
+            const NodeIndex index = arena.allocate(added);
+            write(*added, key, colour);
+            std::size_t length = 2;
+            if (front) {
+                if (colour[3] >= threshold_) {
+                    arena.release(head);
+                    ++count.freed;
+                    length = 1;
+                } else {
+                    added->next = head;
+                }
+                head = index, head_key = key;
+            } else {
+                only.next = index;
+            }
+            count.longest = std::max(count.longest, length);
+            return;
+        }
         // Walk to the fragment's place, accumulating the opacity in front of it. The z-flag is the node where that
         // reaches the threshold: a fragment behind it can no longer be seen. (It is found on the way rather than
         // stored: lists stop growing there, so the walk is short, and the list is walked to insert anyway.)
