@@ -667,7 +667,10 @@ RasterCounts rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& work
     if (std::isfinite(in.guard_margin))
         for (const ClipPlane& plane : guard_band(f, in.guard_margin)) polygon_planes.push_back(plane);
     for (Setup& s : setups) s.polygon_planes = polygon_planes;
-    const std::size_t total = mesh_begin.back(), chunk = 4096;
+    // Chunks of up to 4096 triangles, and at least four per worker where there are enough: a prop of a few hundred
+    // triangles (the Fig. 4 sphere) was one chunk, tested on one thread while the others waited.
+    const std::size_t total = mesh_begin.back();
+    const std::size_t chunk = std::clamp<std::size_t>(total / (4 * static_cast<std::size_t>(workers.size())), 128, 4096);
     std::vector<std::vector<DrawnTriangle>> found((total + chunk - 1) / chunk);
     std::vector<std::size_t> culled(found.size(), 0);
     workers.parallel_for(found.size(), [&](std::size_t c, int worker) {
