@@ -113,7 +113,8 @@ PYBIND11_MODULE(_core, m) {
     // Converted and validated once, when the Python Mesh is made; renders share it.
     py::class_<MeshData, std::shared_ptr<MeshData>>(m, "MeshData")
         .def(py::init([](const py::array& vertices, const py::array& triangles, const py::array& colors,
-                         bool per_vertex, const py::object& normals, bool lit) {
+                         bool per_vertex, const py::object& normals, bool lit, const py::object& uvs,
+                         const py::object& texture) {
                  auto mesh = std::make_shared<MeshData>();
                  mesh->vertices = to_vector<float>(vertices, 3, "mesh vertices");
                  mesh->triangles = to_vector<std::int32_t>(triangles, 3, "mesh triangles");
@@ -121,11 +122,29 @@ PYBIND11_MODULE(_core, m) {
                  mesh->per_vertex_colors = per_vertex;
                  if (!normals.is_none()) mesh->normals = to_vector<float>(normals.cast<py::array>(), 3, "mesh normals");
                  mesh->lit = lit;
+                 if (!uvs.is_none()) mesh->uvs = to_vector<float>(uvs.cast<py::array>(), 2, "mesh texture coordinates");
+                 if (!texture.is_none()) mesh->texture = texture.cast<std::shared_ptr<Texture>>();
                  mesh->validate();
                  return mesh;
              }),
              py::arg("vertices"), py::arg("triangles"), py::arg("colors"), py::arg("per_vertex_colors"),
-             py::arg("normals"), py::arg("lit"));
+             py::arg("normals"), py::arg("lit"), py::arg("uvs") = py::none(), py::arg("texture") = py::none());
+
+    // An image for textured meshes, converted and validated once (meshes share it).
+    py::class_<Texture, std::shared_ptr<Texture>>(m, "Texture")
+        .def(py::init([](const py::array& rgba) {
+                 auto a = py::array_t<float, py::array::c_style | py::array::forcecast>::ensure(rgba);
+                 if (!a || a.ndim() != 3 || a.shape(2) != 4)
+                     throw std::invalid_argument("mesh texture must be an (H, W, 4) array of straight RGBA");
+                 auto texture = std::make_shared<Texture>();
+                 texture->height = static_cast<int>(std::min<py::ssize_t>(a.shape(0), 1 << 20));
+                 texture->width = static_cast<int>(std::min<py::ssize_t>(a.shape(1), 1 << 20));
+                 texture->texels.assign(a.data(), a.data() + a.size());
+                 texture->validate();
+                 return texture;
+             }),
+             py::arg("rgba"))
+        .def_property_readonly("opaque", [](const Texture& t) { return t.opaque; });
 
     py::class_<RenderSettings>(m, "RenderSettings")
         .def(py::init<>())

@@ -122,6 +122,22 @@ void find_solids(const MeshData& mesh, std::vector<std::int8_t>& orientation, st
 
 }  // namespace
 
+void Texture::validate() {
+    const std::string which = "mesh texture";
+    if (width < 1 || height < 1 || width > 16384 || height > 16384)
+        throw std::invalid_argument(which + ": size " + std::to_string(width) + "x" + std::to_string(height) +
+                                    " is out of range (1 to 16384 per side)");
+    if (texels.size() != 4 * static_cast<std::size_t>(width) * static_cast<std::size_t>(height))
+        throw std::invalid_argument(which + ": needs 4 channels per texel");
+    opaque = true;
+    for (std::size_t i = 0; i < texels.size(); ++i) {
+        const float c = texels[i];
+        if (!std::isfinite(c) || c < 0 || (i % 4 == 3 && c > 1))
+            throw std::invalid_argument(which + ": texels must be finite and >= 0, with alpha in [0, 1]");
+        if (i % 4 == 3 && c < 1) opaque = false;
+    }
+}
+
 void MeshData::validate() {
     const std::string which = "mesh";
     if (vertices.size() % 3 || triangles.size() % 3)
@@ -150,9 +166,17 @@ void MeshData::validate() {
         throw std::invalid_argument(which + ": normals must be given per vertex");
     for (float v : normals)
         if (!std::isfinite(v)) throw std::invalid_argument(which + ": normals contain NaN or infinite values");
+    if (texture && uvs.size() != 2 * n)
+        throw std::invalid_argument(which + ": a textured mesh needs texture coordinates (2 per vertex)");
+    if (!texture && !uvs.empty()) throw std::invalid_argument(which + ": texture coordinates without a texture");
+    for (float v : uvs)
+        if (!std::isfinite(v))
+            throw std::invalid_argument(which + ": texture coordinates contain NaN or infinite values");
+    // Only opaque triangles gain from culling, so only meshes with some pay for the analysis. A texture with
+    // translucent texels leaves no triangle opaque.
     bool any_opaque = false;
-    for (std::size_t i = 3; i < colors.size() && !any_opaque; i += 4) any_opaque = colors[i] >= 1.0f;
-    // Only opaque triangles gain from culling, so only meshes with some pay for the analysis.
+    if (!texture || texture->opaque)
+        for (std::size_t i = 3; i < colors.size() && !any_opaque; i += 4) any_opaque = colors[i] >= 1.0f;
     solid_orientation.clear(), vertex_part.clear();
     if (any_opaque) find_solids(*this, solid_orientation, vertex_part);
 }

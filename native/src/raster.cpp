@@ -367,16 +367,29 @@ struct TriangleShading {
     Blend<4> rgba;      // straight colour
     Blend<3> normal;    // world normal (the face normal for flat meshes)
     Blend<3> position;  // world position (perspective: it sets the view direction)
+    const Texture* texture = nullptr;  // the mesh's, multiplying the blended colour
+    Blend<2> uv;                       // texture coordinates, with a texture
     AffineShading shading;  // kinds Key and KeyAndColour; kind Highlight: its gain
     // Kind Everything with one normal for the whole triangle (a flat mesh seen in perspective): its unit normal,
     // as every fragment would compute it.
     bool flat = false;
     float unit_normal[3] = {0, 0, 0};
     // One colour for the whole triangle (most props; always so for kinds Key and Highlight): that colour, as
-    // every fragment would blend it (opacity clamped to 1).
+    // every fragment would blend it (opacity clamped to 1). Never with a texture.
     bool one_colour = false;
     float colour[4] = {0, 0, 0, 0};
 };
+
+// The straight colour and opacity at barycentrics (b1, b2) of a triangle whose colour varies: its corners' colours
+// blended (opacity clamped to 1), times its texture there. False where the fragment is fully transparent.
+inline bool varying_colour(const TriangleShading& ts, double b1, double b2, Float4& straight) {
+    const double alpha = ts.rgba.at(3, b1, b2);
+    straight = Float4{static_cast<float>(ts.rgba.at(0, b1, b2)), static_cast<float>(ts.rgba.at(1, b1, b2)),
+                      static_cast<float>(ts.rgba.at(2, b1, b2)), static_cast<float>(std::min(alpha, 1.0))};
+    if (!ts.texture) return alpha > 0;
+    straight *= ts.texture->sample(ts.uv.at(0, b1, b2), ts.uv.at(1, b1, b2));
+    return straight[3] > 0;
+}
 
 // A normal blended at a fragment (or a triangle's one normal), made unit length in single precision like the
 // image; zero stays zero (no orientation).
@@ -404,7 +417,15 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
         for (int q = 0; q < 3; ++q)
             normal[c][q] = smooth ? double(mesh.normals[3 * static_cast<std::size_t>(idx[c]) + q]) : face[q];
     ts.rgba.set(rgba);
-    if (ts.rgba.constant()) {
+    if (mesh.texture) {
+        ts.texture = mesh.texture.get();
+        double uv[3][2];
+        for (int c = 0; c < 3; ++c)
+            for (int q = 0; q < 2; ++q) uv[c][q] = mesh.uvs[2 * static_cast<std::size_t>(idx[c]) + q];
+        ts.uv.set(uv);
+    }
+    const bool one_colour = ts.rgba.constant() && !ts.texture;
+    if (one_colour) {
         ts.one_colour = true;
         for (int q = 0; q < 4; ++q) ts.colour[q] = static_cast<float>(ts.rgba.v0[q]);
         ts.colour[3] = std::min(ts.colour[3], 1.0f);
@@ -416,11 +437,11 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
             const Vec3 n = normalized({ts.normal.v0[0], ts.normal.v0[1], ts.normal.v0[2]});
             in.shader->affine(n, in.view->to_eye({0, 0, 0}), ts.shading.gain, ts.shading.highlight);
         }
-        ts.kind = ts.rgba.constant() ? Varying::Key : Varying::KeyAndColour;
+        ts.kind = one_colour ? Varying::Key : Varying::KeyAndColour;
     } else if (ts.normal.constant()) {
         ts.flat = true;
         unit_normal(ts.normal, 0, 0, ts.unit_normal);
-        if (ts.rgba.constant()) {
+        if (one_colour) {
             ts.kind = Varying::Highlight;  // only in perspective: orthographic flat triangles are kind Key
             ts.shading.gain = in.shader->diffuse_gain(ts.unit_normal);
         }
@@ -456,13 +477,8 @@ __attribute__((always_inline)) inline bool surface_at(const TriangleShading& ts,
         normal[q] = flat ? ts.unit_normal[q] : static_cast<float>(ts.normal.at(q, b1, b2));
         if constexpr (Perspective) to_eye[q] = static_cast<float>(view.eye[q] - ts.position.at(q, b1, b2));
     }
+    if (Kind == Varying::Everything && !ts.one_colour) return varying_colour(ts, b1, b2, straight);
     straight = Float4{ts.colour[0], ts.colour[1], ts.colour[2], ts.colour[3]};
-    if (Kind == Varying::Everything && !ts.one_colour) {
-        const double alpha = ts.rgba.at(3, b1, b2);
-        for (int q = 0; q < 3; ++q) straight[q] = static_cast<float>(ts.rgba.at(q, b1, b2));
-        straight[3] = static_cast<float>(std::min(alpha, 1.0));
-        return alpha > 0;
-    }
     return ts.colour[3] > 0;
 }
 
@@ -585,14 +601,11 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                                        straight[3]);
                 return true;
             } else {  // kind KeyAndColour
-                const double b1 = here[1] * inv, b2 = here[2] * inv;
-                const double alpha = ts.rgba.at(3, b1, b2);
-                if (!(alpha > 0)) return false;
-                const Float4 straight{static_cast<float>(ts.rgba.at(0, b1, b2)),
-                                      static_cast<float>(ts.rgba.at(1, b1, b2)),
-                                      static_cast<float>(ts.rgba.at(2, b1, b2)), 0};
-                colour = premultiplied(straight * ts.shading.gain + ts.shading.highlight,
-                                       static_cast<float>(std::min(alpha, 1.0)));
+                Float4 straight;
+                if (!varying_colour(ts, here[1] * inv, here[2] * inv, straight)) return false;
+                colour = premultiplied(Float4{straight[0], straight[1], straight[2], 0} * ts.shading.gain +
+                                           ts.shading.highlight,
+                                       straight[3]);
                 return true;
             }
         });

@@ -65,6 +65,13 @@ void mesh_hits(const PreparedScene& prep, Vec3 o, Vec3 d, double t_min, std::vec
                 }
             }
             rgba[3] = std::min(rgba[3], 1.0f);
+            if (mesh.texture) {
+                double uv[2] = {0, 0};
+                for (int q = 0; q < 2; ++q)
+                    for (int c = 0; c < 3; ++c) uv[q] += w[c] * mesh.uvs[2 * static_cast<std::size_t>(idx[c]) + q];
+                const Float4 texel = mesh.texture->sample(uv[0], uv[1]);
+                for (int ch = 0; ch < 4; ++ch) rgba[ch] *= texel[ch];
+            }
             if (!(rgba[3] > 0)) continue;
             Vec3 n = normalized(cross(p[1] - p[0], p[2] - p[0]));
             if (!mesh.normals.empty()) {

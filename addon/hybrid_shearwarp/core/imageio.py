@@ -13,6 +13,12 @@ def linear_to_srgb(linear: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1 / 2.4) - 0.055)
 
 
+def srgb_to_linear(encoded: np.ndarray) -> np.ndarray:
+    """The sRGB transfer function's inverse: 8- and 16-bit images hold sRGB-encoded colour."""
+    c = np.clip(encoded, 0.0, 1.0)
+    return np.where(c <= 0.04045, c / 12.92, np.power((c + 0.055) / 1.055, 2.4))
+
+
 def save_image(path: str | Path, image: np.ndarray, background: Sequence[float] | None = None) -> Path:
     """Saves a premultiplied linear RGBA render. With ``background`` (linear RGB) the image is composited over
     it and saved opaque; otherwise alpha is kept (straight alpha for 8-bit formats)."""

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _core
+from .imageio import srgb_to_linear
 from .linalg import determinant3
 
 SCALAR_DTYPES = (np.uint8, np.uint16, np.int16, np.float32)
@@ -258,9 +259,16 @@ class Material:
 
 
 class Mesh:
-    """A triangle mesh in world space with per-triangle ``(M, 4)`` or per-vertex ``(N, 4)`` straight RGBA."""
+    """A triangle mesh in world space with per-triangle ``(M, 4)`` or per-vertex ``(N, 4)`` straight RGBA.
+
+    ``texture`` (an ``(H, W, 4)`` or ``(H, W, 3)`` image, row 0 at the top) multiplies the colours at the texture
+    coordinates ``uvs`` (``(N, 2)`` per vertex; (0, 0) is the image's bottom-left corner, (1, 1) its top-right,
+    repeating beyond), sampled bilinearly: labels, decals, printed instruments. Float images are linear; 8- and
+    16-bit ones are sRGB-encoded colour with linear alpha, as image files hold them.
+    """
 
     MAX_TRIANGLES = 50_000_000
+    MAX_TEXTURE_SIDE = 16384
 
     def __init__(
         self,
@@ -270,6 +278,8 @@ class Mesh:
         normals: object | None = None,
         lit: bool = True,
         name: str = "mesh",
+        uvs: object | None = None,
+        texture: object | None = None,
     ) -> None:
         self.name = str(name)
         # Copies: the mesh keeps read-only arrays of its own, never the caller's.
@@ -306,13 +316,50 @@ class Mesh:
             n = np.array(normals, dtype=np.float32, order="C")
             if n.shape != v.shape or not np.isfinite(n).all():
                 raise ValueError(f"Mesh {self.name!r}: normals must be finite (N={len(v)}, 3), got {n.shape}")
-        for array in (v, t, c, n):
+        uv, image = self._texture(uvs, texture, len(v))
+        for array in (v, t, c, n, uv, image):
             if array is not None:
                 array.flags.writeable = False  # the native copy below is what renders see
         self.vertices, self.triangles, self.colors, self.normals = v, t, c, n
+        self.uvs, self.texture = uv, image
         self.per_vertex_colors = bool(per_vertex)
         self.lit = bool(lit)
-        self._native = _core.MeshData(v, t, c, self.per_vertex_colors, n, self.lit) if len(t) else None
+        native_texture = _core.Texture(image) if image is not None and len(t) else None
+        self._native = (_core.MeshData(v, t, c, self.per_vertex_colors, n, self.lit, uv, native_texture)
+                        if len(t) else None)
+
+    def _texture(self, uvs: object | None, texture: object | None,
+                 vertex_count: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Validated texture coordinates and linear straight RGBA float32 texels (None, None: untextured)."""
+        if uvs is None and texture is None:
+            return None, None
+        if uvs is None or texture is None:
+            raise ValueError(f"Mesh {self.name!r}: a texture needs texture coordinates (uvs, per vertex) and uvs "
+                             "need a texture: give both or neither")
+        uv = np.array(uvs, dtype=np.float32, order="C")
+        if uv.shape != (vertex_count, 2) or not np.isfinite(uv).all():
+            raise ValueError(f"Mesh {self.name!r}: uvs must be finite (N={vertex_count}, 2), got {uv.shape}")
+        pixels = np.asarray(texture)
+        if pixels.ndim != 3 or pixels.shape[2] not in (3, 4) or 0 in pixels.shape[:2]:
+            raise ValueError(f"Mesh {self.name!r}: texture must be an (H, W, 4) or (H, W, 3) image, "
+                             f"got shape {pixels.shape}")
+        if max(pixels.shape[:2]) > self.MAX_TEXTURE_SIDE:
+            raise ValueError(f"Mesh {self.name!r}: texture of {pixels.shape[1]}x{pixels.shape[0]} exceeds "
+                             f"{self.MAX_TEXTURE_SIDE} per side: scale it down")
+        if pixels.dtype in (np.uint8, np.uint16):
+            scaled = pixels.astype(np.float32) / np.iinfo(pixels.dtype).max
+            rgb, alpha = srgb_to_linear(scaled[..., :3]), scaled[..., 3:]
+        elif np.issubdtype(pixels.dtype, np.floating):
+            rgb, alpha = pixels[..., :3], pixels[..., 3:]
+        else:
+            raise ValueError(f"Mesh {self.name!r}: texture must hold floats (linear) or 8/16-bit integers (sRGB), "
+                             f"got {pixels.dtype}")
+        if alpha.shape[2] == 0:
+            alpha = np.ones(pixels.shape[:2] + (1,), np.float32)
+        image = np.ascontiguousarray(np.concatenate([rgb, alpha], axis=2), dtype=np.float32)
+        if not np.isfinite(image).all() or image.min() < 0 or image[..., 3].max() > 1:
+            raise ValueError(f"Mesh {self.name!r}: texture must be finite, >= 0, with alpha in [0, 1]")
+        return uv, image
 
     def __repr__(self) -> str:
         return f"Mesh({self.name!r}, {len(self.vertices)} vertices, {len(self.triangles)} triangles)"

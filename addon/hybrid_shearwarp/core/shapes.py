@@ -49,9 +49,10 @@ def box(lo: Sequence[float], hi: Sequence[float], color: Color, lit: bool = True
 
 def quad(
     centre: Sequence[float], u: Sequence[float], v: Sequence[float], color: Color, lit: bool = True,
-    name: str = "quad", subdivisions: int = 1,
+    name: str = "quad", subdivisions: int = 1, texture: object | None = None,
 ) -> Mesh:
-    """A flat parallelogram ``centre +- u +- v``, split into ``subdivisions`` x ``subdivisions`` cells."""
+    """A flat parallelogram ``centre +- u +- v``, split into ``subdivisions`` x ``subdivisions`` cells; with a
+    ``texture`` (see ``Mesh``) the image spans it, its rows along ``v`` (top at ``+v``), its columns along ``u``."""
     n = max(1, int(subdivisions))
     s = np.linspace(-1, 1, n + 1)
     a, b = np.meshgrid(s, s, indexing="ij")
@@ -62,8 +63,9 @@ def quad(
         for j in range(n):
             p = i * (n + 1) + j
             tris += [(p, p + n + 1, p + n + 2), (p, p + n + 2, p + 1)]
+    uvs = np.stack([a.ravel(), b.ravel()], axis=1) * 0.5 + 0.5 if texture is not None else None
     return Mesh(vertices, np.array(tris), np.tile(np.asarray(color, np.float32), (len(tris), 1)), lit=lit,
-                name=name)
+                name=name, uvs=uvs, texture=texture)
 
 
 def cylinder(
@@ -91,7 +93,11 @@ def cylinder(
 
 
 def merge(meshes: Sequence[Mesh], name: str = "merged") -> Mesh:
-    """One mesh of several (per-triangle colours; normals dropped unless every part has them)."""
+    """One mesh of several (per-triangle colours; normals dropped unless every part has them). Textured meshes
+    keep their own images: render them as meshes of their own."""
+    textured = [m.name for m in meshes if m.texture is not None]
+    if textured:
+        raise ValueError(f"cannot merge textured meshes {textured}: pass them to the Scene as meshes of their own")
     offsets = np.cumsum([0] + [len(m.vertices) for m in meshes])[:-1]
     colors = [m.colors if not m.per_vertex_colors else m.colors[m.triangles].mean(axis=1) for m in meshes]
     normals = None

@@ -9,6 +9,7 @@
 
 #include "hsw/classify.h"
 #include "hsw/math.h"
+#include "hsw/texture.h"
 
 namespace hsw {
 
@@ -19,6 +20,10 @@ struct MeshData {
     bool per_vertex_colors = false;
     std::vector<float> normals;        // N * 3 or empty (flat shading)
     bool lit = true;
+    // An image whose colour multiplies the colours above, at texture coordinates given per vertex (N * 2); both
+    // empty for none. Shared: meshes cut from one textured object keep one copy of its image.
+    std::shared_ptr<const Texture> texture;
+    std::vector<float> uvs;
     // Set by validate(): the bounding box of the vertices; whether every colour is the first (most props have one
     // colour, and a drawn triangle then reads no colour of its own).
     Vec3 lower, upper;
