@@ -281,6 +281,101 @@ def test_painted_colours_reach_the_image(demo):
     assert left.mean() < columns.mean() < right.mean()  # red where x < 0, left in the image
 
 
+def _labelled_quad(image, alpha_from_image: bool = False, uv_map: str | None = None):
+    """A quad in the XZ plane, x and z in [-1, 1], UVs (0, 0) to (1, 1) across it, whose Principled Base Color
+    (and Alpha, if asked) comes from an Image Texture node with `image` (through a UV Map node, if named)."""
+    mesh = bpy.data.meshes.new("Label")
+    mesh.from_pydata([(-1, 0, -1), (1, 0, -1), (1, 0, 1), (-1, 0, 1)], [], [(0, 1, 2, 3)])
+    layer = mesh.uv_layers.new(name=uv_map or "UVMap")
+    corner_uvs = [((mesh.vertices[loop.vertex_index].co.x + 1) / 2, (mesh.vertices[loop.vertex_index].co.z + 1) / 2)
+                  for loop in mesh.loops]
+    layer.uv.foreach_set("vector", np.array(corner_uvs, np.float32).ravel())
+    if uv_map:
+        mesh.uv_layers.new(name="Unused")  # the active render map stays the first: the node must pick its own
+    material = _material(PRINCIPLED)
+    tree = material.node_tree
+    node = tree.nodes.new("ShaderNodeTexImage")
+    node.image = image
+    principled = tree.nodes["Principled BSDF"]
+    tree.links.new(node.outputs["Color"], principled.inputs["Base Color"])
+    if alpha_from_image:
+        tree.links.new(node.outputs["Alpha"], principled.inputs["Alpha"])
+    if uv_map:
+        uv_node = tree.nodes.new("ShaderNodeUVMap")
+        uv_node.uv_map = uv_map
+        tree.links.new(uv_node.outputs["UV"], node.inputs["Vector"])
+    mesh.materials.append(material)
+    obj = bpy.data.objects.new("Label", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def _two_row_image(float_buffer: bool = True):
+    """4x2 texels: the bottom row red, red, blue, blue; the top row green at half opacity (Blender stores images
+    bottom row first)."""
+    image = bpy.data.images.new("Label image", 4, 2, alpha=True, float_buffer=float_buffer)
+    bottom = [(1, 0, 0, 1), (1, 0, 0, 1), (0, 0, 1, 1), (0, 0, 1, 1)]
+    image.pixels.foreach_set(np.array(bottom + [(0, 1, 0, 0.5)] * 4, np.float32).ravel())
+    return image
+
+
+@pytest.mark.parametrize("alpha_from_image", [False, True])
+def test_image_textures_are_exported_with_their_uv_coordinates(demo, alpha_from_image):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    _labelled_quad(_two_row_image(), alpha_from_image)
+    exported = _export()
+    (label,) = [m for m in exported.scene.meshes if m.texture is not None]
+    assert label.name == "lit surfaces textured with 'Label image'"
+    assert _triangle_count(exported) == 2  # drawn textured only, not also in its flat colour
+    # Row 0 at the top; the image's alpha only where the material's Alpha reads it (Base Color ignores it).
+    expected = np.array([[(0, 1, 0, 0.5 if alpha_from_image else 1.0)] * 4,
+                         [(1, 0, 0, 1), (1, 0, 0, 1), (0, 0, 1, 1), (0, 0, 1, 1)]], np.float32)
+    np.testing.assert_allclose(label.texture, expected, atol=1e-6)
+    for vertex, uv in zip(label.vertices[np.unique(label.triangles)], label.uvs[np.unique(label.triangles)],
+                          strict=True):
+        np.testing.assert_allclose(uv, ((vertex[0] + 1) / 2, (vertex[2] + 1) / 2), atol=1e-6)
+    np.testing.assert_allclose(label.colors[:, :3], 1.0)  # the texture is the colour
+
+
+def test_image_textures_read_the_uv_map_their_node_names(demo):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    obj = _labelled_quad(_two_row_image(), uv_map="Label UVs")
+    obj.data.uv_layers["Unused"].uv.foreach_set("vector", np.zeros(8, np.float32))
+    (label,) = [m for m in _export().scene.meshes if m.texture is not None]
+    assert np.ptp(label.uvs[np.unique(label.triangles)], axis=0).min() == pytest.approx(1.0)
+
+
+def test_byte_images_are_decoded_from_srgb_and_missing_ones_are_magenta(demo, tmp_path):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    image = bpy.data.images.new("Byte image", 2, 2, alpha=True, float_buffer=False)
+    image.pixels.foreach_set(np.full(16, 0.5, np.float32))
+    _labelled_quad(image)
+    (label,) = [m for m in _export().scene.meshes if m.texture is not None]
+    np.testing.assert_allclose(label.texture[..., :3], hsw.core.imageio.srgb_to_linear(128 / 255), rtol=1e-5)
+    image.filepath = str(tmp_path / "gone.png")
+    image.source = "FILE"
+    image.reload()
+    exported = _export()
+    (label,) = [m for m in exported.scene.meshes if m.texture is not None]
+    np.testing.assert_allclose(label.texture, [[(1, 0, 1, 1)]])
+    assert any("Byte image" in w and "magenta" in w for w in exported.warnings)
+
+
+def test_image_textures_reach_the_image(demo):
+    demo.sphere.hide_render = demo.plane.hide_render = demo.volume.hide_render = True
+    _labelled_quad(_two_row_image())
+    bpy.ops.hybrid_shearwarp.render_image()
+    image = image_pixels()
+    covered = image[..., 3] > 0.99
+    rows, columns = np.nonzero(covered)
+    top, bottom = rows.min(), rows.max()
+    left, right = columns.min(), columns.max()
+    low_row = bottom - (bottom - top) // 3  # v about 1/3: mostly the bottom row's texels
+    at = lambda fraction: image[low_row, int(left + fraction * (right - left))]  # noqa: E731
+    assert at(0.3)[0] > 2 * at(0.3)[2] and at(0.7)[2] > 2 * at(0.7)[0]  # red on the left, blue on the right
+    assert image[top + 1, (left + right) // 2][1] > image[bottom - 1, (left + right) // 2][1]  # green on top
+
+
 def test_lights(demo):
     (sun,) = _export().scene.lights
     np.testing.assert_allclose(sun.to_light, np.array(demo.sun.matrix_world.col[2][:3]), atol=1e-9)

@@ -123,7 +123,7 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
     camera = _export_camera(depsgraph, camera_object.evaluated_get(depsgraph), layout)
     hidden = _render_hidden_test(scene) if depsgraph.mode == "VIEWPORT" else (lambda instance: False)
     collector = MeshCollector()
-    triangulated: dict[tuple[int, bool], TriangleMesh] = {}
+    triangulated: dict[tuple[int, bool, tuple[str, ...]], TriangleMesh] = {}
     volume_names: list[str] = []
     planes: dict[tuple[float, ...], CuttingPlane] = {}
     lights: list[_LightSource] = []
@@ -145,9 +145,9 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
         elif role == "MESH":
             materials = _materials(obj)
             # Colour attributes are read only for the meshes whose materials show them.
-            key = (obj.data.as_pointer(), collector.shows_attributes(materials))
+            key = (obj.data.as_pointer(), collector.shows_attributes(materials), collector.uv_maps(materials))
             if key not in triangulated:
-                triangulated[key] = triangulate(obj.data, colors=key[1])
+                triangulated[key] = triangulate(obj.data, colors=key[1], uv_maps=key[2])
             collector.add(owner.name, triangulated[key], matrix_world, materials)
         elif role == "VOLUME":
             volume_names.append(owner.name)
@@ -163,6 +163,7 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
     except ValueError as exc:  # more triangles in all than a renderer mesh takes
         raise SceneError(f"Scene '{scene.name}': the visible meshes together: {exc}; hide some, or lower their "
                          "modifiers' render levels") from None
+    warnings += collector.warnings
     return ExportedScene(
         scene=Scene(volume=volume.volume, transfer=volume.transfer, meshes=meshes,
                     lights=directional, cutting_planes=list(planes.values()), shading=volume.shading),

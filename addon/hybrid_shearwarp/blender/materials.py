@@ -5,18 +5,31 @@ Principled BSDF -> Base Color and Alpha (Transmission Weight makes it translucen
 so glass stays visible); Diffuse BSDF -> Color; Glass BSDF -> Color at ``GLASS_OPACITY``; Transparent BSDF ->
 invisible; Emission -> Color x Strength, unlit. A socket counts when it is unlinked or fed by an RGB or Value
 node; a colour socket fed by a Color Attribute node takes that attribute's colour corner by corner (painted or
-imported vertex colours); anything else (textures, mixes, groups) falls back to the viewport colour
-(``diffuse_color``).
+imported vertex colours), and one fed by an Image Texture node's Color takes that image at the UV map its Vector
+reads (unlinked or from Texture Coordinate: the mesh's active render UV map; from a UV Map node: that map;
+anything else between, such as a Mapping node, is read as unlinked), repeating, filtered bilinearly; Principled
+Alpha fed by the same node's Alpha takes the image's alpha. Anything else (procedural textures, mixes, groups)
+falls back to the viewport colour (``diffuse_color``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 DEFAULT_SURFACE = (0.8, 0.8, 0.8, 1.0)  # what Blender renders for a face without a material
 GLASS_OPACITY = 0.1
 _OUTPUT_TARGETS = ("ALL", "CYCLES", "EEVEE")
+
+
+@dataclass(frozen=True)
+class ImageTexture:
+    """An Image Texture node feeding a material's colour."""
+
+    image: Any = field(compare=False, hash=False)  # the bpy Image (identified by ``key``)
+    key: int  # the image's pointer
+    uv_map: str  # the UV map its coordinates come from ("": the mesh's active render UV map)
+    alpha: bool  # whether the material's alpha is the image's
 
 
 @dataclass(frozen=True)
@@ -26,6 +39,7 @@ class SurfaceColor:
     # The colour attribute whose RGB, times ``rgba``'s, colours each corner ("": the mesh's default one, as a
     # Color Attribute node with no name reads); None: the flat colour alone.
     attribute: str | None = None
+    texture: ImageTexture | None = None  # an image whose colour multiplies ``rgba``'s
 
 
 def surface_color(material: Any) -> SurfaceColor:
@@ -35,24 +49,27 @@ def surface_color(material: Any) -> SurfaceColor:
     shader = _surface_shader(material)
     kind = shader.bl_idname if shader is not None else ""
     if kind == "ShaderNodeBsdfPrincipled":
-        rgb, attribute = _colour(shader.inputs["Base Color"], viewport)
+        rgb, attribute, image_node = _colour(shader.inputs["Base Color"], viewport)
         alpha = _constant(shader.inputs["Alpha"])
+        image_alpha = image_node is not None and _linked_output(shader.inputs["Alpha"]) == (image_node, "Alpha")
+        alpha = (1.0,) if image_alpha else alpha
         alpha = viewport[3] if alpha is None else alpha[0]
         transmission = (_constant(shader.inputs["Transmission Weight"]) or (0.0,))[0]
         opacity = alpha * (1.0 - transmission * (1.0 - GLASS_OPACITY))
-        return SurfaceColor(_rgba(rgb, opacity), attribute=attribute)
+        return SurfaceColor(_rgba(rgb, opacity), attribute=attribute, texture=_texture(image_node, image_alpha))
     if kind == "ShaderNodeBsdfDiffuse":
-        rgb, attribute = _colour(shader.inputs["Color"], viewport)
-        return SurfaceColor(_rgba(rgb, viewport[3]), attribute=attribute)
+        rgb, attribute, image_node = _colour(shader.inputs["Color"], viewport)
+        return SurfaceColor(_rgba(rgb, viewport[3]), attribute=attribute, texture=_texture(image_node))
     if kind == "ShaderNodeBsdfGlass":
-        rgb, attribute = _colour(shader.inputs["Color"], viewport)
-        return SurfaceColor(_rgba(rgb, GLASS_OPACITY), attribute=attribute)
+        rgb, attribute, image_node = _colour(shader.inputs["Color"], viewport)
+        return SurfaceColor(_rgba(rgb, GLASS_OPACITY), attribute=attribute, texture=_texture(image_node))
     if kind == "ShaderNodeBsdfTransparent":
         return SurfaceColor(_rgba(viewport, 0.0))
     if kind == "ShaderNodeEmission":
-        rgb, attribute = _colour(shader.inputs["Color"], viewport)
+        rgb, attribute, image_node = _colour(shader.inputs["Color"], viewport)
         strength = (_constant(shader.inputs["Strength"]) or (1.0,))[0]
-        return SurfaceColor(_rgba([max(0.0, c * strength) for c in rgb[:3]], 1.0), lit=False, attribute=attribute)
+        return SurfaceColor(_rgba([max(0.0, c * strength) for c in rgb[:3]], 1.0), lit=False, attribute=attribute,
+                            texture=_texture(image_node))
     return SurfaceColor(_rgba(viewport, viewport[3]))
 
 
@@ -84,17 +101,24 @@ def _surface_shader(owner: Any) -> Any:
     return _source_node(surface) if surface is not None else None
 
 
-def _source_node(socket: Any) -> Any:
-    """The node feeding ``socket``, looking through reroutes; None when unlinked or muted."""
+def _linked_output(socket: Any) -> tuple[Any, str] | None:
+    """The node feeding ``socket`` and the name of its output, looking through reroutes; None when unlinked or
+    muted."""
     while socket.is_linked:
         link = socket.links[0]
         if link.is_muted:
             return None
         node = link.from_node
         if node.bl_idname != "NodeReroute":
-            return node
+            return node, link.from_socket.name
         socket = node.inputs[0]
     return None
+
+
+def _source_node(socket: Any) -> Any:
+    """The node feeding ``socket``, looking through reroutes; None when unlinked or muted."""
+    source = _linked_output(socket)
+    return source[0] if source is not None else None
 
 
 def _constant(socket: Any) -> tuple[float, ...] | None:
@@ -109,12 +133,24 @@ def _constant(socket: Any) -> tuple[float, ...] | None:
     return None
 
 
-def _colour(socket: Any, viewport: tuple[float, ...]) -> tuple[tuple[float, ...], str | None]:
-    """A colour socket's constant colour, or white and the name of the colour attribute feeding it."""
-    node = _source_node(socket)
+def _colour(socket: Any, viewport: tuple[float, ...]) -> tuple[tuple[float, ...], str | None, Any]:
+    """A colour socket's constant colour, or white and the colour attribute or the Image Texture node feeding it."""
+    source = _linked_output(socket)
+    node = source[0] if source is not None else None
     if node is not None and node.bl_idname == "ShaderNodeVertexColor":
-        return (1.0, 1.0, 1.0), node.layer_name
-    return _constant(socket) or viewport, None
+        return (1.0, 1.0, 1.0), node.layer_name, None
+    if node is not None and node.bl_idname == "ShaderNodeTexImage" and node.image is not None and source[1] == "Color":
+        return (1.0, 1.0, 1.0), None, node
+    return _constant(socket) or viewport, None, None
+
+
+def _texture(node: Any, alpha: bool = False) -> ImageTexture | None:
+    """An Image Texture node's image and the UV map its Vector reads."""
+    if node is None:
+        return None
+    vector = _source_node(node.inputs["Vector"])
+    uv_map = vector.uv_map if vector is not None and vector.bl_idname == "ShaderNodeUVMap" else ""
+    return ImageTexture(node.image, node.image.as_pointer(), uv_map, alpha)
 
 
 def _rgba(rgb: tuple[float, ...] | list[float], alpha: float) -> tuple[float, float, float, float]:

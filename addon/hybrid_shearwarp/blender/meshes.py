@@ -1,10 +1,12 @@
-"""Evaluated meshes -> world-space triangle arrays, merged into at most two ``hsw.Mesh`` (lit and unlit).
+"""Evaluated meshes -> world-space triangle arrays, merged into few ``hsw.Mesh``: lit and unlit, with colour
+attributes or not, and one per image texture.
 
 Where every corner of a vertex has the vertex's normal (smooth shading without sharp edges, or one flat face),
 triangles index the mesh's vertices: a third of the data, and the renderer recognises a closed opaque object as a
 solid and skips its back faces. Elsewhere they index mesh *corners*, so that flat and custom-split normals come
 through exactly. Every triangle carries its material's flat colour, or, where the material's colour comes from a
-Color Attribute node, that colour attribute's colour at each corner.
+Color Attribute node, that colour attribute's colour at each corner, or, from an Image Texture node, that image at
+each corner's UV coordinates (textured triangles index corners).
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ import numpy as np
 from ..core.linalg import inverse_transpose3
 from ..core.scene import Mesh
 from .errors import SceneError
-from .materials import SurfaceColor, surface_color
+from .materials import ImageTexture, SurfaceColor, surface_color
+from .textures import image_texels
 
 
 @dataclass(frozen=True)
@@ -32,11 +35,12 @@ class TriangleMesh:
     corner_colors: dict[str, np.ndarray] = field(default_factory=dict)  # colour attribute -> (L, 4) linear RGBA
     point_colors: frozenset[str] = frozenset()  # those of them stored per vertex
     default_color: str = ""  # the colour attribute a Color Attribute node without a name reads
+    corner_uvs: dict[str, np.ndarray] = field(default_factory=dict)  # UV map ("": active render one) -> (L, 2)
 
 
-def triangulate(mesh: Any, colors: bool = False) -> TriangleMesh:
+def triangulate(mesh: Any, colors: bool = False, uv_maps: tuple[str, ...] = ()) -> TriangleMesh:
     """Read an (evaluated) mesh with ``foreach_get`` only: no per-element Python; its colour attributes too when
-    ``colors``."""
+    ``colors``, and the UV maps named (those it has)."""
     mesh.calc_loop_triangles()
     n_verts, n_corners, n_tris = len(mesh.vertices), len(mesh.loops), len(mesh.loop_triangles)
     if n_tris == 0:
@@ -63,7 +67,21 @@ def triangulate(mesh: Any, colors: bool = False) -> TriangleMesh:
     corner_colors, point_colors = _corner_colors(mesh, corner_verts) if colors else ({}, frozenset())
     return TriangleMesh(positions.reshape(-1, 3), corner_verts, corner_normals.reshape(-1, 3),
                         triangles.reshape(-1, 3), material_indices, corner_colors, point_colors,
-                        mesh.color_attributes.default_color_name or "")
+                        mesh.color_attributes.default_color_name or "", _corner_uvs(mesh, uv_maps))
+
+
+def _corner_uvs(mesh: Any, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """The named UV maps ("": the active render one) the mesh has, per corner."""
+    render = next((layer.name for layer in mesh.uv_layers if layer.active_render), None)
+    uvs = {}
+    for name in names:
+        attribute = mesh.attributes.get(name or render or "")
+        if attribute is None or attribute.domain != "CORNER" or attribute.data_type != "FLOAT2":
+            continue
+        values = np.empty(len(attribute.data) * 2, np.float32)
+        attribute.data.foreach_get("vector", values)
+        uvs[name] = np.nan_to_num(values.reshape(-1, 2), nan=0.0, posinf=0.0, neginf=0.0)
+    return uvs
 
 
 def _corner_colors(mesh: Any, corner_verts: np.ndarray) -> tuple[dict[str, np.ndarray], frozenset[str]]:
@@ -90,6 +108,7 @@ class _Chunk:
     normals: np.ndarray
     triangles: np.ndarray
     colors: np.ndarray
+    uvs: np.ndarray | None = None  # per vertex, for textured chunks
 
 
 def _attribute_colors(mesh: TriangleMesh, surfaces: list[SurfaceColor],
@@ -140,9 +159,12 @@ class MeshCollector:
 
     _chunks: dict[bool, list[_Chunk]] = field(default_factory=lambda: {True: [], False: []})
     _attribute_chunks: dict[bool, list[_Chunk]] = field(default_factory=lambda: {True: [], False: []})
+    # Per image texture (its image, whether its alpha counts) and lit or not.
+    _textured_chunks: dict[tuple[ImageTexture, bool], list[_Chunk]] = field(default_factory=dict)
     _colors: dict[int, SurfaceColor] = field(default_factory=dict)
     bounds_min: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
     bounds_max: np.ndarray = field(default_factory=lambda: np.full(3, -np.inf))
+    warnings: list[str] = field(default_factory=list)
 
     def add(self, object_name: str, mesh: TriangleMesh, matrix_world: np.ndarray,
             materials: list[Any]) -> None:
@@ -166,6 +188,8 @@ class MeshCollector:
         visible = colors[:, 3] > 0
         corner_rgba, by_attribute, per_vertex = _attribute_colors(mesh, surfaces, slots)
         corner_normals = normals
+        textured = self._add_textured(mesh, surfaces, slots, visible, lit, colors, world_positions, corner_normals)
+        visible &= ~textured
         vertex_normals = _vertex_normals(mesh.corner_verts, normals, len(world_positions))
         if vertex_normals is not None:
             vertices, normals, triangles = world_positions, vertex_normals, mesh.corner_verts[mesh.triangles]
@@ -188,9 +212,35 @@ class MeshCollector:
                 self._attribute_chunks[flag].append(_Chunk(world_positions[mesh.corner_verts], corner_normals,
                                                            mesh.triangles[keep & by_attribute], corner_rgba))
 
+    def _add_textured(self, mesh: TriangleMesh, surfaces: list[SurfaceColor], slots: np.ndarray,
+                      visible: np.ndarray, lit: np.ndarray, colors: np.ndarray, world_positions: np.ndarray,
+                      corner_normals: np.ndarray) -> np.ndarray:
+        """Files the triangles whose material takes an image texture under it (indexing corners, which carry the
+        UV coordinates); returns which triangles those are."""
+        textured = np.zeros(len(slots), bool)
+        for index, surface in enumerate(surfaces):
+            triangles = slots == index
+            if surface.texture is None or not triangles.any():
+                continue
+            textured |= triangles
+            # A mesh without that UV map reads (0, 0) everywhere, as in Blender.
+            uvs = mesh.corner_uvs.get(surface.texture.uv_map, np.zeros((len(mesh.corner_verts), 2), np.float32))
+            for flag in (True, False):
+                keep = triangles & visible & (lit == flag)
+                if keep.any():
+                    self._textured_chunks.setdefault((surface.texture, flag), []).append(
+                        _Chunk(world_positions[mesh.corner_verts], corner_normals, mesh.triangles[keep], colors[keep],
+                               uvs))
+        return textured
+
     def shows_attributes(self, materials: list[Any]) -> bool:
         """Whether any of these materials takes its colour from a colour attribute."""
         return any(self._surface(material).attribute is not None for material in materials)
+
+    def uv_maps(self, materials: list[Any]) -> tuple[str, ...]:
+        """The UV maps these materials' image textures read ("": the active render one)."""
+        return tuple(sorted({surface.texture.uv_map for surface in map(self._surface, materials)
+                             if surface.texture is not None}))
 
     def _surface(self, material: Any) -> SurfaceColor:
         key = material.as_pointer() if material is not None else 0
@@ -202,24 +252,37 @@ class MeshCollector:
         result = []
         for per_vertex, groups in ((False, self._chunks), (True, self._attribute_chunks)):
             for lit, chunks in groups.items():
-                if not chunks:
-                    continue
-                starts = np.cumsum([0] + [len(c.vertices) for c in chunks[:-1]])
-                vertices = np.concatenate([c.vertices for c in chunks])
-                normals = np.concatenate([c.normals for c in chunks])
-                triangles = np.concatenate([c.triangles + start for c, start in zip(chunks, starts, strict=True)])
-                if not per_vertex and len(vertices) == len(triangles):
-                    # Colours come per triangle, and with as many vertices they would read as per vertex: one
-                    # unused vertex more settles it.
-                    vertices, normals = np.vstack([vertices, vertices[:1]]), np.vstack([normals, normals[:1]])
-                name = "lit surfaces" if lit else "emitting surfaces"
-                result.append(Mesh(vertices, triangles, np.concatenate([c.colors for c in chunks]), normals=normals,
-                                   lit=lit, name=name + (", colour attributes" if per_vertex else "")))
+                if chunks:
+                    name = ("lit surfaces" if lit else "emitting surfaces") + (", colour attributes" * per_vertex)
+                    result.append(_merged(chunks, per_vertex, lit, name))
+        texels: dict[ImageTexture, np.ndarray] = {}
+        for (texture, lit), chunks in self._textured_chunks.items():
+            if texture not in texels:
+                texels[texture] = image_texels(texture.image, texture.alpha, self.warnings)
+            name = f"{'lit' if lit else 'emitting'} surfaces textured with '{texture.image.name}'"
+            result.append(_merged(chunks, False, lit, name, texels[texture]))
         return result
 
     @property
     def is_empty(self) -> bool:
-        return not any(self._chunks.values()) and not any(self._attribute_chunks.values())
+        return not any(self._chunks.values()) and not any(self._attribute_chunks.values()) and not any(
+            self._textured_chunks.values())
+
+
+def _merged(chunks: list[_Chunk], per_vertex: bool, lit: bool, name: str, texture: np.ndarray | None = None) -> Mesh:
+    """One renderer mesh of chunks alike."""
+    starts = np.cumsum([0] + [len(c.vertices) for c in chunks[:-1]])
+    vertices = np.concatenate([c.vertices for c in chunks])
+    normals = np.concatenate([c.normals for c in chunks])
+    uvs = np.concatenate([c.uvs for c in chunks]) if texture is not None else None
+    triangles = np.concatenate([c.triangles + start for c, start in zip(chunks, starts, strict=True)])
+    if not per_vertex and len(vertices) == len(triangles):
+        # Colours come per triangle, and with as many vertices they would read as per vertex: one unused vertex
+        # more settles it.
+        vertices, normals = np.vstack([vertices, vertices[:1]]), np.vstack([normals, normals[:1]])
+        uvs = np.vstack([uvs, uvs[:1]]) if uvs is not None else None
+    return Mesh(vertices, triangles, np.concatenate([c.colors for c in chunks]), normals=normals, lit=lit, name=name,
+                uvs=uvs, texture=texture)
 
 
 def _normal_matrix(linear: np.ndarray) -> np.ndarray:
