@@ -18,6 +18,10 @@ from ..core.scene import Mesh
 MISSING = np.array([[[1.0, 0.0, 1.0, 1.0]]], np.float32)  # what Blender renders for an image it cannot load
 
 
+# Byte images hold k / 255: decoding them is a lookup (np.power took 0.6 s of a 2k image).
+_SRGB_BYTES = srgb_to_linear(np.arange(256) / 255.0).astype(np.float32)
+
+
 def image_texels(image: Any, alpha: bool, warnings: list[str]) -> np.ndarray:
     width, height = image.size
     channels = image.channels
@@ -25,22 +29,32 @@ def image_texels(image: Any, alpha: bool, warnings: list[str]) -> np.ndarray:
         warnings.append(f"Image '{image.name}' has no pixels (is its file missing?): rendered magenta, as Blender "
                         "does")
         return MISSING
-    pixels = np.empty(width * height * channels, np.float32)
-    image.pixels.foreach_get(pixels)
-    pixels = np.nan_to_num(pixels.reshape(height, width, channels)[::-1], nan=0.0, posinf=0.0, neginf=0.0)
-    rgb = np.repeat(pixels[..., :1], 3, axis=2) if channels < 3 else pixels[..., :3]
-    opacity = pixels[..., channels - 1:] if channels in (2, 4) else np.ones((height, width, 1), np.float32)
-    opacity = np.clip(opacity, 0.0, 1.0)
-    if channels in (2, 4) and image.alpha_mode == "PREMUL":
-        rgb = np.where(opacity > 0, rgb / np.maximum(opacity, 1e-12), 0.0)
-    if not image.is_float and "srgb" in image.colorspace_settings.name.lower():
-        rgb = srgb_to_linear(rgb)
-    if not alpha or image.alpha_mode == "NONE":
-        opacity = np.ones_like(opacity)
-    texels = np.concatenate([np.maximum(rgb, 0.0), opacity], axis=2).astype(np.float32)
     step = -(-max(width, height) // Mesh.MAX_TEXTURE_SIDE)
     if step > 1:
         warnings.append(f"Image '{image.name}' ({width}x{height}) is larger than the renderer's textures "
                         f"({Mesh.MAX_TEXTURE_SIDE} per side): every {step}th texel is used")
-        texels = texels[::step, ::step]
-    return np.ascontiguousarray(texels)
+    pixels = np.empty(width * height * channels, np.float32)
+    image.pixels.foreach_get(pixels)
+    pixels = pixels.reshape(height, width, channels)
+    # Whole-array passes over one contiguous RGBA buffer (strided channel views made a 2k image take 0.6 s).
+    if channels == 4:
+        rgba = pixels
+    else:
+        rgba = np.empty((height, width, 4), np.float32)
+        rgba[..., :3] = pixels[..., :1] if channels < 3 else pixels[..., :3]
+        rgba[..., 3] = pixels[..., -1] if channels == 2 else 1.0
+    has_alpha = channels in (2, 4) and image.alpha_mode != "NONE" and alpha
+    if image.is_float:
+        np.nan_to_num(rgba, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+    elif "srgb" in image.colorspace_settings.name.lower():
+        opacity = rgba[..., 3].copy()
+        rgba = _SRGB_BYTES[(rgba * 255 + 0.5).astype(np.uint8)]
+        rgba[..., 3] = opacity
+    if has_alpha:
+        np.clip(rgba[..., 3], 0.0, 1.0, out=rgba[..., 3])
+        if image.alpha_mode == "PREMUL":
+            np.divide(rgba[..., :3], rgba[..., 3:], out=rgba[..., :3], where=rgba[..., 3:] > 0)
+    else:
+        rgba[..., 3] = 1.0
+    np.maximum(rgba, 0.0, out=rgba)
+    return np.ascontiguousarray(rgba[::-step, ::step])  # row 0 at the top

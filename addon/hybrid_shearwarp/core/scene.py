@@ -346,17 +346,16 @@ class Mesh:
         if max(pixels.shape[:2]) > self.MAX_TEXTURE_SIDE:
             raise ValueError(f"Mesh {self.name!r}: texture of {pixels.shape[1]}x{pixels.shape[0]} exceeds "
                              f"{self.MAX_TEXTURE_SIDE} per side: scale it down")
+        image = np.ones(pixels.shape[:2] + (4,), np.float32)  # the mesh's own copy; alpha 1 unless given
         if pixels.dtype in (np.uint8, np.uint16):
             scaled = pixels.astype(np.float32) / np.iinfo(pixels.dtype).max
-            rgb, alpha = srgb_to_linear(scaled[..., :3]), scaled[..., 3:]
+            image[..., :3] = srgb_to_linear(scaled[..., :3])
+            image[..., 3:] = scaled[..., 3:] if pixels.shape[2] == 4 else 1.0
         elif np.issubdtype(pixels.dtype, np.floating):
-            rgb, alpha = pixels[..., :3], pixels[..., 3:]
+            image[..., :pixels.shape[2]] = pixels
         else:
             raise ValueError(f"Mesh {self.name!r}: texture must hold floats (linear) or 8/16-bit integers (sRGB), "
                              f"got {pixels.dtype}")
-        if alpha.shape[2] == 0:
-            alpha = np.ones(pixels.shape[:2] + (1,), np.float32)
-        image = np.ascontiguousarray(np.concatenate([rgb, alpha], axis=2), dtype=np.float32)
         if not np.isfinite(image).all() or image.min() < 0 or image[..., 3].max() > 1:
             raise ValueError(f"Mesh {self.name!r}: texture must be finite, >= 0, with alpha in [0, 1]")
         return uv, image
