@@ -13,6 +13,7 @@ import hybrid_shearwarp as hsw
 from addon_helpers import image_pixels
 from hybrid_shearwarp.blender import volumes
 from hybrid_shearwarp.blender.export import export_scene
+from hybrid_shearwarp.core.imageio import srgb_to_linear
 
 
 def _export():
@@ -310,12 +311,12 @@ def _labelled_quad(image, alpha_from_image: bool = False, uv_map: str | None = N
     return obj
 
 
-def _two_row_image(float_buffer: bool = True):
-    """4x2 texels: the bottom row red, red, blue, blue; the top row green at half opacity (Blender stores images
-    bottom row first)."""
-    image = bpy.data.images.new("Label image", 4, 2, alpha=True, float_buffer=float_buffer)
+def _two_row_image():
+    """A float image of 4x2 texels: the bottom row red, red, blue, blue; the top row green at half opacity
+    (Blender stores images bottom row first, and float ones premultiplied by their alpha)."""
+    image = bpy.data.images.new("Label image", 4, 2, alpha=True, float_buffer=True)
     bottom = [(1, 0, 0, 1), (1, 0, 0, 1), (0, 0, 1, 1), (0, 0, 1, 1)]
-    image.pixels.foreach_set(np.array(bottom + [(0, 1, 0, 0.5)] * 4, np.float32).ravel())
+    image.pixels.foreach_set(np.array(bottom + [(0, 0.5, 0, 0.5)] * 4, np.float32).ravel())
     return image
 
 
@@ -327,10 +328,12 @@ def test_image_textures_are_exported_with_their_uv_coordinates(demo, alpha_from_
     (label,) = [m for m in exported.scene.meshes if m.texture is not None]
     assert label.name == "lit surfaces textured with 'Label image'"
     assert _triangle_count(exported) == 2  # drawn textured only, not also in its flat colour
-    # Row 0 at the top; the image's alpha only where the material's Alpha reads it (Base Color ignores it).
-    expected = np.array([[(0, 1, 0, 0.5 if alpha_from_image else 1.0)] * 4,
-                         [(1, 0, 0, 1), (1, 0, 0, 1), (0, 0, 1, 1), (0, 0, 1, 1)]], np.float32)
-    np.testing.assert_allclose(label.texture, expected, atol=1e-6)
+    # Row 0 at the top. As the node outputs it: with its Alpha linked (to the material's Alpha, which is then the
+    # image's), the straight colour; else the colour premultiplied and the material opaque.
+    top = (0, 1, 0, 0.5) if alpha_from_image else (0, 0.5, 0, 1.0)
+    expected = np.array([[top] * 4, [(1, 0, 0, 1), (1, 0, 0, 1), (0, 0, 1, 1), (0, 0, 1, 1)]], np.float32)
+    np.testing.assert_allclose(label.texture.texels, expected, atol=1e-6)
+    assert (label.texture.extension, label.texture.interpolation) == ("repeat", "linear")
     for vertex, uv in zip(label.vertices[np.unique(label.triangles)], label.uvs[np.unique(label.triangles)],
                           strict=True):
         np.testing.assert_allclose(uv, ((vertex[0] + 1) / 2, (vertex[2] + 1) / 2), atol=1e-6)
@@ -348,17 +351,41 @@ def test_image_textures_read_the_uv_map_their_node_names(demo):
 def test_byte_images_are_decoded_from_srgb_and_missing_ones_are_magenta(demo, tmp_path):
     demo.sphere.hide_render = demo.plane.hide_render = True
     image = bpy.data.images.new("Byte image", 2, 2, alpha=True, float_buffer=False)
-    image.pixels.foreach_set(np.full(16, 0.5, np.float32))
+    image.pixels.foreach_set(np.full(16, 0.5, np.float32))  # stored as 128 / 255, straight
     _labelled_quad(image)
     (label,) = [m for m in _export().scene.meshes if m.texture is not None]
-    np.testing.assert_allclose(label.texture[..., :3], hsw.core.imageio.srgb_to_linear(128 / 255), rtol=1e-5)
+    # Decoded, then premultiplied by the alpha the node's unlinked Alpha output leaves out.
+    np.testing.assert_allclose(label.texture.texels[..., :3], srgb_to_linear(128 / 255) * 128 / 255, rtol=1e-5)
+    np.testing.assert_allclose(label.texture.texels[..., 3], 1.0)
     image.filepath = str(tmp_path / "gone.png")
     image.source = "FILE"
     image.reload()
     exported = _export()
     (label,) = [m for m in exported.scene.meshes if m.texture is not None]
-    np.testing.assert_allclose(label.texture, [[(1, 0, 1, 1)]])
+    np.testing.assert_allclose(label.texture.texels, [[(1, 0, 1, 1)]])
     assert any("Byte image" in w and "magenta" in w for w in exported.warnings)
+
+
+def test_image_texture_settings_and_what_is_read_differently_are_reported(demo):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    obj = _labelled_quad(_two_row_image())
+    tree = obj.data.materials[0].node_tree
+    node = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeTexImage")
+    node.extension, node.interpolation = "CLIP", "Closest"
+    mapping = tree.nodes.new("ShaderNodeMapping")
+    tree.links.new(mapping.outputs["Vector"], node.inputs["Vector"])
+    exported = _export()
+    (label,) = [m for m in exported.scene.meshes if m.texture is not None]
+    assert (label.texture.extension, label.texture.interpolation) == ("clip", "closest")
+    assert any("Mapping node" in w and "'Label'" in w for w in exported.warnings)
+    # A mesh without UV maps reads (0, 0), as Blender does, and says so.
+    tree.links.remove(mapping.outputs["Vector"].links[0])
+    obj.data.uv_layers.remove(obj.data.uv_layers[0])
+    obj.data.update()
+    exported = _export()
+    (label,) = [m for m in exported.scene.meshes if m.texture is not None]
+    np.testing.assert_allclose(label.uvs, 0.0)
+    assert any("no UV map" in w and "'Label'" in w for w in exported.warnings)
 
 
 def test_image_textures_reach_the_image(demo):

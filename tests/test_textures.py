@@ -98,11 +98,66 @@ def test_lit_textured_props_inside_the_volume_match_the_reference(perspective):
 def test_eight_bit_textures_are_srgb_and_alpha_is_optional():
     rgb = np.full((2, 2, 3), 128, np.uint8)
     mesh = shapes.quad((0, 0, 0), (1, 0, 0), (0, 0, 1), (1, 1, 1, 1), texture=rgb)
-    assert mesh.texture.shape == (2, 2, 4) and mesh.texture.dtype == np.float32
-    np.testing.assert_allclose(mesh.texture[0, 0], (0.2158605, 0.2158605, 0.2158605, 1.0), rtol=1e-5)
-    sixteen = shapes.quad((0, 0, 0), (1, 0, 0), (0, 0, 1), (1, 1, 1, 1),
-                          texture=np.full((1, 1, 4), 65535, np.uint16))
-    np.testing.assert_allclose(sixteen.texture[0, 0], 1.0)
+    assert mesh.texture.shape == (2, 2, 4) and mesh.texture.texels.dtype == np.float32
+    np.testing.assert_allclose(mesh.texture.texels[0, 0], (0.2158605, 0.2158605, 0.2158605, 1.0), rtol=1e-5)
+    sixteen = hsw.Texture(np.full((1, 1, 4), 65535, np.uint16))
+    np.testing.assert_allclose(sixteen.texels[0, 0], 1.0)
+
+
+def _row_through_label(texture: hsw.Texture, uv_hi: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """The reference's and the renderer's middle row (v = 0.5) through an unlit quad with this texture, head on,
+    u from 0 to `uv_hi` across it."""
+    vertices = np.array([(-10, 0, -10), (10, 0, -10), (10, 0, 10), (-10, 0, 10)]) + (0.137, 0, 0.071)
+    uvs = [(0, 0), (uv_hi, 0), (uv_hi, 1), (0, 1)]
+    scene = hsw.Scene(meshes=[hsw.Mesh(vertices, [(0, 1, 2), (0, 2, 3)], (1, 1, 1, 1), lit=False, uvs=uvs,
+                                       texture=texture)])
+    camera = orbit_camera(np.zeros(3), 60.0, (0.0, -1.0, 0.0), False, 96, 26.0)
+    return hsw.render_reference(scene, camera)[48], hsw.render(scene, camera)[48]
+
+
+def test_transparent_texels_lend_no_colour_to_their_neighbours():
+    # Opaque red beside transparent white: filtered premultiplied, the edge fades red into nothing, never pink.
+    texture = hsw.Texture(np.array([[(1, 0, 0, 1), (1, 1, 1, 0)]], np.float32), extension="extend")
+    reference, image = _row_through_label(texture)
+    fading = (reference[:, 3] > 0.05) & (reference[:, 3] < 0.95)
+    assert fading.sum() >= 4
+    np.testing.assert_allclose(reference[fading][:, 1:3], 0.0, atol=1e-6)  # premultiplied green and blue
+    np.testing.assert_allclose(reference[fading][:, 0], reference[fading][:, 3], rtol=1e-5)
+    inner = (reference[:, 3] > 0) & (np.roll(reference[:, 3], 3) > 0) & (np.roll(reference[:, 3], -3) > 0)
+    np.testing.assert_allclose(image[inner], reference[inner], atol=2e-3)
+
+
+@pytest.mark.parametrize("extension, expected", [
+    # Texture coordinates 0 to 2 over a red | blue texture: what the right half of the quad shows.
+    ("repeat", "red then blue"), ("extend", "blue"), ("mirror", "blue then red"), ("clip", "nothing"),
+])
+def test_extensions_beyond_the_unit_square(extension, expected):
+    texture = hsw.Texture(np.array([[(1, 0, 0, 1), (0, 0, 1, 1)]], np.float32), extension=extension)
+    reference, image = _row_through_label(texture, uv_hi=2.0)
+    assert reference[:48, 3].max() > 0.95  # the unit square itself is drawn whatever the extension
+    # Texture coordinates 1.3 to 1.95 (past the half texel a clipped texture fades over), pure colours in order.
+    quad = np.nonzero(_row_through_label(hsw.Texture(np.ones((1, 1, 4), np.float32)), 2.0)[0][:, 3] > 0)[0]
+    at = lambda u: int(round(quad.min() + u / 2 * (quad.max() - quad.min())))  # noqa: E731
+    right = reference[at(1.3):at(1.95)]
+    names = ["red" if p[0] > 0.9 else "blue" if p[2] > 0.9 else "-" for p in right]
+    runs = [c for i, c in enumerate(names) if c != "-" and (i == 0 or names[i - 1] != c)]
+    assert (" then ".join(runs) if runs else "nothing") == expected
+    assert expected != "nothing" or right[:, 3].max() == 0.0  # clipped: transparent
+    # The renderer too; the warp's bilinear filter rounds off the kinks where the extension turns the texture (a
+    # texel's change over 25 pixels: measured 2026-12-17, at most 0.015 there).
+    inner = (reference[:, 3] > 0) & (np.roll(reference[:, 3], 3) > 0) & (np.roll(reference[:, 3], -3) > 0)
+    np.testing.assert_allclose(image[inner], reference[inner], atol=0.03)
+
+
+def test_closest_interpolation_takes_the_nearest_texel():
+    texels = np.array([[(1, 0, 0, 1), (0, 0, 1, 1)]], np.float32)
+    reference, _ = _row_through_label(hsw.Texture(texels, interpolation="closest"))
+    colours = reference[reference[:, 3] > 0.99][:, :3]
+    assert all(tuple(c) in ((1.0, 0.0, 0.0), (0.0, 0.0, 1.0)) for c in colours)  # no blends
+    with pytest.raises(ValueError, match="interpolation"):
+        hsw.Texture(texels, interpolation="cubic")
+    with pytest.raises(ValueError, match="extension"):
+        hsw.Texture(texels, extension="wrap")
 
 
 def test_textures_with_translucent_texels_are_not_culled_as_solids():
@@ -127,11 +182,11 @@ def test_textures_with_translucent_texels_are_not_culled_as_solids():
     ({"texture": GRADIENT}, "give both or neither"),
     ({"uvs": [(0, 0)] * 3, "texture": GRADIENT}, "uvs must be finite"),
     ({"uvs": [(0, np.nan)] * 4, "texture": GRADIENT}, "uvs must be finite"),
-    ({"uvs": [(0, 0)] * 4, "texture": np.ones((4, 4))}, "texture must be an"),
+    ({"uvs": [(0, 0)] * 4, "texture": np.ones((4, 4))}, "must be an"),
     ({"uvs": [(0, 0)] * 4, "texture": np.full((2, 2, 4), np.nan, np.float32)}, "finite"),
     ({"uvs": [(0, 0)] * 4, "texture": np.full((2, 2, 4), 2.0, np.float32)}, "alpha in"),
     ({"uvs": [(0, 0)] * 4, "texture": np.ones((2, 2, 4), bool)}, "floats"),
-    ({"uvs": [(0, 0)] * 4, "texture": np.ones((0, 2, 4), np.float32)}, "texture must be an"),
+    ({"uvs": [(0, 0)] * 4, "texture": np.ones((0, 2, 4), np.float32)}, "must be an"),
 ])
 def test_bad_textures_are_rejected_naming_the_mesh(kwargs, message):
     with pytest.raises(ValueError, match=message) as error:
@@ -141,7 +196,7 @@ def test_bad_textures_are_rejected_naming_the_mesh(kwargs, message):
 
 
 def test_oversized_textures_are_refused_before_conversion():
-    huge = np.broadcast_to(np.float32(1.0), (hsw.Mesh.MAX_TEXTURE_SIDE + 1, 1, 4))
+    huge = np.broadcast_to(np.float32(1.0), (hsw.Texture.MAX_SIDE + 1, 1, 4))
     with pytest.raises(ValueError, match="scale it down"):
         hsw.Mesh([(0, 0, 0), (1, 0, 0), (1, 1, 0)], [(0, 1, 2)], (1, 1, 1, 1), uvs=[(0, 0)] * 3, texture=huge)
 

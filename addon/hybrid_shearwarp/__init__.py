@@ -7,10 +7,10 @@ from __future__ import annotations
 
 from .core.io import load_volume
 from .core.render import render, render_reference
-from .core.scene import Camera, CuttingPlane, Light, Material, Mesh, Scene, TransferFunction, Volume
+from .core.scene import Camera, CuttingPlane, Light, Material, Mesh, Scene, Texture, TransferFunction, Volume
 
 __all__ = [
-    "Camera", "CuttingPlane", "Light", "Material", "Mesh", "Scene", "TransferFunction", "Volume",
+    "Camera", "CuttingPlane", "Light", "Material", "Mesh", "Scene", "Texture", "TransferFunction", "Volume",
     "load_volume", "register", "render", "render_reference", "unregister",
 ]
 

@@ -103,6 +103,7 @@ py::array_t<float> to_numpy(Image&& image) {
 
 PYBIND11_MODULE(_core, m) {
     m.doc() = "Native hybrid shear-warp renderer (use the hybrid_shearwarp package, not this module directly)";
+    m.attr("MAX_TEXTURE_SIDE") = Texture::kMaxSide;
 
     py::class_<VolumeGrid, std::shared_ptr<VolumeGrid>>(m, "VolumeGrid")
         .def(py::init(&make_grid), py::arg("data"), py::arg("index_to_world"))
@@ -132,18 +133,29 @@ PYBIND11_MODULE(_core, m) {
 
     // An image for textured meshes, converted and validated once (meshes share it).
     py::class_<Texture, std::shared_ptr<Texture>>(m, "Texture")
-        .def(py::init([](const py::array& rgba) {
+        .def(py::init([](const py::array& rgba, const std::string& extension, bool nearest) {
                  auto a = py::array_t<float, py::array::c_style | py::array::forcecast>::ensure(rgba);
                  if (!a || a.ndim() != 3 || a.shape(2) != 4)
                      throw std::invalid_argument("mesh texture must be an (H, W, 4) array of straight RGBA");
                  auto texture = std::make_shared<Texture>();
-                 texture->height = static_cast<int>(std::min<py::ssize_t>(a.shape(0), 1 << 20));
-                 texture->width = static_cast<int>(std::min<py::ssize_t>(a.shape(1), 1 << 20));
-                 texture->texels.assign(a.data(), a.data() + a.size());
+                 // Clamped before the conversion (validate() names the size when it is out of range).
+                 texture->height = static_cast<int>(std::min<py::ssize_t>(a.shape(0), Texture::kMaxSide + 1));
+                 texture->width = static_cast<int>(std::min<py::ssize_t>(a.shape(1), Texture::kMaxSide + 1));
+                 if (texture->height <= Texture::kMaxSide && texture->width <= Texture::kMaxSide)
+                     texture->texels.assign(a.data(), a.data() + a.size());
+                 const std::map<std::string, TextureExtension> extensions{
+                     {"repeat", TextureExtension::Repeat}, {"extend", TextureExtension::Extend},
+                     {"clip", TextureExtension::Clip}, {"mirror", TextureExtension::Mirror}};
+                 const auto found = extensions.find(extension);
+                 if (found == extensions.end())
+                     throw std::invalid_argument("texture extension must be repeat, extend, clip or mirror, got '" +
+                                                 extension + "'");
+                 texture->extension = found->second;
+                 texture->nearest = nearest;
                  texture->validate();
                  return texture;
              }),
-             py::arg("rgba"))
+             py::arg("rgba"), py::arg("extension") = "repeat", py::arg("nearest") = false)
         .def_property_readonly("opaque", [](const Texture& t) { return t.opaque; });
 
     py::class_<RenderSettings>(m, "RenderSettings")

@@ -5,11 +5,12 @@ Principled BSDF -> Base Color and Alpha (Transmission Weight makes it translucen
 so glass stays visible); Diffuse BSDF -> Color; Glass BSDF -> Color at ``GLASS_OPACITY``; Transparent BSDF ->
 invisible; Emission -> Color x Strength, unlit. A socket counts when it is unlinked or fed by an RGB or Value
 node; a colour socket fed by a Color Attribute node takes that attribute's colour corner by corner (painted or
-imported vertex colours), and one fed by an Image Texture node's Color takes that image at the UV map its Vector
-reads (unlinked or from Texture Coordinate: the mesh's active render UV map; from a UV Map node: that map;
-anything else between, such as a Mapping node, is read as unlinked), repeating, filtered bilinearly; Principled
-Alpha fed by the same node's Alpha takes the image's alpha. Anything else (procedural textures, mixes, groups)
-falls back to the viewport colour (``diffuse_color``).
+imported vertex colours), and one fed by an Image Texture node's Color takes that image (see ``textures``) at the
+UV map its Vector reads (unlinked or from Texture Coordinate's UV: the mesh's active render UV map; from a UV Map
+node: that map; anything else between, such as a Mapping node, is read as unlinked and reported), with the node's
+extension and interpolation (Cubic and Smart read as Linear); Principled Alpha fed by the same node's Alpha takes
+the image's alpha. Anything else (procedural textures, mixes, groups) falls back to the viewport colour
+(``diffuse_color``).
 """
 
 from __future__ import annotations
@@ -24,12 +25,18 @@ _OUTPUT_TARGETS = ("ALL", "CYCLES", "EEVEE")
 
 @dataclass(frozen=True)
 class ImageTexture:
-    """An Image Texture node feeding a material's colour."""
+    """An Image Texture node feeding a material's colour: what makes the renderer's texture (the image and the
+    node's settings: equal for nodes that make the same texture) and where its coordinates come from."""
 
     image: Any = field(compare=False, hash=False)  # the bpy Image (identified by ``key``)
     key: int  # the image's pointer
-    uv_map: str  # the UV map its coordinates come from ("": the mesh's active render UV map)
-    alpha: bool  # whether the material's alpha is the image's
+    extension: str  # the renderer's names: repeat, extend, clip, mirror
+    interpolation: str  # linear or closest
+    alpha_linked: bool  # the node's Alpha output is linked (its Color output is then straight)
+    alpha: bool  # the material's alpha is the image's
+    uv_map: str = field(default="", compare=False)  # the UV map it reads ("": the mesh's active render one)
+    # What the renderer reads differently from Blender (a Mapping node, a projection, UDIM tiles), to report.
+    caveats: tuple[str, ...] = field(default=(), compare=False)
 
 
 @dataclass(frozen=True)
@@ -144,13 +151,29 @@ def _colour(socket: Any, viewport: tuple[float, ...]) -> tuple[tuple[float, ...]
     return _constant(socket) or viewport, None, None
 
 
+_EXTENSIONS = {"REPEAT": "repeat", "EXTEND": "extend", "CLIP": "clip", "MIRROR": "mirror"}
+
+
 def _texture(node: Any, alpha: bool = False) -> ImageTexture | None:
-    """An Image Texture node's image and the UV map its Vector reads."""
+    """An Image Texture node's image, settings and the UV map its Vector reads."""
     if node is None:
         return None
+    caveats = []
     vector = _source_node(node.inputs["Vector"])
-    uv_map = vector.uv_map if vector is not None and vector.bl_idname == "ShaderNodeUVMap" else ""
-    return ImageTexture(node.image, node.image.as_pointer(), uv_map, alpha)
+    uv_map = ""
+    if vector is not None and vector.bl_idname == "ShaderNodeUVMap":
+        uv_map = vector.uv_map
+    elif vector is not None and not (vector.bl_idname == "ShaderNodeTexCoord" and
+                                     _linked_output(node.inputs["Vector"])[1] == "UV"):
+        caveats.append(f"its Vector comes from a {vector.bl_label} node, read as the plain UV map")
+    if node.projection != "FLAT":
+        caveats.append(f"its {node.projection.lower()} projection is read as flat")
+    if node.image.source == "TILED":
+        caveats.append("its UDIM tiles are read as the first tile, repeated")
+    extension = _EXTENSIONS.get(node.extension, "repeat")
+    interpolation = "closest" if node.interpolation == "Closest" else "linear"
+    return ImageTexture(node.image, node.image.as_pointer(), extension, interpolation,
+                        bool(node.outputs["Alpha"].is_linked), alpha, uv_map, tuple(caveats))
 
 
 def _rgba(rgb: tuple[float, ...] | list[float], alpha: float) -> tuple[float, float, float, float]:

@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 
 from ..core.linalg import inverse_transpose3
-from ..core.scene import Mesh
+from ..core.scene import Mesh, Texture
 from .errors import SceneError
 from .materials import ImageTexture, SurfaceColor, surface_color
-from .textures import image_texels
+from .textures import make_texture
 
 
 @dataclass(frozen=True)
@@ -67,20 +67,22 @@ def triangulate(mesh: Any, colors: bool = False, uv_maps: tuple[str, ...] = ()) 
     corner_colors, point_colors = _corner_colors(mesh, corner_verts) if colors else ({}, frozenset())
     return TriangleMesh(positions.reshape(-1, 3), corner_verts, corner_normals.reshape(-1, 3),
                         triangles.reshape(-1, 3), material_indices, corner_colors, point_colors,
-                        mesh.color_attributes.default_color_name or "", _corner_uvs(mesh, uv_maps))
+                        mesh.color_attributes.default_color_name or "", _corner_uvs(mesh, corner_verts, uv_maps))
 
 
-def _corner_uvs(mesh: Any, names: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """The named UV maps ("": the active render one) the mesh has, per corner."""
+def _corner_uvs(mesh: Any, corner_verts: np.ndarray, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """The named UV maps ("": the active render one) the mesh has, per corner (2D vectors on corners, or on points
+    as geometry nodes may store them)."""
     render = next((layer.name for layer in mesh.uv_layers if layer.active_render), None)
     uvs = {}
     for name in names:
         attribute = mesh.attributes.get(name or render or "")
-        if attribute is None or attribute.domain != "CORNER" or attribute.data_type != "FLOAT2":
+        if attribute is None or attribute.domain not in ("CORNER", "POINT") or attribute.data_type != "FLOAT2":
             continue
         values = np.empty(len(attribute.data) * 2, np.float32)
         attribute.data.foreach_get("vector", values)
-        uvs[name] = np.nan_to_num(values.reshape(-1, 2), nan=0.0, posinf=0.0, neginf=0.0)
+        values = np.nan_to_num(values.reshape(-1, 2), nan=0.0, posinf=0.0, neginf=0.0)
+        uvs[name] = values[corner_verts] if attribute.domain == "POINT" else values
     return uvs
 
 
@@ -188,7 +190,8 @@ class MeshCollector:
         visible = colors[:, 3] > 0
         corner_rgba, by_attribute, per_vertex = _attribute_colors(mesh, surfaces, slots)
         corner_normals = normals
-        textured = self._add_textured(mesh, surfaces, slots, visible, lit, colors, world_positions, corner_normals)
+        textured = self._add_textured(object_name, mesh, surfaces, slots, visible, lit, colors, world_positions,
+                                      corner_normals)
         visible &= ~textured
         vertex_normals = _vertex_normals(mesh.corner_verts, normals, len(world_positions))
         if vertex_normals is not None:
@@ -212,26 +215,38 @@ class MeshCollector:
                 self._attribute_chunks[flag].append(_Chunk(world_positions[mesh.corner_verts], corner_normals,
                                                            mesh.triangles[keep & by_attribute], corner_rgba))
 
-    def _add_textured(self, mesh: TriangleMesh, surfaces: list[SurfaceColor], slots: np.ndarray,
+    def _add_textured(self, object_name: str, mesh: TriangleMesh, surfaces: list[SurfaceColor], slots: np.ndarray,
                       visible: np.ndarray, lit: np.ndarray, colors: np.ndarray, world_positions: np.ndarray,
                       corner_normals: np.ndarray) -> np.ndarray:
-        """Files the triangles whose material takes an image texture under it (indexing corners, which carry the
-        UV coordinates); returns which triangles those are."""
+        """Files the triangles whose material takes an image texture under it, indexing the corners they use (which
+        carry the UV coordinates); returns which triangles those are."""
         textured = np.zeros(len(slots), bool)
         for index, surface in enumerate(surfaces):
             triangles = slots == index
-            if surface.texture is None or not triangles.any():
+            texture = surface.texture
+            if texture is None or not triangles.any():
                 continue
             textured |= triangles
-            # A mesh without that UV map reads (0, 0) everywhere, as in Blender.
-            uvs = mesh.corner_uvs.get(surface.texture.uv_map, np.zeros((len(mesh.corner_verts), 2), np.float32))
+            for caveat in texture.caveats:
+                self._warn(f"Object '{object_name}': the Image Texture of '{texture.image.name}': {caveat}")
+            uvs = mesh.corner_uvs.get(texture.uv_map)
+            if uvs is None:
+                self._warn(f"Object '{object_name}': no UV map {texture.uv_map or '(none active)'!s} for image "
+                           f"'{texture.image.name}': read as (0, 0) everywhere, as Blender does")
+                uvs = np.zeros((len(mesh.corner_verts), 2), np.float32)
             for flag in (True, False):
                 keep = triangles & visible & (lit == flag)
-                if keep.any():
-                    self._textured_chunks.setdefault((surface.texture, flag), []).append(
-                        _Chunk(world_positions[mesh.corner_verts], corner_normals, mesh.triangles[keep], colors[keep],
-                               uvs))
+                if not keep.any():
+                    continue
+                corners, renumbered = np.unique(mesh.triangles[keep], return_inverse=True)
+                self._textured_chunks.setdefault((texture, flag), []).append(
+                    _Chunk(world_positions[mesh.corner_verts[corners]], corner_normals[corners],
+                           renumbered.reshape(-1, 3).astype(np.int32), colors[keep], uvs[corners]))
         return textured
+
+    def _warn(self, message: str) -> None:
+        if message not in self.warnings:
+            self.warnings.append(message)
 
     def shows_attributes(self, materials: list[Any]) -> bool:
         """Whether any of these materials takes its colour from a colour attribute."""
@@ -255,12 +270,12 @@ class MeshCollector:
                 if chunks:
                     name = ("lit surfaces" if lit else "emitting surfaces") + (", colour attributes" * per_vertex)
                     result.append(_merged(chunks, per_vertex, lit, name))
-        texels: dict[ImageTexture, np.ndarray] = {}
-        for (texture, lit), chunks in self._textured_chunks.items():
-            if texture not in texels:
-                texels[texture] = image_texels(texture.image, texture.alpha, self.warnings)
-            name = f"{'lit' if lit else 'emitting'} surfaces textured with '{texture.image.name}'"
-            result.append(_merged(chunks, False, lit, name, texels[texture]))
+        textures = {}  # one renderer texture per image and node settings, shared by its lit and unlit meshes
+        for (source, lit), chunks in self._textured_chunks.items():
+            if source not in textures:
+                textures[source] = make_texture(source, self.warnings)
+            name = f"{'lit' if lit else 'emitting'} surfaces textured with '{source.image.name}'"
+            result.append(_merged(chunks, False, lit, name, textures[source]))
         return result
 
     @property
@@ -269,7 +284,7 @@ class MeshCollector:
             self._textured_chunks.values())
 
 
-def _merged(chunks: list[_Chunk], per_vertex: bool, lit: bool, name: str, texture: np.ndarray | None = None) -> Mesh:
+def _merged(chunks: list[_Chunk], per_vertex: bool, lit: bool, name: str, texture: Texture | None = None) -> Mesh:
     """One renderer mesh of chunks alike."""
     starts = np.cumsum([0] + [len(c.vertices) for c in chunks[:-1]])
     vertices = np.concatenate([c.vertices for c in chunks])

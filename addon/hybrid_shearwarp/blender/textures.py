@@ -1,38 +1,48 @@
-"""Blender images -> the renderer's texels: linear straight RGBA float32, row 0 at the top.
+"""Blender images -> the renderer's textures, as an Image Texture node outputs them.
 
-Byte images hold their colour space's encoding (``image.pixels`` reads the bytes / 255): sRGB-based spaces are
-decoded to linear, linear and Non-Color ones kept; float images are linear already. The alpha is kept only where
-the material reads it (else 1, as Blender's Base Color ignores it); premultiplied images are made straight. An
-image without pixels (its file missing) reads as Blender's missing-texture magenta, with a warning.
+What ``image.pixels`` holds: byte images their colour space's encoding, straight (Blender un-premultiplies them on
+load); float images scene-linear colour premultiplied by alpha, unless the alpha is channel-packed or ignored
+("NONE"), or the colour space holds data. sRGB-like byte encodings are decoded to linear (the "Linear ...", ACES
+scene spaces and data ones are kept as they are). The node's Color output is then the straight colour where its
+Alpha output is linked, else the colour premultiplied by alpha (so the transparent parts of a logo on Base Color
+render black, as in Cycles and EEVEE); the renderer's opacity is the image's alpha only where it feeds the
+material's Alpha. An image without pixels (its file missing) reads as Blender's missing-texture magenta, with a
+warning; one larger than the renderer's textures is strided, with a warning.
 """
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from ..core.imageio import srgb_to_linear
-from ..core.scene import Mesh
+from ..core.scene import Texture
+from .materials import ImageTexture
 
 MISSING = np.array([[[1.0, 0.0, 1.0, 1.0]]], np.float32)  # what Blender renders for an image it cannot load
-
-
 # Byte images hold k / 255: decoding them is a lookup (np.power took 0.6 s of a 2k image).
 _SRGB_BYTES = srgb_to_linear(np.arange(256) / 255.0).astype(np.float32)
+_LINEAR_SPACES = ("ACEScg", "ACES2065-1")
 
 
-def image_texels(image: Any, alpha: bool, warnings: list[str]) -> np.ndarray:
+def make_texture(source: ImageTexture, warnings: list[str]) -> Texture:
+    """The renderer's texture for an Image Texture node (see the module's notes)."""
+    image = source.image
+    return Texture(_texels(source, warnings), extension=source.extension, interpolation=source.interpolation,
+                   name=image.name)
+
+
+def _texels(source: ImageTexture, warnings: list[str]) -> np.ndarray:
+    image = source.image
     width, height = image.size
     channels = image.channels
     if width == 0 or height == 0 or channels not in (1, 2, 3, 4):
         warnings.append(f"Image '{image.name}' has no pixels (is its file missing?): rendered magenta, as Blender "
                         "does")
         return MISSING
-    step = -(-max(width, height) // Mesh.MAX_TEXTURE_SIDE)
+    step = -(-max(width, height) // Texture.MAX_SIDE)
     if step > 1:
         warnings.append(f"Image '{image.name}' ({width}x{height}) is larger than the renderer's textures "
-                        f"({Mesh.MAX_TEXTURE_SIDE} per side): every {step}th texel is used")
+                        f"({Texture.MAX_SIDE} per side): every {step}th texel is used")
     pixels = np.empty(width * height * channels, np.float32)
     image.pixels.foreach_get(pixels)
     pixels = pixels.reshape(height, width, channels)
@@ -43,18 +53,26 @@ def image_texels(image: Any, alpha: bool, warnings: list[str]) -> np.ndarray:
         rgba = np.empty((height, width, 4), np.float32)
         rgba[..., :3] = pixels[..., :1] if channels < 3 else pixels[..., :3]
         rgba[..., 3] = pixels[..., -1] if channels == 2 else 1.0
-    has_alpha = channels in (2, 4) and image.alpha_mode != "NONE" and alpha
+    space = image.colorspace_settings
+    data = space.is_data
     if image.is_float:
         np.nan_to_num(rgba, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
-    elif "srgb" in image.colorspace_settings.name.lower():
+    elif not data and not space.name.startswith("Linear") and space.name not in _LINEAR_SPACES:
         opacity = rgba[..., 3].copy()
         rgba = _SRGB_BYTES[(rgba * 255 + 0.5).astype(np.uint8)]
         rgba[..., 3] = opacity
-    if has_alpha:
-        np.clip(rgba[..., 3], 0.0, 1.0, out=rgba[..., 3])
-        if image.alpha_mode == "PREMUL":
-            np.divide(rgba[..., :3], rgba[..., 3:], out=rgba[..., :3], where=rgba[..., 3:] > 0)
-    else:
+    np.clip(rgba, 0.0, None, out=rgba)
+    np.clip(rgba[..., 3], 0.0, 1.0, out=rgba[..., 3])
+    mode = image.alpha_mode if channels in (2, 4) else "NONE"
+    if mode == "NONE":
         rgba[..., 3] = 1.0
-    np.maximum(rgba, 0.0, out=rgba)
+    associated = image.is_float and mode in ("STRAIGHT", "PREMUL") and not data
+    colour, opacity = rgba[..., :3], rgba[..., 3:]
+    if associated and source.alpha_linked:  # the node un-premultiplies for its Color output
+        np.divide(colour, opacity, out=colour, where=opacity > 1e-6)
+        colour[np.broadcast_to(opacity <= 1e-6, colour.shape)] = 0.0
+    elif not associated and not source.alpha_linked and mode != "CHANNEL_PACKED" and not data:
+        colour *= opacity  # the node premultiplies for its Color output
+    if not source.alpha:
+        rgba[..., 3] = 1.0
     return np.ascontiguousarray(rgba[::-step, ::step])  # row 0 at the top

@@ -258,17 +258,69 @@ class Material:
                 raise ValueError(f"Material.{name} must be a finite number >= 0, got {value}")
 
 
+class Texture:
+    """An image for textured meshes: ``(H, W, 4)`` or ``(H, W, 3)``, row 0 at the top. Float images are linear
+    straight RGBA; 8- and 16-bit ones sRGB-encoded colour with linear alpha, as image files hold them.
+
+    ``extension``: what lies beyond texture coordinates [0, 1], as Blender's Image Texture node has it:
+    ``"repeat"`` (default), ``"extend"`` (the edge texels), ``"clip"`` (transparent) or ``"mirror"``.
+    ``interpolation``: ``"linear"`` (bilinear between texel centres, of the texels premultiplied by their opacity,
+    so transparent texels lend no colour to their neighbours) or ``"closest"`` (the nearest texel). Converted and
+    validated once: meshes made with one Texture share it.
+    """
+
+    EXTENSIONS = ("repeat", "extend", "clip", "mirror")
+    INTERPOLATIONS = ("linear", "closest")
+    MAX_SIDE = int(_core.MAX_TEXTURE_SIDE)
+
+    def __init__(self, image: object, extension: str = "repeat", interpolation: str = "linear",
+                 name: str = "texture") -> None:
+        self.name = str(name)
+        if extension not in self.EXTENSIONS:
+            raise ValueError(f"Texture {self.name!r}: extension must be one of {self.EXTENSIONS}, got {extension!r}")
+        if interpolation not in self.INTERPOLATIONS:
+            raise ValueError(f"Texture {self.name!r}: interpolation must be one of {self.INTERPOLATIONS}, "
+                             f"got {interpolation!r}")
+        pixels = np.asarray(image)
+        if pixels.ndim != 3 or pixels.shape[2] not in (3, 4) or 0 in pixels.shape[:2]:
+            raise ValueError(f"Texture {self.name!r}: must be an (H, W, 4) or (H, W, 3) image, got shape "
+                             f"{pixels.shape}")
+        if max(pixels.shape[:2]) > self.MAX_SIDE:
+            raise ValueError(f"Texture {self.name!r}: {pixels.shape[1]}x{pixels.shape[0]} exceeds {self.MAX_SIDE} "
+                             "per side: scale it down")
+        texels = np.ones(pixels.shape[:2] + (4,), np.float32)  # its own copy; alpha 1 unless given
+        if pixels.dtype in (np.uint8, np.uint16):
+            scaled = pixels.astype(np.float32) / np.iinfo(pixels.dtype).max
+            texels[..., :3] = srgb_to_linear(scaled[..., :3])
+            texels[..., 3:] = scaled[..., 3:] if pixels.shape[2] == 4 else 1.0
+        elif np.issubdtype(pixels.dtype, np.floating):
+            texels[..., :pixels.shape[2]] = pixels
+        else:
+            raise ValueError(f"Texture {self.name!r}: must hold floats (linear) or 8/16-bit integers (sRGB), got "
+                             f"{pixels.dtype}")
+        if not np.isfinite(texels).all() or texels.min() < 0 or texels[..., 3].max() > 1:
+            raise ValueError(f"Texture {self.name!r}: texels must be finite, >= 0, with alpha in [0, 1]")
+        texels.flags.writeable = False
+        self.texels, self.extension, self.interpolation = texels, extension, interpolation
+        self._native = _core.Texture(texels, extension, interpolation == "closest")
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.texels.shape
+
+    def __repr__(self) -> str:
+        return f"Texture({self.name!r}, {self.shape[1]}x{self.shape[0]}, {self.extension}, {self.interpolation})"
+
+
 class Mesh:
     """A triangle mesh in world space with per-triangle ``(M, 4)`` or per-vertex ``(N, 4)`` straight RGBA.
 
-    ``texture`` (an ``(H, W, 4)`` or ``(H, W, 3)`` image, row 0 at the top) multiplies the colours at the texture
-    coordinates ``uvs`` (``(N, 2)`` per vertex; (0, 0) is the image's bottom-left corner, (1, 1) its top-right,
-    repeating beyond), sampled bilinearly: labels, decals, printed instruments. Float images are linear; 8- and
-    16-bit ones are sRGB-encoded colour with linear alpha, as image files hold them.
+    ``texture`` (a ``Texture``, or an image array made into one with its defaults) multiplies the colours at the
+    texture coordinates ``uvs`` (``(N, 2)`` per vertex; (0, 0) is the image's bottom-left corner, (1, 1) its
+    top-right): labels, decals, printed instruments.
     """
 
     MAX_TRIANGLES = 50_000_000
-    MAX_TEXTURE_SIDE = 16384
 
     def __init__(
         self,
@@ -317,20 +369,20 @@ class Mesh:
             if n.shape != v.shape or not np.isfinite(n).all():
                 raise ValueError(f"Mesh {self.name!r}: normals must be finite (N={len(v)}, 3), got {n.shape}")
         uv, image = self._texture(uvs, texture, len(v))
-        for array in (v, t, c, n, uv, image):
+        for array in (v, t, c, n, uv):
             if array is not None:
                 array.flags.writeable = False  # the native copy below is what renders see
         self.vertices, self.triangles, self.colors, self.normals = v, t, c, n
         self.uvs, self.texture = uv, image
         self.per_vertex_colors = bool(per_vertex)
         self.lit = bool(lit)
-        native_texture = _core.Texture(image) if image is not None and len(t) else None
+        native_texture = image._native if image is not None else None
         self._native = (_core.MeshData(v, t, c, self.per_vertex_colors, n, self.lit, uv, native_texture)
                         if len(t) else None)
 
     def _texture(self, uvs: object | None, texture: object | None,
-                 vertex_count: int) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """Validated texture coordinates and linear straight RGBA float32 texels (None, None: untextured)."""
+                 vertex_count: int) -> tuple[np.ndarray | None, Texture | None]:
+        """Validated texture coordinates and texture (None, None: untextured)."""
         if uvs is None and texture is None:
             return None, None
         if uvs is None or texture is None:
@@ -339,26 +391,12 @@ class Mesh:
         uv = np.array(uvs, dtype=np.float32, order="C")
         if uv.shape != (vertex_count, 2) or not np.isfinite(uv).all():
             raise ValueError(f"Mesh {self.name!r}: uvs must be finite (N={vertex_count}, 2), got {uv.shape}")
-        pixels = np.asarray(texture)
-        if pixels.ndim != 3 or pixels.shape[2] not in (3, 4) or 0 in pixels.shape[:2]:
-            raise ValueError(f"Mesh {self.name!r}: texture must be an (H, W, 4) or (H, W, 3) image, "
-                             f"got shape {pixels.shape}")
-        if max(pixels.shape[:2]) > self.MAX_TEXTURE_SIDE:
-            raise ValueError(f"Mesh {self.name!r}: texture of {pixels.shape[1]}x{pixels.shape[0]} exceeds "
-                             f"{self.MAX_TEXTURE_SIDE} per side: scale it down")
-        image = np.ones(pixels.shape[:2] + (4,), np.float32)  # the mesh's own copy; alpha 1 unless given
-        if pixels.dtype in (np.uint8, np.uint16):
-            scaled = pixels.astype(np.float32) / np.iinfo(pixels.dtype).max
-            image[..., :3] = srgb_to_linear(scaled[..., :3])
-            image[..., 3:] = scaled[..., 3:] if pixels.shape[2] == 4 else 1.0
-        elif np.issubdtype(pixels.dtype, np.floating):
-            image[..., :pixels.shape[2]] = pixels
-        else:
-            raise ValueError(f"Mesh {self.name!r}: texture must hold floats (linear) or 8/16-bit integers (sRGB), "
-                             f"got {pixels.dtype}")
-        if not np.isfinite(image).all() or image.min() < 0 or image[..., 3].max() > 1:
-            raise ValueError(f"Mesh {self.name!r}: texture must be finite, >= 0, with alpha in [0, 1]")
-        return uv, image
+        if not isinstance(texture, Texture):
+            try:
+                texture = Texture(texture)
+            except ValueError as exc:
+                raise ValueError(f"Mesh {self.name!r}: {exc}") from None
+        return uv, texture
 
     def __repr__(self) -> str:
         return f"Mesh({self.name!r}, {len(self.vertices)} vertices, {len(self.triangles)} triangles)"

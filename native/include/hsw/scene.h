@@ -21,7 +21,7 @@ struct MeshData {
     std::vector<float> normals;        // N * 3 or empty (flat shading)
     bool lit = true;
     // An image whose colour multiplies the colours above, at texture coordinates given per vertex (N * 2); both
-    // empty for none. Shared: meshes cut from one textured object keep one copy of its image.
+    // empty for none. Shared: meshes made with one Python Texture hold one copy of its texels.
     std::shared_ptr<const Texture> texture;
     std::vector<float> uvs;
     // Set by validate(): the bounding box of the vertices; whether every colour is the first (most props have one

@@ -1,8 +1,12 @@
 #pragma once
-// Image textures on meshes (labels, decals, printed instruments): straight RGBA texels sampled bilinearly between
-// texel centres at a fragment's texture coordinates, repeating beyond [0, 1] as Blender's default extension does.
-// Texture coordinates (0, 0) are the image's bottom-left corner, (1, 1) its top-right; row 0 of the texels is the
-// image's top row, as images are usually held. Scan conversion and the reference ray caster sample alike.
+// Image textures on meshes (labels, decals, printed instruments): RGBA texels sampled at a fragment's texture
+// coordinates, bilinearly between texel centres or from the nearest texel, beyond [0, 1] repeated, extended,
+// clipped (transparent) or mirrored as Blender's Image Texture node does. Texture coordinates (0, 0) are the
+// image's bottom-left corner, (1, 1) its top-right; row 0 of the texels is the image's top row, as images are
+// usually held. Texels are filtered premultiplied by their opacity (as Cycles and EEVEE filter them), so that
+// transparent texels lend no colour to their neighbours' edges. Scan conversion and the reference ray caster
+// sample alike.
+#include <algorithm>
 #include <cmath>
 #include <cstddef>
 #include <cstring>
@@ -12,37 +16,74 @@
 
 namespace hsw {
 
-struct Texture {
-    int width = 0, height = 0;
-    std::vector<float> texels;  // height * width * 4 straight RGBA, row 0 = top
-    bool opaque = true;         // set by validate(): every texel's alpha is 1
+enum class TextureExtension { Repeat, Extend, Clip, Mirror };
 
-    // Throws std::invalid_argument naming the problem (size, NaN, negative colour, alpha beyond [0, 1]).
+struct Texture {
+    static constexpr int kMaxSide = 16384;
+
+    int width = 0, height = 0;
+    std::vector<float> texels;  // height * width * 4 RGBA, row 0 = top: straight until validate(), then premultiplied
+    TextureExtension extension = TextureExtension::Repeat;
+    bool nearest = false;  // the nearest texel rather than bilinear filtering
+    bool opaque = true;    // set by validate(): every texel's alpha is 1
+
+    // Checks the straight texels (throws std::invalid_argument naming the problem: size, NaN, negative colour,
+    // alpha beyond [0, 1]) and premultiplies them.
     void validate();
 
     // The straight colour and opacity at (u, v).
     Float4 sample(double u, double v) const {
-        const double x = u * width - 0.5, y = (1.0 - v) * height - 0.5;
-        if (!std::isfinite(x) || !std::isfinite(y)) return texel(0, 0);
+        const double x = u * width - (nearest ? 0.0 : 0.5), y = (1.0 - v) * height - (nearest ? 0.0 : 0.5);
+        if (!std::isfinite(x) || !std::isfinite(y)) return Float4{0, 0, 0, 0};
         const double left = std::floor(x), up = std::floor(y);
-        const int x0 = wrapped(left, width), y0 = wrapped(up, height);
-        const int x1 = x0 + 1 == width ? 0 : x0 + 1, y1 = y0 + 1 == height ? 0 : y0 + 1;
-        const Float4 across = splat(static_cast<float>(x - left)), down = splat(static_cast<float>(y - up));
-        const Float4 top = texel(x0, y0) + across * (texel(x1, y0) - texel(x0, y0));
-        const Float4 bottom = texel(x0, y1) + across * (texel(x1, y1) - texel(x0, y1));
-        return top + down * (bottom - top);
+        Float4 p;
+        if (nearest) {
+            p = texel(left, up);
+        } else {
+            const Float4 across = splat(static_cast<float>(x - left)), down = splat(static_cast<float>(y - up));
+            const Float4 top = texel(left, up) + across * (texel(left + 1, up) - texel(left, up));
+            const Float4 bottom = texel(left, up + 1) + across * (texel(left + 1, up + 1) - texel(left, up + 1));
+            p = top + down * (bottom - top);
+        }
+        return p[3] > 0 ? Float4{p[0] / p[3], p[1] / p[3], p[2] / p[3], p[3]} : Float4{0, 0, 0, 0};
     }
 
 private:
+    // The premultiplied texel at whole coordinates (x, y), any distance off the image.
+    Float4 texel(double x, double y) const {
+        int i, j;
+        if (!index(x, width, i) || !index(y, height, j)) return Float4{0, 0, 0, 0};  // clipped
+        Float4 t;
+        std::memcpy(&t, &texels[4 * (static_cast<std::size_t>(j) * width + i)], sizeof t);
+        return t;
+    }
+    // Where whole coordinate w falls in [0, n) under the extension; false where it is clipped.
+    bool index(double w, int n, int& out) const {
+        if (w >= 0 && w < n) {
+            out = static_cast<int>(w);
+            return true;
+        }
+        switch (extension) {
+            case TextureExtension::Clip:
+                return false;
+            case TextureExtension::Extend:
+                out = w < 0 ? 0 : n - 1;
+                return true;
+            case TextureExtension::Repeat:
+                out = modulo(w, n);
+                return true;
+            case TextureExtension::Mirror: {
+                const int m = modulo(w, 2 * n);
+                out = m < n ? m : 2 * n - 1 - m;
+                return true;
+            }
+        }
+        return false;
+    }
     // A whole number modulo n, in [0, n) (far-off coordinates included).
-    static int wrapped(double whole, int n) {
+    static int modulo(double whole, int n) {
         const double m = whole - n * std::floor(whole / n);
         return m >= 0 && m < n ? static_cast<int>(m) : 0;
-    }
-    Float4 texel(int x, int y) const {
-        Float4 v;
-        std::memcpy(&v, &texels[4 * (static_cast<std::size_t>(y) * width + x)], sizeof v);
-        return v;
     }
 };
 
