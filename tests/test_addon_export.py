@@ -328,11 +328,11 @@ def test_image_textures_are_exported_with_their_uv_coordinates(demo, alpha_from_
     (label,) = [m for m in exported.scene.meshes if m.texture is not None]
     assert label.name == "lit surfaces textured with 'Label image'"
     assert _triangle_count(exported) == 2  # drawn textured only, not also in its flat colour
-    # Row 0 at the top. As the node outputs it: with its Alpha linked (to the material's Alpha, which is then the
-    # image's), the straight colour; else the colour premultiplied and the material opaque.
-    top = (0, 1, 0, 0.5) if alpha_from_image else (0, 0.5, 0, 1.0)
-    expected = np.array([[top] * 4, [(1, 0, 0, 1), (1, 0, 0, 1), (0, 0, 1, 1), (0, 0, 1, 1)]], np.float32)
+    # Row 0 at the top, straight (Blender holds float images premultiplied). As the node hands it over: with its
+    # Alpha linked (to the material's Alpha), the alpha is the opacity; else the colour goes out premultiplied.
+    expected = np.array([[(0, 1, 0, 0.5)] * 4, [(1, 0, 0, 1), (1, 0, 0, 1), (0, 0, 1, 1), (0, 0, 1, 1)]], np.float32)
     np.testing.assert_allclose(label.texture.texels, expected, atol=1e-6)
+    assert label.texture.alpha == ("opacity" if alpha_from_image else "premultiply")
     assert (label.texture.extension, label.texture.interpolation) == ("repeat", "linear")
     for vertex, uv in zip(label.vertices[np.unique(label.triangles)], label.uvs[np.unique(label.triangles)],
                           strict=True):
@@ -354,9 +354,10 @@ def test_byte_images_are_decoded_from_srgb_and_missing_ones_are_magenta(demo, tm
     image.pixels.foreach_set(np.full(16, 0.5, np.float32))  # stored as 128 / 255, straight
     _labelled_quad(image)
     (label,) = [m for m in _export().scene.meshes if m.texture is not None]
-    # Decoded, then premultiplied by the alpha the node's unlinked Alpha output leaves out.
-    np.testing.assert_allclose(label.texture.texels[..., :3], srgb_to_linear(128 / 255) * 128 / 255, rtol=1e-5)
-    np.testing.assert_allclose(label.texture.texels[..., 3], 1.0)
+    # Decoded, straight; premultiplied by the alpha the node's unlinked Alpha output leaves out.
+    np.testing.assert_allclose(label.texture.texels, [[(*[srgb_to_linear(128 / 255)] * 3, 128 / 255)] * 2] * 2,
+                               rtol=1e-5)
+    assert label.texture.alpha == "premultiply"
     image.filepath = str(tmp_path / "gone.png")
     image.source = "FILE"
     image.reload()
@@ -386,6 +387,91 @@ def test_image_texture_settings_and_what_is_read_differently_are_reported(demo):
     (label,) = [m for m in exported.scene.meshes if m.texture is not None]
     np.testing.assert_allclose(label.uvs, 0.0)
     assert any("no UV map" in w and "'Label'" in w for w in exported.warnings)
+
+
+def _image_node(obj):
+    return next(n for n in obj.data.materials[0].node_tree.nodes if n.bl_idname == "ShaderNodeTexImage")
+
+
+def _textured(exported):
+    return [m for m in exported.scene.meshes if m.texture is not None]
+
+
+def test_an_alpha_link_counts_only_when_it_reaches_the_material(demo):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    obj = _labelled_quad(_two_row_image(), alpha_from_image=True)
+    (label,) = _textured(_export())
+    assert label.texture.alpha == "opacity"
+    obj.data.materials[0].node_tree.links.remove(_image_node(obj).outputs["Alpha"].links[0])
+    tree = obj.data.materials[0].node_tree
+    dangling = tree.nodes.new("ShaderNodeMath")  # linked, but to a node nothing reads
+    tree.links.new(_image_node(obj).outputs["Alpha"], dangling.inputs[0])
+    (label,) = _textured(_export())
+    assert label.texture.alpha == "premultiply"
+    # Into something the material reads (here the Emission Strength), though not its Alpha: straight, opaque.
+    tree.links.new(dangling.outputs[0], tree.nodes["Principled BSDF"].inputs["Emission Strength"])
+    (label,) = _textured(_export())
+    assert label.texture.alpha == "ignore"
+    tree.links[-1].is_muted = True
+    (label,) = _textured(_export())
+    assert label.texture.alpha == "premultiply"
+
+
+def test_one_image_makes_one_texture_for_lit_and_unlit_meshes_and_any_uv_map(demo):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    image = _two_row_image()
+    first = _labelled_quad(image)
+    second = _labelled_quad(image, uv_map="Second UVs")
+    second.location = (3.0, 0.0, 0.0)
+    (lit,) = _textured(_export())
+    assert len(lit.triangles) == 4  # both quads in one mesh, though they read different UV maps
+    emission = _material("ShaderNodeEmission")
+    node = emission.node_tree.nodes.new("ShaderNodeTexImage")
+    node.image = image
+    emission.node_tree.links.new(node.outputs["Color"], emission.node_tree.nodes["Emission"].inputs["Color"])
+    first.data.materials[0] = emission
+    meshes = _textured(_export())
+    assert sorted(m.lit for m in meshes) == [False, True] and meshes[0].texture is meshes[1].texture
+
+
+def test_point_domain_uvs_from_geometry_nodes_are_read(demo):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    obj = _labelled_quad(_two_row_image(), uv_map="Point UVs")
+    mesh = obj.data
+    mesh.uv_layers.remove(mesh.uv_layers["Point UVs"])
+    attribute = mesh.attributes.new("Point UVs", "FLOAT2", "POINT")
+    attribute.data.foreach_set("vector", np.array([((v.co.x + 1) / 2, (v.co.z + 1) / 2) for v in mesh.vertices],
+                                                  np.float32).ravel())
+    mesh.update()
+    (label,) = _textured(_export())
+    for vertex, uv in zip(label.vertices, label.uvs, strict=True):
+        np.testing.assert_allclose(uv, ((vertex[0] + 1) / 2, (vertex[2] + 1) / 2), atol=1e-6)
+
+
+@pytest.mark.parametrize("colour_space, alpha_mode, texel, alpha", [
+    ("Non-Color", "STRAIGHT", (128 / 255, 128 / 255), "ignore"),  # data: neither decoded nor premultiplied
+    ("sRGB", "NONE", (srgb_to_linear(128 / 255), 1.0), "premultiply"),  # alpha ignored
+    ("sRGB", "CHANNEL_PACKED", (srgb_to_linear(128 / 255), 128 / 255), "ignore"),  # colour as it is
+    ("Linear Rec.709", "STRAIGHT", (128 / 255, 128 / 255), "premultiply"),
+])
+def test_byte_images_by_colour_space_and_alpha_mode(demo, colour_space, alpha_mode, texel, alpha):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    image = bpy.data.images.new("Byte image", 2, 2, alpha=True, float_buffer=False)
+    image.colorspace_settings.name = colour_space  # before the pixels: a generated image is made again
+    image.alpha_mode = alpha_mode
+    image.pixels.foreach_set(np.full(16, 0.5, np.float32))  # stored as 128 / 255
+    _labelled_quad(image)
+    (label,) = _textured(_export())
+    np.testing.assert_allclose(label.texture.texels[0, 0], (*[texel[0]] * 3, texel[1]), rtol=1e-5)
+    assert label.texture.alpha == alpha
+
+
+def test_projections_and_udim_tiles_are_reported(demo):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    obj = _labelled_quad(_two_row_image())
+    _image_node(obj).projection = "BOX"
+    warnings = _export().warnings
+    assert any("box projection is read as flat" in w for w in warnings)
 
 
 def test_image_textures_reach_the_image(demo):

@@ -152,12 +152,35 @@ def test_extensions_beyond_the_unit_square(extension, expected):
 def test_closest_interpolation_takes_the_nearest_texel():
     texels = np.array([[(1, 0, 0, 1), (0, 0, 1, 1)]], np.float32)
     reference, _ = _row_through_label(hsw.Texture(texels, interpolation="closest"))
-    colours = reference[reference[:, 3] > 0.99][:, :3]
-    assert all(tuple(c) in ((1.0, 0.0, 0.0), (0.0, 0.0, 1.0)) for c in colours)  # no blends
+    covered = np.nonzero(reference[:, 3] > 0.99)[0]
+    names = ["red" if tuple(c) == (1, 0, 0) else "blue" if tuple(c) == (0, 0, 1) else "blend"
+             for c in reference[covered][:, :3]]
+    assert len(names) > 40 and "blend" not in names  # no filtering
+    assert names[:3] == ["red"] * 3 and names[-3:] == ["blue"] * 3  # the left texel on the left
     with pytest.raises(ValueError, match="interpolation"):
         hsw.Texture(texels, interpolation="cubic")
     with pytest.raises(ValueError, match="extension"):
         hsw.Texture(texels, extension="wrap")
+    with pytest.raises(ValueError, match="alpha"):
+        hsw.Texture(texels, alpha="multiply")
+
+
+@pytest.mark.parametrize("alpha, inside, outside", [
+    # A texel of straight colour (1, 0.5, 0) at opacity 0.5, clipped beyond [0, 1]: what the renderer composites
+    # (premultiplied) inside the image and beyond it.
+    ("opacity", (0.5, 0.25, 0.0, 0.5), (0, 0, 0, 0)),
+    ("ignore", (1.0, 0.5, 0.0, 1.0), (0, 0, 0, 1)),
+    ("premultiply", (0.5, 0.25, 0.0, 1.0), (0, 0, 0, 1)),
+])
+def test_the_alpha_is_opacity_or_only_colour(alpha, inside, outside):
+    texture = hsw.Texture(np.full((8, 8, 4), (1, 0.5, 0, 0.5), np.float32), extension="clip", alpha=alpha)
+    reference, image = _row_through_label(texture, uv_hi=2.0)
+    quad = np.nonzero(_row_through_label(hsw.Texture(np.ones((1, 1, 4), np.float32)), 2.0)[0][:, 3] > 0)[0]
+    at = lambda u: int(round(quad.min() + u / 2 * (quad.max() - quad.min())))  # noqa: E731
+    np.testing.assert_allclose(reference[at(0.5)], inside, atol=1e-6)
+    np.testing.assert_allclose(reference[at(1.5)], outside, atol=1e-6)
+    np.testing.assert_allclose(image[at(0.5)], inside, atol=1e-5)
+    np.testing.assert_allclose(image[at(1.5)], outside, atol=1e-5)
 
 
 def test_textures_with_translucent_texels_are_not_culled_as_solids():
@@ -169,10 +192,16 @@ def test_textures_with_translucent_texels_are_not_culled_as_solids():
         return hsw.Mesh(box.vertices, box.triangles, box.colors, uvs=uvs, texture=texture)
 
     camera = orbit_camera(np.zeros(3), 60.0, (0.3, -1.0, 0.2), False, 64, 20.0)
-    opaque, translucent = {}, {}
+    opaque, translucent, clipped = {}, {}, {}
     hsw.render(hsw.Scene(meshes=[textured_box(1.0)]), camera, stats=opaque)
     image = hsw.render(hsw.Scene(meshes=[textured_box(0.5)]), camera, stats=translucent)
     assert opaque["triangles_culled"] > 0 and translucent["triangles_culled"] == 0
+    # Clipped, even opaque texels leave the box transparent beyond them.
+    box = textured_box(1.0)
+    clip = hsw.Texture(box.texture.texels, extension="clip")
+    hsw.render(hsw.Scene(meshes=[hsw.Mesh(box.vertices, box.triangles, box.colors, uvs=box.uvs + 0.6,
+                                          texture=clip)]), camera, stats=clipped)
+    assert clipped["triangles_culled"] == 0
     # Seen through, the translucent box's far faces count: two layers of 0.5 where both cover.
     assert image[..., 3].max() == pytest.approx(0.75, abs=1e-6)
 

@@ -133,7 +133,8 @@ PYBIND11_MODULE(_core, m) {
 
     // An image for textured meshes, converted and validated once (meshes share it).
     py::class_<Texture, std::shared_ptr<Texture>>(m, "Texture")
-        .def(py::init([](const py::array& rgba, const std::string& extension, bool nearest) {
+        .def(py::init([](const py::array& rgba, const std::string& extension, bool nearest, bool opacity,
+                         bool opaque_outside) {
                  auto a = py::array_t<float, py::array::c_style | py::array::forcecast>::ensure(rgba);
                  if (!a || a.ndim() != 3 || a.shape(2) != 4)
                      throw std::invalid_argument("mesh texture must be an (H, W, 4) array of straight RGBA");
@@ -152,10 +153,13 @@ PYBIND11_MODULE(_core, m) {
                                                  extension + "'");
                  texture->extension = found->second;
                  texture->nearest = nearest;
+                 texture->opacity = opacity;
+                 if (opaque_outside) texture->outside = Float4{0, 0, 0, 1};
                  texture->validate();
                  return texture;
              }),
-             py::arg("rgba"), py::arg("extension") = "repeat", py::arg("nearest") = false)
+             py::arg("rgba"), py::arg("extension") = "repeat", py::arg("nearest") = false, py::arg("opacity") = true,
+             py::arg("opaque_outside") = false)
         .def_property_readonly("opaque", [](const Texture& t) { return t.opaque; });
 
     py::class_<RenderSettings>(m, "RenderSettings")

@@ -138,6 +138,9 @@ void Texture::validate() {
         opaque = opaque && alpha >= 1;
         for (int c = 0; c < 3; ++c) texels[i + c] *= alpha;
     }
+    // Clipped, a texture fades to its outside beyond [0, 1].
+    if (extension == TextureExtension::Clip && outside[3] < 1) opaque = false;
+    if (!opacity) opaque = true;
 }
 
 void MeshData::validate() {

@@ -172,8 +172,27 @@ def _texture(node: Any, alpha: bool = False) -> ImageTexture | None:
         caveats.append("its UDIM tiles are read as the first tile, repeated")
     extension = _EXTENSIONS.get(node.extension, "repeat")
     interpolation = "closest" if node.interpolation == "Closest" else "linear"
-    return ImageTexture(node.image, node.image.as_pointer(), extension, interpolation,
-                        bool(node.outputs["Alpha"].is_linked), alpha, uv_map, tuple(caveats))
+    return ImageTexture(node.image, node.image.as_pointer(), extension, interpolation, _feeds_output(node, "Alpha"),
+                        alpha, uv_map, tuple(caveats))
+
+
+def _feeds_output(node: Any, output: str) -> bool:
+    """Whether the node's output reaches the material's output through unmuted links (Blender treats a link to a
+    node that reaches nothing as no link)."""
+    tree = node.id_data
+    target = next((tree.get_output_node(t) for t in _OUTPUT_TARGETS if tree.get_output_node(t) is not None), None)
+    if target is None:
+        return False
+    feeding, pending = set(), [target]
+    while pending:  # the nodes the output reads, through unmuted links
+        current = pending.pop()
+        for socket in current.inputs:
+            for link in socket.links:
+                if not link.is_muted and link.from_node.as_pointer() not in feeding:
+                    feeding.add(link.from_node.as_pointer())
+                    pending.append(link.from_node)
+    return any(not link.is_muted and link.to_node.as_pointer() in feeding | {target.as_pointer()}
+               for link in node.outputs[output].links)
 
 
 def _rgba(rgb: tuple[float, ...] | list[float], alpha: float) -> tuple[float, float, float, float]:

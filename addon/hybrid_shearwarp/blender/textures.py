@@ -1,13 +1,14 @@
-"""Blender images -> the renderer's textures, as an Image Texture node outputs them.
+"""Blender images -> the renderer's textures, as an Image Texture node hands them to a material.
 
 What ``image.pixels`` holds: byte images their colour space's encoding, straight (Blender un-premultiplies them on
 load); float images scene-linear colour premultiplied by alpha, unless the alpha is channel-packed or ignored
-("NONE"), or the colour space holds data. sRGB-like byte encodings are decoded to linear (the "Linear ...", ACES
-scene spaces and data ones are kept as they are). The node's Color output is then the straight colour where its
-Alpha output is linked, else the colour premultiplied by alpha (so the transparent parts of a logo on Base Color
-render black, as in Cycles and EEVEE); the renderer's opacity is the image's alpha only where it feeds the
-material's Alpha. An image without pixels (its file missing) reads as Blender's missing-texture magenta, with a
-warning; one larger than the renderer's textures is strided, with a warning.
+("NONE"), or the colour space holds data. Byte encodings are decoded with the sRGB curve except in linear, ACES
+scene and data spaces (log and HDR encodings are decoded so too, with a warning). The node's Color output is the
+straight colour where its Alpha output feeds the material, else the colour premultiplied by alpha (the transparent
+parts of a logo on Base Color render black, as in Blender; channel-packed and data images keep their colour); the
+renderer's opacity is the image's alpha only where it feeds the material's Alpha. An image without pixels (its
+file missing) reads as Blender's missing-texture magenta, with a warning; one larger than the renderer's textures
+is strided, with a warning.
 """
 
 from __future__ import annotations
@@ -21,24 +22,33 @@ from .materials import ImageTexture
 MISSING = np.array([[[1.0, 0.0, 1.0, 1.0]]], np.float32)  # what Blender renders for an image it cannot load
 # Byte images hold k / 255: decoding them is a lookup (np.power took 0.6 s of a 2k image).
 _SRGB_BYTES = srgb_to_linear(np.arange(256) / 255.0).astype(np.float32)
-_LINEAR_SPACES = ("ACEScg", "ACES2065-1")
+_LINEAR_SPACES = ("ACEScg", "ACES2065-1", "scene_linear")
+_NOT_SRGB_ENCODINGS = ("Log", "ACEScc", "PQ", "HLG")
 
 
 def make_texture(source: ImageTexture, warnings: list[str]) -> Texture:
     """The renderer's texture for an Image Texture node (see the module's notes)."""
-    image = source.image
-    return Texture(_texels(source, warnings), extension=source.extension, interpolation=source.interpolation,
-                   name=image.name)
+    texels, raw = _texels(source, warnings)
+    if source.alpha:
+        alpha = "opacity"
+    elif source.alpha_linked or raw:
+        alpha = "ignore"
+    else:
+        alpha = "premultiply"
+    return Texture(texels, extension=source.extension, interpolation=source.interpolation, alpha=alpha,
+                   name=source.image.name)
 
 
-def _texels(source: ImageTexture, warnings: list[str]) -> np.ndarray:
+def _texels(source: ImageTexture, warnings: list[str]) -> tuple[np.ndarray, bool]:
+    """Straight linear texels, row 0 at the top, and whether the image's colour goes out as it is whatever its
+    alpha (channel-packed and data images)."""
     image = source.image
     width, height = image.size
     channels = image.channels
     if width == 0 or height == 0 or channels not in (1, 2, 3, 4):
         warnings.append(f"Image '{image.name}' has no pixels (is its file missing?): rendered magenta, as Blender "
                         "does")
-        return MISSING
+        return MISSING, True
     step = -(-max(width, height) // Texture.MAX_SIDE)
     if step > 1:
         warnings.append(f"Image '{image.name}' ({width}x{height}) is larger than the renderer's textures "
@@ -58,6 +68,8 @@ def _texels(source: ImageTexture, warnings: list[str]) -> np.ndarray:
     if image.is_float:
         np.nan_to_num(rgba, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
     elif not data and not space.name.startswith("Linear") and space.name not in _LINEAR_SPACES:
+        if any(encoding in space.name for encoding in _NOT_SRGB_ENCODINGS):
+            warnings.append(f"Image '{image.name}': its {space.name} encoding is decoded as sRGB")
         opacity = rgba[..., 3].copy()
         rgba = _SRGB_BYTES[(rgba * 255 + 0.5).astype(np.uint8)]
         rgba[..., 3] = opacity
@@ -66,13 +78,10 @@ def _texels(source: ImageTexture, warnings: list[str]) -> np.ndarray:
     mode = image.alpha_mode if channels in (2, 4) else "NONE"
     if mode == "NONE":
         rgba[..., 3] = 1.0
-    associated = image.is_float and mode in ("STRAIGHT", "PREMUL") and not data
-    colour, opacity = rgba[..., :3], rgba[..., 3:]
-    if associated and source.alpha_linked:  # the node un-premultiplies for its Color output
+    raw = data or mode == "CHANNEL_PACKED"
+    if image.is_float and mode in ("STRAIGHT", "PREMUL") and not data:  # held premultiplied: made straight
+        colour, opacity = rgba[..., :3], rgba[..., 3:]
         np.divide(colour, opacity, out=colour, where=opacity > 1e-6)
         colour[np.broadcast_to(opacity <= 1e-6, colour.shape)] = 0.0
-    elif not associated and not source.alpha_linked and mode != "CHANNEL_PACKED" and not data:
-        colour *= opacity  # the node premultiplies for its Color output
-    if not source.alpha:
-        rgba[..., 3] = 1.0
-    return np.ascontiguousarray(rgba[::-step, ::step])  # row 0 at the top
+        np.minimum(colour, np.finfo(np.float32).max, out=colour)
+    return np.ascontiguousarray(rgba[::-step, ::step]), raw  # row 0 at the top

@@ -263,24 +263,28 @@ class Texture:
     straight RGBA; 8- and 16-bit ones sRGB-encoded colour with linear alpha, as image files hold them.
 
     ``extension``: what lies beyond texture coordinates [0, 1], as Blender's Image Texture node has it:
-    ``"repeat"`` (default), ``"extend"`` (the edge texels), ``"clip"`` (transparent) or ``"mirror"``.
+    ``"repeat"`` (default), ``"extend"`` (the edge texels), ``"clip"`` (nothing) or ``"mirror"``.
     ``interpolation``: ``"linear"`` (bilinear between texel centres, of the texels premultiplied by their opacity,
-    so transparent texels lend no colour to their neighbours) or ``"closest"`` (the nearest texel). Converted and
-    validated once: meshes made with one Texture share it.
+    so transparent texels lend no colour to their neighbours) or ``"closest"`` (the nearest texel).
+    ``alpha``: ``"opacity"`` (default: the mesh is as translucent as the texel), ``"ignore"`` (the mesh stays
+    opaque, in the texels' straight colour; clipped coordinates black) or ``"premultiply"`` (the mesh stays
+    opaque, in the colour premultiplied by the alpha: transparent texels black), the three ways Blender's Image
+    Texture node hands an image to a material. Converted and validated once: meshes made with one Texture share it.
     """
 
     EXTENSIONS = ("repeat", "extend", "clip", "mirror")
     INTERPOLATIONS = ("linear", "closest")
+    ALPHAS = ("opacity", "ignore", "premultiply")
     MAX_SIDE = int(_core.MAX_TEXTURE_SIDE)
 
     def __init__(self, image: object, extension: str = "repeat", interpolation: str = "linear",
-                 name: str = "texture") -> None:
+                 alpha: str = "opacity", name: str = "texture") -> None:
         self.name = str(name)
-        if extension not in self.EXTENSIONS:
-            raise ValueError(f"Texture {self.name!r}: extension must be one of {self.EXTENSIONS}, got {extension!r}")
-        if interpolation not in self.INTERPOLATIONS:
-            raise ValueError(f"Texture {self.name!r}: interpolation must be one of {self.INTERPOLATIONS}, "
-                             f"got {interpolation!r}")
+        for option, value, allowed in (("extension", extension, self.EXTENSIONS),
+                                       ("interpolation", interpolation, self.INTERPOLATIONS),
+                                       ("alpha", alpha, self.ALPHAS)):
+            if value not in allowed:
+                raise ValueError(f"Texture {self.name!r}: {option} must be one of {allowed}, got {value!r}")
         pixels = np.asarray(image)
         if pixels.ndim != 3 or pixels.shape[2] not in (3, 4) or 0 in pixels.shape[:2]:
             raise ValueError(f"Texture {self.name!r}: must be an (H, W, 4) or (H, W, 3) image, got shape "
@@ -301,15 +305,20 @@ class Texture:
         if not np.isfinite(texels).all() or texels.min() < 0 or texels[..., 3].max() > 1:
             raise ValueError(f"Texture {self.name!r}: texels must be finite, >= 0, with alpha in [0, 1]")
         texels.flags.writeable = False
-        self.texels, self.extension, self.interpolation = texels, extension, interpolation
-        self._native = _core.Texture(texels, extension, interpolation == "closest")
+        self.texels, self.extension, self.interpolation, self.alpha = texels, extension, interpolation, alpha
+        native = texels
+        if alpha == "premultiply":  # opaque texels of the premultiplied colour; clipped coordinates opaque black
+            native = np.concatenate([texels[..., :3] * texels[..., 3:], np.ones_like(texels[..., 3:])], axis=2)
+        self._native = _core.Texture(native, extension, interpolation == "closest", alpha == "opacity",
+                                     alpha == "premultiply")
 
     @property
     def shape(self) -> tuple[int, ...]:
         return self.texels.shape
 
     def __repr__(self) -> str:
-        return f"Texture({self.name!r}, {self.shape[1]}x{self.shape[0]}, {self.extension}, {self.interpolation})"
+        return (f"Texture({self.name!r}, {self.shape[1]}x{self.shape[0]}, {self.extension}, {self.interpolation}, "
+                f"alpha {self.alpha})")
 
 
 class Mesh:

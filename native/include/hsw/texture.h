@@ -3,9 +3,9 @@
 // coordinates, bilinearly between texel centres or from the nearest texel, beyond [0, 1] repeated, extended,
 // clipped (transparent) or mirrored as Blender's Image Texture node does. Texture coordinates (0, 0) are the
 // image's bottom-left corner, (1, 1) its top-right; row 0 of the texels is the image's top row, as images are
-// usually held. Texels are filtered premultiplied by their opacity (as Cycles and EEVEE filter them), so that
-// transparent texels lend no colour to their neighbours' edges. Scan conversion and the reference ray caster
-// sample alike.
+// usually held. Texels are filtered premultiplied by their opacity, so that transparent texels lend no colour to
+// their neighbours' edges. The alpha is the mesh's opacity there, or (`opacity` false) only weighs the filter,
+// the mesh staying opaque. Scan conversion and the reference ray caster sample alike.
 #include <algorithm>
 #include <cmath>
 #include <cstddef>
@@ -24,8 +24,10 @@ struct Texture {
     int width = 0, height = 0;
     std::vector<float> texels;  // height * width * 4 RGBA, row 0 = top: straight until validate(), then premultiplied
     TextureExtension extension = TextureExtension::Repeat;
-    bool nearest = false;  // the nearest texel rather than bilinear filtering
-    bool opaque = true;    // set by validate(): every texel's alpha is 1
+    bool nearest = false;   // the nearest texel rather than bilinear filtering
+    bool opacity = true;    // the alpha makes the mesh translucent (else samples have alpha 1)
+    Float4 outside{0, 0, 0, 0};  // the premultiplied texel clipped coordinates read
+    bool opaque = true;     // set by validate(): no sample has alpha below 1
 
     // Checks the straight texels (throws std::invalid_argument naming the problem: size, NaN, negative colour,
     // alpha beyond [0, 1]) and premultiplies them.
@@ -33,26 +35,33 @@ struct Texture {
 
     // The straight colour and opacity at (u, v).
     Float4 sample(double u, double v) const {
-        const double x = u * width - (nearest ? 0.0 : 0.5), y = (1.0 - v) * height - (nearest ? 0.0 : 0.5);
-        if (!std::isfinite(x) || !std::isfinite(y)) return Float4{0, 0, 0, 0};
+        const double x = u * width - 0.5, y = (1.0 - v) * height - 0.5;
+        if (!std::isfinite(x) || !std::isfinite(y)) return straight(outside);
         const double left = std::floor(x), up = std::floor(y);
         Float4 p;
         if (nearest) {
-            p = texel(left, up);
+            // The texel containing (u, v), counted from the bottom row as Blender's Closest does (so that a
+            // coordinate on a row boundary falls into the row above it).
+            p = texel(std::floor(u * width), height - 1 - std::floor(v * height));
         } else {
             const Float4 across = splat(static_cast<float>(x - left)), down = splat(static_cast<float>(y - up));
             const Float4 top = texel(left, up) + across * (texel(left + 1, up) - texel(left, up));
             const Float4 bottom = texel(left, up + 1) + across * (texel(left + 1, up + 1) - texel(left, up + 1));
             p = top + down * (bottom - top);
         }
-        return p[3] > 0 ? Float4{p[0] / p[3], p[1] / p[3], p[2] / p[3], p[3]} : Float4{0, 0, 0, 0};
+        return straight(p);
     }
 
 private:
+    // A filtered premultiplied value as straight colour and opacity (alpha 1 where it is not the opacity).
+    Float4 straight(Float4 p) const {
+        const float alpha = opacity ? p[3] : 1.0f;
+        return p[3] > 0 ? Float4{p[0] / p[3], p[1] / p[3], p[2] / p[3], alpha} : Float4{0, 0, 0, alpha};
+    }
     // The premultiplied texel at whole coordinates (x, y), any distance off the image.
     Float4 texel(double x, double y) const {
         int i, j;
-        if (!index(x, width, i) || !index(y, height, j)) return Float4{0, 0, 0, 0};  // clipped
+        if (!index(x, width, i) || !index(y, height, j)) return outside;  // clipped
         Float4 t;
         std::memcpy(&t, &texels[4 * (static_cast<std::size_t>(j) * width + i)], sizeof t);
         return t;
