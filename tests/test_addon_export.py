@@ -265,6 +265,22 @@ def test_a_painted_smooth_solid_stays_a_solid(demo):
     assert stats["triangles_culled"] > 0
 
 
+def test_flat_shaded_solids_are_culled_too(demo):
+    demo.plane.hide_render = demo.sphere.hide_render = True
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.0, 0.0, 0.0))  # flat: its triangles index corners
+    bpy.context.active_object.data.materials.append(_material(PRINCIPLED, **{"Base Color": (0.2, 0.4, 0.9, 1.0)}))
+    exported = _export()
+    (cube,) = exported.scene.meshes
+    assert len(cube.vertices) > 8 and cube.points is not None  # corners, each naming its point
+    stats: dict = {}
+    image = hsw.render(exported.scene, exported.camera, stats=stats, **exported.settings)
+    assert stats["triangles_culled"] > 0
+    whole = hsw.Mesh(cube.vertices, cube.triangles, cube.colors, normals=cube.normals, lit=cube.lit)
+    scene = hsw.Scene(volume=exported.scene.volume, transfer=exported.scene.transfer, meshes=[whole],
+                      lights=exported.scene.lights, shading=exported.scene.shading)
+    np.testing.assert_array_equal(image, hsw.render(scene, exported.camera, **exported.settings))
+
+
 def test_painted_colours_reach_the_image(demo):
     demo.sphere.hide_render = demo.plane.hide_render = True
     demo.volume.hide_render = True

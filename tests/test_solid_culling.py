@@ -17,10 +17,11 @@ def _solids() -> list[hsw.Mesh]:
             shapes.cylinder((0, 0, -10), (0, 0, 25), 9, (0.3, 0.3, 0.9, 1.0), segments=20)]
 
 
-def _posed(mesh: hsw.Mesh, rotation: np.ndarray, shift: np.ndarray, *, shared: bool = True,
+def _posed(mesh: hsw.Mesh, rotation: np.ndarray, shift: np.ndarray, *, shared: bool = True, welded: bool = False,
            colors: np.ndarray | None = None, flip: bool = False) -> hsw.Mesh:
     """The mesh turned and moved; with `shared=False` the same triangles with a vertex each (nothing closed, so
-    nothing is culled); `flip` reverses every triangle's winding."""
+    nothing is culled), `welded` too telling the renderer which point each stands for (closed again, as the
+    add-on's flat-shaded objects); `flip` reverses every triangle's winding."""
     vertices = (mesh.vertices.astype(float) @ rotation.T + shift).astype(np.float32)
     normals = None if mesh.normals is None else (mesh.normals @ rotation.T).astype(np.float32)
     triangles = mesh.triangles[:, ::-1] if flip else mesh.triangles
@@ -30,7 +31,8 @@ def _posed(mesh: hsw.Mesh, rotation: np.ndarray, shift: np.ndarray, *, shared: b
     assert not mesh.per_vertex_colors
     corners = triangles.reshape(-1)
     return hsw.Mesh(vertices[corners], np.arange(len(corners)).reshape(-1, 3), colors,
-                    normals=None if normals is None else normals[corners], lit=mesh.lit)
+                    normals=None if normals is None else normals[corners], lit=mesh.lit,
+                    points=corners if welded else None)
 
 
 def _pose(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -65,12 +67,26 @@ def test_solid_meshes_skip_back_faces_and_render_the_same(perspective, flip):
             culled, stats = _render(_posed(solid, rotation, shift, flip=flip), camera, sampling_rate=rate)
             drawn, open_stats = _render(_posed(solid, rotation, shift, shared=False, flip=flip), camera,
                                         sampling_rate=rate)
+            welded, welded_stats = _render(_posed(solid, rotation, shift, shared=False, welded=True, flip=flip),
+                                           camera, sampling_rate=rate)
             np.testing.assert_array_equal(culled, drawn)
+            np.testing.assert_array_equal(welded, drawn)
             assert open_stats["triangles_culled"] == 0
+            assert welded_stats["triangles_culled"] == stats["triangles_culled"]
             # About half of a solid faces away. Measured over these views: 0.33-0.51 of the triangles still drawn,
             # and 0.50-0.68 culled (culling comes before the exact coverage test, so some would have drawn nothing).
             assert stats["triangles_drawn"] <= 0.55 * open_stats["triangles_drawn"], (trial, stats, open_stats)
             assert stats["triangles_culled"] >= 0.45 * open_stats["triangles_drawn"], (trial, stats, open_stats)
+
+
+@pytest.mark.parametrize("points, message", [
+    (np.zeros(7, int), "points must be"), (np.full(8, 8), "points must be"), (np.zeros(8, float), "points must be"),
+])
+def test_bad_points_are_rejected_naming_the_mesh(points, message):
+    box = shapes.box((0, 0, 0), (1, 1, 1), (1, 0, 0, 1))
+    with pytest.raises(ValueError, match=message) as error:
+        hsw.Mesh(box.vertices, box.triangles, box.colors, name="implant", points=points)
+    assert "'implant'" in str(error.value)
 
 
 def test_no_culling_where_back_faces_may_show():

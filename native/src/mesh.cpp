@@ -32,20 +32,25 @@ private:
 };
 
 // Per triangle, the orientation of its connected part: +1 where the part bounds a solid with outward winding
-// (every edge of it used once in each direction, every triangle opaque, positive volume), -1 the same wound
-// inward, 0 otherwise (open, non-manifold, inconsistently wound, translucent anywhere, or too flat to tell);
-// and per vertex its part. Both empty when no part is a solid. Seen from outside a solid, every pixel's nearest
+// (every edge of it, between points, used once in each direction, every triangle opaque, positive volume), -1 the
+// same wound inward, 0 otherwise (open, non-manifold, inconsistently wound, translucent anywhere, or too flat to
+// tell); and per vertex its part. Both empty when no part is a solid. Seen from outside a solid, every pixel's nearest
 // fragment of it comes from one of its triangles facing the eye. Linear in the triangles: a few passes.
 void find_solids(const MeshData& mesh, std::vector<std::int8_t>& orientation, std::vector<std::uint32_t>& part_of) {
     orientation.clear(), part_of.clear();
-    const std::size_t m = mesh.triangle_count(), n = mesh.vertex_count();
+    const std::size_t m = mesh.triangle_count(), vertices = mesh.vertex_count();
     // A solid needs at least a tetrahedron. Edges are counted in 32 bits below.
     if (m < 4 || 3 * m > std::numeric_limits<std::uint32_t>::max()) return;
-    // Every vertex of a closed surface is a corner of three triangles at least: that rules out at once the meshes
-    // whose triangles have corners of their own (the add-on's, for flat and split normals).
+    // The surface's topology is over its points: the vertices themselves, or the points they stand for.
+    const std::size_t n = vertices;  // point numbers lie in [0, vertices), as vertex indices do
+    std::vector<std::int32_t> corners(mesh.triangles);  // each triangle corner's point
+    if (!mesh.points.empty())
+        for (std::int32_t& c : corners) c = static_cast<std::int32_t>(mesh.points[static_cast<std::size_t>(c)]);
+    // Every point of a closed surface is a corner of three triangles at least: that rules out at once the meshes
+    // whose triangles have corners of their own and no points to join them.
     std::vector<std::uint32_t> uses(n, 0);
     bool shared = false;
-    for (std::int32_t v : mesh.triangles) shared = ++uses[static_cast<std::size_t>(v)] >= 3 || shared;
+    for (std::int32_t v : corners) shared = ++uses[static_cast<std::size_t>(v)] >= 3 || shared;
     if (!shared) return;
     auto opaque = [&](std::size_t t) {
         for (int c = 0; c < 3; ++c)
@@ -54,27 +59,27 @@ void find_solids(const MeshData& mesh, std::vector<std::int8_t>& orientation, st
     };
     Components parts(n);
     for (std::size_t e = 0; e < 3 * m; e += 3) {
-        parts.join(static_cast<std::size_t>(mesh.triangles[e]), static_cast<std::size_t>(mesh.triangles[e + 1]));
-        parts.join(static_cast<std::size_t>(mesh.triangles[e]), static_cast<std::size_t>(mesh.triangles[e + 2]));
+        parts.join(static_cast<std::size_t>(corners[e]), static_cast<std::size_t>(corners[e + 1]));
+        parts.join(static_cast<std::size_t>(corners[e]), static_cast<std::size_t>(corners[e + 2]));
     }
     std::vector<char> open(n, 0);  // per part (at its representative): not a solid
     for (std::size_t t = 0; t < m; ++t)
-        if (!opaque(t)) open[parts.root(static_cast<std::size_t>(mesh.triangles[3 * t]))] = 1;
+        if (!opaque(t)) open[parts.root(static_cast<std::size_t>(corners[3 * t]))] = 1;
     // Corner e's edge runs to the next corner of its triangle.
-    auto edge_end = [&](std::size_t e) { return mesh.triangles[e % 3 == 2 ? e - 2 : e + 1]; };
+    auto edge_end = [&](std::size_t e) { return corners[e % 3 == 2 ? e - 2 : e + 1]; };
     // Each edge filed under its smaller vertex as (larger vertex, direction): every vertex's few entries must
     // pair up as one edge each way. Counting sort, linear in the triangles (a full sort of the edges made
     // building a 100k-triangle mesh ten times slower).
     std::vector<std::uint32_t> begin(n + 1, 0), entries(3 * m);
     for (std::size_t e = 0; e < 3 * m; ++e) {
-        const std::int32_t a = mesh.triangles[e], b = edge_end(e);
+        const std::int32_t a = corners[e], b = edge_end(e);
         if (a == b) open[parts.root(static_cast<std::size_t>(a))] = 1;  // a degenerate corner
         ++begin[static_cast<std::size_t>(std::min(a, b)) + 1];
     }
     std::partial_sum(begin.begin(), begin.end(), begin.begin());
     std::vector<std::uint32_t> fill(begin.begin(), begin.end() - 1);
     for (std::size_t e = 0; e < 3 * m; ++e) {
-        const std::int32_t a = mesh.triangles[e], b = edge_end(e);
+        const std::int32_t a = corners[e], b = edge_end(e);
         const auto lo = static_cast<std::size_t>(std::min(a, b));
         const auto hi = static_cast<std::uint32_t>(std::max(a, b));
         entries[fill[lo]++] = hi << 1 | (a < b ? 1u : 0u);
@@ -95,7 +100,7 @@ void find_solids(const MeshData& mesh, std::vector<std::int8_t>& orientation, st
     std::vector<double> volume(n, 0.0), magnitude(n, 0.0);
     for (std::size_t t = 0; t < m; ++t) {
         const std::int32_t* idx = &mesh.triangles[3 * t];
-        const std::size_t part = parts.root(static_cast<std::size_t>(idx[0]));
+        const std::size_t part = parts.root(static_cast<std::size_t>(corners[3 * t]));
         if (open[part]) continue;
         const Vec3 a = mesh.vertex(static_cast<std::size_t>(idx[0])) - centre;
         const Vec3 b = mesh.vertex(static_cast<std::size_t>(idx[1])) - centre;
@@ -106,7 +111,7 @@ void find_solids(const MeshData& mesh, std::vector<std::int8_t>& orientation, st
     orientation.assign(m, 0);
     bool any = false;
     for (std::size_t t = 0; t < m; ++t) {
-        const std::size_t part = parts.root(static_cast<std::size_t>(mesh.triangles[3 * t]));
+        const std::size_t part = parts.root(static_cast<std::size_t>(corners[3 * t]));
         // Rounding of the sum is far below a millionth of its terms: less than that is too flat to tell.
         if (open[part] || !(std::fabs(volume[part]) > 1e-6 * magnitude[part])) continue;
         orientation[t] = volume[part] > 0 ? 1 : -1;
@@ -116,8 +121,9 @@ void find_solids(const MeshData& mesh, std::vector<std::int8_t>& orientation, st
         orientation.clear();
         return;
     }
-    part_of.resize(n);
-    for (std::size_t v = 0; v < n; ++v) part_of[v] = static_cast<std::uint32_t>(parts.root(v));
+    part_of.resize(vertices);
+    for (std::size_t v = 0; v < vertices; ++v)
+        part_of[v] = static_cast<std::uint32_t>(parts.root(mesh.points.empty() ? v : mesh.points[v]));
 }
 
 }  // namespace
@@ -174,6 +180,10 @@ void MeshData::validate() {
     if (texture && uvs.size() != 2 * n)
         throw std::invalid_argument(which + ": a textured mesh needs texture coordinates (2 per vertex)");
     if (!texture && !uvs.empty()) throw std::invalid_argument(which + ": texture coordinates without a texture");
+    if (!points.empty() && points.size() != n)
+        throw std::invalid_argument(which + ": points must be given per vertex");
+    for (std::uint32_t p : points)
+        if (p >= n) throw std::invalid_argument(which + ": point numbers must be in [0, " + std::to_string(n) + ")");
     for (float v : uvs)
         if (!std::isfinite(v))
             throw std::invalid_argument(which + ": texture coordinates contain NaN or infinite values");

@@ -111,6 +111,9 @@ class _Chunk:
     triangles: np.ndarray
     colors: np.ndarray
     uvs: np.ndarray | None = None  # per vertex, for textured chunks
+    # Per vertex of a chunk that indexes corners: the point of the mesh it stands for, numbered within the chunk
+    # (None: the vertices are the points), so that closed opaque objects stay solids the renderer culls.
+    points: np.ndarray | None = None
 
 
 def _attribute_colors(mesh: TriangleMesh, surfaces: list[SurfaceColor],
@@ -196,13 +199,14 @@ class MeshCollector:
         vertex_normals = _vertex_normals(mesh.corner_verts, normals, len(world_positions))
         if vertex_normals is not None:
             vertices, normals, triangles = world_positions, vertex_normals, mesh.corner_verts[mesh.triangles]
+            points = None
         else:
-            vertices, triangles = world_positions[mesh.corner_verts], mesh.triangles
+            vertices, triangles, points = world_positions[mesh.corner_verts], mesh.triangles, mesh.corner_verts
         for flag in (True, False):
             keep = visible & (lit == flag)
             if (keep & ~by_attribute).any():
                 self._chunks[flag].append(_Chunk(vertices, normals, triangles[keep & ~by_attribute],
-                                                 colors[keep & ~by_attribute]))
+                                                 colors[keep & ~by_attribute], points=points))
             if not (keep & by_attribute).any():
                 continue
             if vertex_normals is not None and per_vertex:  # smooth, one colour per vertex: solids stay solids
@@ -213,7 +217,8 @@ class MeshCollector:
                                                            triangles[keep & by_attribute], vertex_rgba))
             else:
                 self._attribute_chunks[flag].append(_Chunk(world_positions[mesh.corner_verts], corner_normals,
-                                                           mesh.triangles[keep & by_attribute], corner_rgba))
+                                                           mesh.triangles[keep & by_attribute], corner_rgba,
+                                                           points=mesh.corner_verts))
 
     def _add_textured(self, object_name: str, mesh: TriangleMesh, surfaces: list[SurfaceColor], slots: np.ndarray,
                       visible: np.ndarray, lit: np.ndarray, colors: np.ndarray, world_positions: np.ndarray,
@@ -239,9 +244,10 @@ class MeshCollector:
                 if not keep.any():
                     continue
                 corners, renumbered = np.unique(mesh.triangles[keep], return_inverse=True)
+                points = np.unique(mesh.corner_verts[corners], return_inverse=True)[1].ravel()
                 self._textured_chunks.setdefault((texture, flag), []).append(
                     _Chunk(world_positions[mesh.corner_verts[corners]], corner_normals[corners],
-                           renumbered.reshape(-1, 3).astype(np.int32), colors[keep], uvs[corners]))
+                           renumbered.reshape(-1, 3).astype(np.int32), colors[keep], uvs[corners], points))
         return textured
 
     def _warn(self, message: str) -> None:
@@ -291,13 +297,18 @@ def _merged(chunks: list[_Chunk], per_vertex: bool, lit: bool, name: str, textur
     normals = np.concatenate([c.normals for c in chunks])
     uvs = np.concatenate([c.uvs for c in chunks]) if texture is not None else None
     triangles = np.concatenate([c.triangles + start for c, start in zip(chunks, starts, strict=True)])
+    points = None
+    if any(c.points is not None for c in chunks):
+        points = np.concatenate([(c.points if c.points is not None else np.arange(len(c.vertices))) + start
+                                 for c, start in zip(chunks, starts, strict=True)])
     if not per_vertex and len(vertices) == len(triangles):
         # Colours come per triangle, and with as many vertices they would read as per vertex: one unused vertex
         # more settles it.
         vertices, normals = np.vstack([vertices, vertices[:1]]), np.vstack([normals, normals[:1]])
         uvs = np.vstack([uvs, uvs[:1]]) if uvs is not None else None
+        points = np.append(points, len(points)) if points is not None else None
     return Mesh(vertices, triangles, np.concatenate([c.colors for c in chunks]), normals=normals, lit=lit, name=name,
-                uvs=uvs, texture=texture)
+                uvs=uvs, texture=texture, points=points)
 
 
 def _normal_matrix(linear: np.ndarray) -> np.ndarray:

@@ -327,6 +327,10 @@ class Mesh:
     ``texture`` (a ``Texture``, or an image array made into one with its defaults) multiplies the colours at the
     texture coordinates ``uvs`` (``(N, 2)`` per vertex; (0, 0) is the image's bottom-left corner, (1, 1) its
     top-right): labels, decals, printed instruments.
+
+    ``points`` (``(N,)`` integers in [0, N), optional): the point of the surface each vertex stands for, where
+    several vertices sit at one point with different normals, colours or texture coordinates (flat shading, UV
+    seams); a closed opaque mesh is then still recognised as a solid, whose triangles facing away are skipped.
     """
 
     MAX_TRIANGLES = 50_000_000
@@ -341,6 +345,7 @@ class Mesh:
         name: str = "mesh",
         uvs: object | None = None,
         texture: object | None = None,
+        points: object | None = None,
     ) -> None:
         self.name = str(name)
         # Copies: the mesh keeps read-only arrays of its own, never the caller's.
@@ -378,15 +383,23 @@ class Mesh:
             if n.shape != v.shape or not np.isfinite(n).all():
                 raise ValueError(f"Mesh {self.name!r}: normals must be finite (N={len(v)}, 3), got {n.shape}")
         uv, image = self._texture(uvs, texture, len(v))
-        for array in (v, t, c, n, uv):
+        p = None
+        if points is not None:
+            p = np.asarray(points)
+            if (p.shape != (len(v),) or not np.issubdtype(p.dtype, np.integer)
+                    or (len(p) and (p.min() < 0 or p.max() >= len(v)))):
+                raise ValueError(f"Mesh {self.name!r}: points must be (N={len(v)},) integers in [0, N), got "
+                                 f"{p.shape} {p.dtype}")
+            p = np.array(p, dtype=np.uint32)
+        for array in (v, t, c, n, uv, p):
             if array is not None:
                 array.flags.writeable = False  # the native copy below is what renders see
         self.vertices, self.triangles, self.colors, self.normals = v, t, c, n
-        self.uvs, self.texture = uv, image
+        self.uvs, self.texture, self.points = uv, image, p
         self.per_vertex_colors = bool(per_vertex)
         self.lit = bool(lit)
         native_texture = image._native if image is not None else None
-        self._native = (_core.MeshData(v, t, c, self.per_vertex_colors, n, self.lit, uv, native_texture)
+        self._native = (_core.MeshData(v, t, c, self.per_vertex_colors, n, self.lit, uv, native_texture, p)
                         if len(t) else None)
 
     def _texture(self, uvs: object | None, texture: object | None,

@@ -24,6 +24,10 @@ struct MeshData {
     // empty for none. Shared: meshes made with one Python Texture hold one copy of its texels.
     std::shared_ptr<const Texture> texture;
     std::vector<float> uvs;
+    // Per vertex, or empty: the point of the surface it stands for (a flat-shaded, split-normal or UV-seamed mesh
+    // gives each triangle corner a vertex of its own; corners of one point share its number), so that such a mesh
+    // too is recognised as a closed solid.
+    std::vector<std::uint32_t> points;
     // Set by validate(): the bounding box of the vertices; whether every colour is the first (most props have one
     // colour, and a drawn triangle then reads no colour of its own).
     Vec3 lower, upper;
