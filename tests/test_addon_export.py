@@ -267,8 +267,13 @@ def test_a_painted_smooth_solid_stays_a_solid(demo):
 
 def test_flat_shaded_solids_are_culled_too(demo):
     demo.plane.hide_render = demo.sphere.hide_render = True
-    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.0, 0.0, 0.0))  # flat: its triangles index corners
-    bpy.context.active_object.data.materials.append(_material(PRINCIPLED, **{"Base Color": (0.2, 0.4, 0.9, 1.0)}))
+    # A flat cube (its triangles index corners) after 20 loose vertices, so that its points number past its corners.
+    corners = [(x, y, z) for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)]
+    faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    cube_mesh = bpy.data.meshes.new("Cube")
+    cube_mesh.from_pydata([(0.0, 0.0, 0.0)] * 20 + corners, [], [tuple(20 + i for i in f) for f in faces])
+    cube_mesh.materials.append(_material(PRINCIPLED, **{"Base Color": (0.2, 0.4, 0.9, 1.0)}))
+    bpy.context.scene.collection.objects.link(bpy.data.objects.new("Cube", cube_mesh))
     exported = _export()
     (cube,) = exported.scene.meshes
     assert len(cube.vertices) > 8 and cube.points is not None  # corners, each naming its point

@@ -197,11 +197,13 @@ class MeshCollector:
                                       corner_normals)
         visible &= ~textured
         vertex_normals = _vertex_normals(mesh.corner_verts, normals, len(world_positions))
+        # The points corners stand for, numbered densely (loose vertices would number beyond the corners).
+        corner_points = np.unique(mesh.corner_verts, return_inverse=True)[1].ravel()
         if vertex_normals is not None:
             vertices, normals, triangles = world_positions, vertex_normals, mesh.corner_verts[mesh.triangles]
             points = None
         else:
-            vertices, triangles, points = world_positions[mesh.corner_verts], mesh.triangles, mesh.corner_verts
+            vertices, triangles, points = world_positions[mesh.corner_verts], mesh.triangles, corner_points
         for flag in (True, False):
             keep = visible & (lit == flag)
             if (keep & ~by_attribute).any():
@@ -218,7 +220,7 @@ class MeshCollector:
             else:
                 self._attribute_chunks[flag].append(_Chunk(world_positions[mesh.corner_verts], corner_normals,
                                                            mesh.triangles[keep & by_attribute], corner_rgba,
-                                                           points=mesh.corner_verts))
+                                                           points=corner_points))
 
     def _add_textured(self, object_name: str, mesh: TriangleMesh, surfaces: list[SurfaceColor], slots: np.ndarray,
                       visible: np.ndarray, lit: np.ndarray, colors: np.ndarray, world_positions: np.ndarray,
