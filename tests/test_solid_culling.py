@@ -79,6 +79,28 @@ def test_solid_meshes_skip_back_faces_and_render_the_same(perspective, flip):
             assert stats["triangles_culled"] >= 0.45 * open_stats["triangles_drawn"], (trial, stats, open_stats)
 
 
+@pytest.mark.parametrize("welded", [False, True])
+def test_shells_touching_at_a_point_are_solids_of_their_own(welded):
+    # A box and a smaller one wound inside out, sharing one corner: joined through that point they would be one
+    # part with the big box's winding, and the small one's visible side would be culled.
+    big, small = shapes.box((-2, -2, -2), (0, 0, 0), (1, 0, 0, 1)), shapes.box((0, 0, 0), (1, 1, 1), (0, 0, 1, 1))
+    shared_big = int(np.flatnonzero((big.vertices == 0).all(1))[0])
+    shared_small = int(np.flatnonzero((small.vertices == 0).all(1))[0])
+    renumber = np.arange(len(small.vertices)) + len(big.vertices)
+    renumber[shared_small] = shared_big
+    vertices = np.vstack([big.vertices, small.vertices])
+    triangles = np.vstack([big.triangles, renumber[small.triangles[:, ::-1]]])
+    colors = np.vstack([big.colors, small.colors])
+    corners = triangles.ravel()
+    mesh = (hsw.Mesh(vertices[corners], np.arange(len(corners)).reshape(-1, 3), colors, points=corners) if welded
+            else hsw.Mesh(vertices, triangles, colors))
+    whole = hsw.Mesh(vertices[corners], np.arange(len(corners)).reshape(-1, 3), colors)
+    camera = hsw.Camera.look_at((20, -30, 25), (0, 0, 0), width=96, height=80, fov_degrees=30.0)
+    image, stats = _render(mesh, camera)
+    assert stats["triangles_culled"] > 0
+    np.testing.assert_array_equal(image, _render(whole, camera)[0])
+
+
 @pytest.mark.parametrize("points, message", [
     (np.zeros(7, int), "points must be"), (np.full(8, 8), "points must be"), (np.zeros(8, float), "points must be"),
 ])

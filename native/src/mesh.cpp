@@ -31,18 +31,19 @@ private:
     std::vector<std::size_t> parent_;
 };
 
-// Per triangle, the orientation of its connected part: +1 where the part bounds a solid with outward winding
-// (every edge of it, between points, used once in each direction, every triangle opaque, positive volume), -1 the
-// same wound inward, 0 otherwise (open, non-manifold, inconsistently wound, translucent anywhere, or too flat to
-// tell); and per vertex its part. Both empty when no part is a solid. Seen from outside a solid, every pixel's nearest
-// fragment of it comes from one of its triangles facing the eye. Linear in the triangles: a few passes.
+// Per triangle, the orientation of its part (its triangles joined through shared edges): +1 where the part bounds
+// a solid with outward winding (every edge of it, between points, used once in each direction, every triangle
+// opaque, positive volume), -1 the same wound inward, 0 otherwise (open, non-manifold, inconsistently wound,
+// translucent anywhere, or too flat to tell); and per triangle its part. Both empty when no part is a solid.
+// Parts meet along edges, not at points: two shells touching at a point are two parts, each with its own
+// winding. Seen from outside a solid, every pixel's nearest fragment of it comes from one of its triangles facing
+// the eye. Linear in the triangles: a few passes.
 void find_solids(const MeshData& mesh, std::vector<std::int8_t>& orientation, std::vector<std::uint32_t>& part_of) {
     orientation.clear(), part_of.clear();
-    const std::size_t m = mesh.triangle_count(), vertices = mesh.vertex_count();
+    const std::size_t m = mesh.triangle_count(), n = mesh.vertex_count();  // point numbers lie in [0, n)
     // A solid needs at least a tetrahedron. Edges are counted in 32 bits below.
-    if (m < 4 || 3 * m > std::numeric_limits<std::uint32_t>::max()) return;
+    if (m < 4 || 3 * m > std::numeric_limits<std::uint32_t>::max() / 2) return;
     // The surface's topology is over its points: the vertices themselves, or the points they stand for.
-    const std::size_t n = vertices;  // point numbers lie in [0, vertices), as vertex indices do
     std::vector<std::int32_t> corners(mesh.triangles);  // each triangle corner's point
     if (!mesh.points.empty())
         for (std::int32_t& c : corners) c = static_cast<std::int32_t>(mesh.points[static_cast<std::size_t>(c)]);
@@ -57,50 +58,57 @@ void find_solids(const MeshData& mesh, std::vector<std::int8_t>& orientation, st
             if (!(mesh.color(t, static_cast<std::size_t>(mesh.triangles[3 * t + c]))[3] >= 1.0f)) return false;
         return true;
     };
-    Components parts(n);
-    for (std::size_t e = 0; e < 3 * m; e += 3) {
-        parts.join(static_cast<std::size_t>(corners[e]), static_cast<std::size_t>(corners[e + 1]));
-        parts.join(static_cast<std::size_t>(corners[e]), static_cast<std::size_t>(corners[e + 2]));
-    }
-    std::vector<char> open(n, 0);  // per part (at its representative): not a solid
-    for (std::size_t t = 0; t < m; ++t)
-        if (!opaque(t)) open[parts.root(static_cast<std::size_t>(corners[3 * t]))] = 1;
     // Corner e's edge runs to the next corner of its triangle.
     auto edge_end = [&](std::size_t e) { return corners[e % 3 == 2 ? e - 2 : e + 1]; };
-    // Each edge filed under its smaller vertex as (larger vertex, direction): every vertex's few entries must
-    // pair up as one edge each way. Counting sort, linear in the triangles (a full sort of the edges made
-    // building a 100k-triangle mesh ten times slower).
-    std::vector<std::uint32_t> begin(n + 1, 0), entries(3 * m);
-    for (std::size_t e = 0; e < 3 * m; ++e) {
-        const std::int32_t a = corners[e], b = edge_end(e);
-        if (a == b) open[parts.root(static_cast<std::size_t>(a))] = 1;  // a degenerate corner
-        ++begin[static_cast<std::size_t>(std::min(a, b)) + 1];
-    }
+    // Each edge filed under its smaller point as (larger point, direction) with its triangle: every point's few
+    // entries must pair up as one edge each way. Counting sort, linear in the triangles (a full sort of the edges
+    // made building a 100k-triangle mesh ten times slower).
+    std::vector<std::uint32_t> begin(n + 1, 0);
+    for (std::size_t e = 0; e < 3 * m; ++e)
+        ++begin[static_cast<std::size_t>(std::min(corners[e], edge_end(e))) + 1];
     std::partial_sum(begin.begin(), begin.end(), begin.begin());
+    struct Entry {
+        std::uint32_t key;  // larger point << 1 | direction
+        std::uint32_t triangle;
+    };
+    std::vector<Entry> entries(3 * m);
     std::vector<std::uint32_t> fill(begin.begin(), begin.end() - 1);
+    std::vector<char> flawed(m, 0);  // triangles with a degenerate corner or an edge that does not pair up
     for (std::size_t e = 0; e < 3 * m; ++e) {
         const std::int32_t a = corners[e], b = edge_end(e);
+        if (a == b) flawed[e / 3] = 1;
         const auto lo = static_cast<std::size_t>(std::min(a, b));
         const auto hi = static_cast<std::uint32_t>(std::max(a, b));
-        entries[fill[lo]++] = hi << 1 | (a < b ? 1u : 0u);
+        entries[fill[lo]++] = {hi << 1 | (a < b ? 1u : 0u), static_cast<std::uint32_t>(e / 3)};
     }
+    Components parts(m);  // over triangles, joined through the edges they share
     for (std::size_t v = 0; v < n; ++v) {
-        std::uint32_t* first = entries.data() + begin[v];
-        std::uint32_t* last = entries.data() + begin[v + 1];
-        bool paired = (last - first) % 2 == 0;
-        for (std::uint32_t* i = first + 1; i < last && paired; ++i)  // a handful each: insertion sort
-            for (std::uint32_t* j = i; j > first && j[-1] > j[0]; --j) std::swap(j[-1], j[0]);
-        // Sorted, an edge's two entries are neighbours: the same larger vertex, directions 0 then 1.
-        for (; paired && first != last; first += 2) paired = !(first[0] & 1) && first[1] == (first[0] | 1);
-        if (!paired) open[parts.root(v)] = 1;
+        Entry* first = entries.data() + begin[v];
+        Entry* last = entries.data() + begin[v + 1];
+        for (Entry* i = first + 1; i < last; ++i)  // a handful each: insertion sort
+            for (Entry* j = i; j > first && j[-1].key > j[0].key; --j) std::swap(j[-1], j[0]);
+        // Sorted, an edge's two entries are neighbours: the same larger point, directions 0 then 1, and no third.
+        for (Entry* e = first; e != last;) {
+            Entry* end = e;
+            while (end != last && end->key >> 1 == e->key >> 1) ++end;
+            const bool paired = end - e == 2 && !(e[0].key & 1) && (e[1].key & 1);
+            for (Entry* t = e; t != end; ++t) {
+                parts.join(e->triangle, t->triangle);
+                if (!paired) flawed[t->triangle] = 1;
+            }
+            e = end;
+        }
     }
+    std::vector<char> open(m, 0);  // per part (at its representative): not a solid
+    for (std::size_t t = 0; t < m; ++t)
+        if (flawed[t] || !opaque(t)) open[parts.root(t)] = 1;
     // Signed volume per part, about the mesh's centre (a closed surface's volume does not depend on the origin;
     // a near one keeps the terms small).
     const Vec3 centre = (mesh.lower + mesh.upper) * 0.5;
-    std::vector<double> volume(n, 0.0), magnitude(n, 0.0);
+    std::vector<double> volume(m, 0.0), magnitude(m, 0.0);
     for (std::size_t t = 0; t < m; ++t) {
         const std::int32_t* idx = &mesh.triangles[3 * t];
-        const std::size_t part = parts.root(static_cast<std::size_t>(corners[3 * t]));
+        const std::size_t part = parts.root(t);
         if (open[part]) continue;
         const Vec3 a = mesh.vertex(static_cast<std::size_t>(idx[0])) - centre;
         const Vec3 b = mesh.vertex(static_cast<std::size_t>(idx[1])) - centre;
@@ -111,7 +119,7 @@ void find_solids(const MeshData& mesh, std::vector<std::int8_t>& orientation, st
     orientation.assign(m, 0);
     bool any = false;
     for (std::size_t t = 0; t < m; ++t) {
-        const std::size_t part = parts.root(static_cast<std::size_t>(corners[3 * t]));
+        const std::size_t part = parts.root(t);
         // Rounding of the sum is far below a millionth of its terms: less than that is too flat to tell.
         if (open[part] || !(std::fabs(volume[part]) > 1e-6 * magnitude[part])) continue;
         orientation[t] = volume[part] > 0 ? 1 : -1;
@@ -121,9 +129,8 @@ void find_solids(const MeshData& mesh, std::vector<std::int8_t>& orientation, st
         orientation.clear();
         return;
     }
-    part_of.resize(vertices);
-    for (std::size_t v = 0; v < vertices; ++v)
-        part_of[v] = static_cast<std::uint32_t>(parts.root(mesh.points.empty() ? v : mesh.points[v]));
+    part_of.resize(m);
+    for (std::size_t t = 0; t < m; ++t) part_of[t] = static_cast<std::uint32_t>(parts.root(t));
 }
 
 }  // namespace
@@ -192,8 +199,8 @@ void MeshData::validate() {
     bool any_opaque = false;
     if (!texture || texture->opaque)
         for (std::size_t i = 3; i < colors.size() && !any_opaque; i += 4) any_opaque = colors[i] >= 1.0f;
-    solid_orientation.clear(), vertex_part.clear();
-    if (any_opaque) find_solids(*this, solid_orientation, vertex_part);
+    solid_orientation.clear(), triangle_part.clear();
+    if (any_opaque) find_solids(*this, solid_orientation, triangle_part);
 }
 
 }  // namespace hsw

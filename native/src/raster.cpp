@@ -82,12 +82,12 @@ struct ProjectedMesh {
     // plane cuts, so that the eye is outside it, faces away from the eye, hidden behind the solid's own opaque
     // front, where back_facing * (its part's orientation) * (its signed area in the intermediate image) > 0.
     double back_facing = 0;
-    std::vector<char> clipped_parts;  // per part (MeshData::vertex_part) a clip plane cuts: 1; empty if none
+    std::vector<char> clipped_parts;  // per part (MeshData::triangle_part) a clip plane cuts: 1; empty if none
     // back_facing times the orientation of triangle t's part where that part is an uncut solid, else 0.
     double facing(const MeshData& mesh, std::size_t t) const {
         if (back_facing == 0) return 0;
-        const auto part = mesh.vertex_part[static_cast<std::size_t>(mesh.triangles[3 * t])];
-        return clipped_parts.empty() || !clipped_parts[part] ? back_facing * mesh.solid_orientation[t] : 0;
+        return clipped_parts.empty() || !clipped_parts[mesh.triangle_part[t]] ? back_facing * mesh.solid_orientation[t]
+                                                                               : 0;
     }
     bool kept(const std::int32_t* triangle) const {
         for (int c = 0; c < 3; ++c)
@@ -232,11 +232,13 @@ ProjectedMesh project_vertices(const RasterInput& in, const MeshData& mesh, Work
     if (!mesh.solid_orientation.empty()) {
         // A triangle facing the eye has negative area times orientation (see view_orientation).
         out.back_facing = view_orientation(f);
-        for (std::size_t v = 0; v < n; ++v)
-            if (!out.cells[v].kept()) {
-                if (out.clipped_parts.empty()) out.clipped_parts.assign(n, 0);
-                out.clipped_parts[mesh.vertex_part[v]] = 1;
-            }
+        bool any_clipped = false;
+        for (std::size_t v = 0; v < n && !any_clipped; ++v) any_clipped = !out.cells[v].kept();
+        if (any_clipped) {  // the parts with a clipped corner
+            out.clipped_parts.assign(mesh.triangle_count(), 0);
+            for (std::size_t t = 0; t < mesh.triangle_count(); ++t)
+                if (!out.kept(&mesh.triangles[3 * t])) out.clipped_parts[mesh.triangle_part[t]] = 1;
+        }
     }
     return out;
 }

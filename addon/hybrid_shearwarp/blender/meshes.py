@@ -143,6 +143,14 @@ def _attribute_colors(mesh: TriangleMesh, surfaces: list[SurfaceColor],
     return corner_rgba, by_attribute, per_vertex
 
 
+def _dense_points(vertex_ids: np.ndarray, vertex_count: int) -> np.ndarray:
+    """The vertices corners name, numbered 0, 1, ... in order: the points a chunk's corners stand for, numbered
+    within the chunk (loose vertices would number past its corners). Linear, no sort."""
+    used = np.zeros(vertex_count, bool)
+    used[vertex_ids] = True
+    return (np.cumsum(used) - 1)[vertex_ids].astype(np.uint32)
+
+
 def _vertex_normals(corner_verts: np.ndarray, corner_normals: np.ndarray, vertex_count: int) -> np.ndarray | None:
     """Per-vertex normals where every corner has its vertex's normal, else None."""
     normals = np.zeros((vertex_count, 3), np.float32)
@@ -197,13 +205,12 @@ class MeshCollector:
                                       corner_normals)
         visible &= ~textured
         vertex_normals = _vertex_normals(mesh.corner_verts, normals, len(world_positions))
-        # The points corners stand for, numbered densely (loose vertices would number beyond the corners).
-        corner_points = np.unique(mesh.corner_verts, return_inverse=True)[1].ravel()
         if vertex_normals is not None:
             vertices, normals, triangles = world_positions, vertex_normals, mesh.corner_verts[mesh.triangles]
             points = None
         else:
-            vertices, triangles, points = world_positions[mesh.corner_verts], mesh.triangles, corner_points
+            points = _dense_points(mesh.corner_verts, len(world_positions))
+            vertices, triangles = world_positions[mesh.corner_verts], mesh.triangles
         for flag in (True, False):
             keep = visible & (lit == flag)
             if (keep & ~by_attribute).any():
@@ -220,7 +227,8 @@ class MeshCollector:
             else:
                 self._attribute_chunks[flag].append(_Chunk(world_positions[mesh.corner_verts], corner_normals,
                                                            mesh.triangles[keep & by_attribute], corner_rgba,
-                                                           points=corner_points))
+                                                           points=_dense_points(mesh.corner_verts,
+                                                                                len(world_positions))))
 
     def _add_textured(self, object_name: str, mesh: TriangleMesh, surfaces: list[SurfaceColor], slots: np.ndarray,
                       visible: np.ndarray, lit: np.ndarray, colors: np.ndarray, world_positions: np.ndarray,
@@ -246,7 +254,7 @@ class MeshCollector:
                 if not keep.any():
                     continue
                 corners, renumbered = np.unique(mesh.triangles[keep], return_inverse=True)
-                points = np.unique(mesh.corner_verts[corners], return_inverse=True)[1].ravel()
+                points = _dense_points(mesh.corner_verts[corners], len(world_positions))
                 self._textured_chunks.setdefault((texture, flag), []).append(
                     _Chunk(world_positions[mesh.corner_verts[corners]], corner_normals[corners],
                            renumbered.reshape(-1, 3).astype(np.int32), colors[keep], uvs[corners], points))

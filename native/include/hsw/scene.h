@@ -36,9 +36,9 @@ struct MeshData {
     // outward winding (a solid), -1 the same wound inward, else 0; empty when no part is a solid. A solid seen
     // from outside hides its triangles facing away from the eye.
     std::vector<std::int8_t> solid_orientation;
-    // With it, per vertex: its part (a vertex index naming it), so that a render can tell the solids a clip plane
-    // cuts (their inside may show) from the others.
-    std::vector<std::uint32_t> vertex_part;
+    // With it, per triangle: its part (a triangle index naming it), so that a render can tell the solids a clip
+    // plane cuts (their inside may show) from the others.
+    std::vector<std::uint32_t> triangle_part;
 
     std::size_t vertex_count() const { return vertices.size() / 3; }
     std::size_t triangle_count() const { return triangles.size() / 3; }
