@@ -332,6 +332,14 @@ def _labelled_quad(image, alpha_from_image: bool = False, uv_map: str | None = N
     return obj
 
 
+def _image_node(obj):
+    return next(n for n in obj.data.materials[0].node_tree.nodes if n.bl_idname == "ShaderNodeTexImage")
+
+
+def _textured(exported):
+    return [m for m in exported.scene.meshes if m.texture is not None]
+
+
 def _two_row_image():
     """A float image of 4x2 texels: the bottom row red, red, blue, blue; the top row green at half opacity
     (Blender stores images bottom row first, and float ones premultiplied by their alpha)."""
@@ -346,7 +354,7 @@ def test_image_textures_are_exported_with_their_uv_coordinates(demo, alpha_from_
     demo.sphere.hide_render = demo.plane.hide_render = True
     _labelled_quad(_two_row_image(), alpha_from_image)
     exported = _export()
-    (label,) = [m for m in exported.scene.meshes if m.texture is not None]
+    (label,) = _textured(exported)
     assert label.name == "lit surfaces textured with 'Label image'"
     assert _triangle_count(exported) == 2  # drawn textured only, not also in its flat colour
     # Row 0 at the top, straight (Blender holds float images premultiplied). As the node hands it over: with its
@@ -365,7 +373,7 @@ def test_image_textures_read_the_uv_map_their_node_names(demo):
     demo.sphere.hide_render = demo.plane.hide_render = True
     obj = _labelled_quad(_two_row_image(), uv_map="Label UVs")
     obj.data.uv_layers["Unused"].uv.foreach_set("vector", np.zeros(8, np.float32))
-    (label,) = [m for m in _export().scene.meshes if m.texture is not None]
+    (label,) = _textured(_export())
     assert np.ptp(label.uvs[np.unique(label.triangles)], axis=0).min() == pytest.approx(1.0)
 
 
@@ -374,7 +382,7 @@ def test_byte_images_are_decoded_from_srgb_and_missing_ones_are_magenta(demo, tm
     image = bpy.data.images.new("Byte image", 2, 2, alpha=True, float_buffer=False)
     image.pixels.foreach_set(np.full(16, 0.5, np.float32))  # stored as 128 / 255, straight
     _labelled_quad(image)
-    (label,) = [m for m in _export().scene.meshes if m.texture is not None]
+    (label,) = _textured(_export())
     # Decoded, straight; premultiplied by the alpha the node's unlinked Alpha output leaves out.
     np.testing.assert_allclose(label.texture.texels, [[(*[srgb_to_linear(128 / 255)] * 3, 128 / 255)] * 2] * 2,
                                rtol=1e-5)
@@ -383,7 +391,7 @@ def test_byte_images_are_decoded_from_srgb_and_missing_ones_are_magenta(demo, tm
     image.source = "FILE"
     image.reload()
     exported = _export()
-    (label,) = [m for m in exported.scene.meshes if m.texture is not None]
+    (label,) = _textured(exported)
     np.testing.assert_allclose(label.texture.texels, [[(1, 0, 1, 1)]])
     assert any("Byte image" in w and "magenta" in w for w in exported.warnings)
 
@@ -392,12 +400,12 @@ def test_image_texture_settings_and_what_is_read_differently_are_reported(demo):
     demo.sphere.hide_render = demo.plane.hide_render = True
     obj = _labelled_quad(_two_row_image())
     tree = obj.data.materials[0].node_tree
-    node = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeTexImage")
+    node = _image_node(obj)
     node.extension, node.interpolation = "CLIP", "Closest"
     mapping = tree.nodes.new("ShaderNodeMapping")
     tree.links.new(mapping.outputs["Vector"], node.inputs["Vector"])
     exported = _export()
-    (label,) = [m for m in exported.scene.meshes if m.texture is not None]
+    (label,) = _textured(exported)
     assert (label.texture.extension, label.texture.interpolation) == ("clip", "closest")
     assert any("Mapping node" in w and "'Label'" in w for w in exported.warnings)
     # A mesh without UV maps reads (0, 0), as Blender does, and says so.
@@ -405,17 +413,9 @@ def test_image_texture_settings_and_what_is_read_differently_are_reported(demo):
     obj.data.uv_layers.remove(obj.data.uv_layers[0])
     obj.data.update()
     exported = _export()
-    (label,) = [m for m in exported.scene.meshes if m.texture is not None]
+    (label,) = _textured(exported)
     np.testing.assert_allclose(label.uvs, 0.0)
-    assert any("no UV map" in w and "'Label'" in w for w in exported.warnings)
-
-
-def _image_node(obj):
-    return next(n for n in obj.data.materials[0].node_tree.nodes if n.bl_idname == "ShaderNodeTexImage")
-
-
-def _textured(exported):
-    return [m for m in exported.scene.meshes if m.texture is not None]
+    assert any("no active render UV map" in w and "'Label'" in w for w in exported.warnings)
 
 
 def test_an_alpha_link_counts_only_when_it_reaches_the_material(demo):
@@ -487,7 +487,7 @@ def test_byte_images_by_colour_space_and_alpha_mode(demo, colour_space, alpha_mo
     assert label.texture.alpha == alpha
 
 
-def test_projections_and_udim_tiles_are_reported(demo):
+def test_projections_are_reported(demo):
     demo.sphere.hide_render = demo.plane.hide_render = True
     obj = _labelled_quad(_two_row_image())
     _image_node(obj).projection = "BOX"

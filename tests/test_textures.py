@@ -104,6 +104,18 @@ def test_eight_bit_textures_are_srgb_and_alpha_is_optional():
     np.testing.assert_allclose(sixteen.texels[0, 0], 1.0)
 
 
+def _at_u(uv_hi: float = 2.0):
+    """The column of `_row_through_label`'s row at texture coordinate u."""
+    quad = np.nonzero(_row_through_label(hsw.Texture(np.ones((1, 1, 4), np.float32)), uv_hi)[0][:, 3] > 0)[0]
+    return lambda u: int(round(quad.min() + u / uv_hi * (quad.max() - quad.min())))
+
+
+def _row_inside(row: np.ndarray, margin: int = 3) -> np.ndarray:
+    """The pixels of a row with `margin` covered pixels either side (the bilinear warp blurs edges)."""
+    covered = row[:, 3] > 0
+    return covered & np.roll(covered, margin) & np.roll(covered, -margin)
+
+
 def _row_through_label(texture: hsw.Texture, uv_hi: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """The reference's and the renderer's middle row (v = 0.5) through an unlit quad with this texture, head on,
     u from 0 to `uv_hi` across it."""
@@ -123,7 +135,7 @@ def test_transparent_texels_lend_no_colour_to_their_neighbours():
     assert fading.sum() >= 4
     np.testing.assert_allclose(reference[fading][:, 1:3], 0.0, atol=1e-6)  # premultiplied green and blue
     np.testing.assert_allclose(reference[fading][:, 0], reference[fading][:, 3], rtol=1e-5)
-    inner = (reference[:, 3] > 0) & (np.roll(reference[:, 3], 3) > 0) & (np.roll(reference[:, 3], -3) > 0)
+    inner = _row_inside(reference)
     np.testing.assert_allclose(image[inner], reference[inner], atol=2e-3)
 
 
@@ -136,8 +148,7 @@ def test_extensions_beyond_the_unit_square(extension, expected):
     reference, image = _row_through_label(texture, uv_hi=2.0)
     assert reference[:48, 3].max() > 0.95  # the unit square itself is drawn whatever the extension
     # Texture coordinates 1.3 to 1.95 (past the half texel a clipped texture fades over), pure colours in order.
-    quad = np.nonzero(_row_through_label(hsw.Texture(np.ones((1, 1, 4), np.float32)), 2.0)[0][:, 3] > 0)[0]
-    at = lambda u: int(round(quad.min() + u / 2 * (quad.max() - quad.min())))  # noqa: E731
+    at = _at_u()
     right = reference[at(1.3):at(1.95)]
     names = ["red" if p[0] > 0.9 else "blue" if p[2] > 0.9 else "-" for p in right]
     runs = [c for i, c in enumerate(names) if c != "-" and (i == 0 or names[i - 1] != c)]
@@ -145,7 +156,7 @@ def test_extensions_beyond_the_unit_square(extension, expected):
     assert expected != "nothing" or right[:, 3].max() == 0.0  # clipped: transparent
     # The renderer too; the warp's bilinear filter rounds off the kinks where the extension turns the texture (a
     # texel's change over 25 pixels: measured 2026-12-17, at most 0.015 there).
-    inner = (reference[:, 3] > 0) & (np.roll(reference[:, 3], 3) > 0) & (np.roll(reference[:, 3], -3) > 0)
+    inner = _row_inside(reference)
     np.testing.assert_allclose(image[inner], reference[inner], atol=0.03)
 
 
@@ -175,8 +186,7 @@ def test_closest_interpolation_takes_the_nearest_texel():
 def test_the_alpha_is_opacity_or_only_colour(alpha, inside, outside):
     texture = hsw.Texture(np.full((8, 8, 4), (1, 0.5, 0, 0.5), np.float32), extension="clip", alpha=alpha)
     reference, image = _row_through_label(texture, uv_hi=2.0)
-    quad = np.nonzero(_row_through_label(hsw.Texture(np.ones((1, 1, 4), np.float32)), 2.0)[0][:, 3] > 0)[0]
-    at = lambda u: int(round(quad.min() + u / 2 * (quad.max() - quad.min())))  # noqa: E731
+    at = _at_u()
     np.testing.assert_allclose(reference[at(0.5)], inside, atol=1e-6)
     np.testing.assert_allclose(reference[at(1.5)], outside, atol=1e-6)
     np.testing.assert_allclose(image[at(0.5)], inside, atol=1e-5)

@@ -165,8 +165,7 @@ PYBIND11_MODULE(_core, m) {
                  return texture;
              }),
              py::arg("rgba"), py::arg("extension") = "repeat", py::arg("nearest") = false, py::arg("opacity") = true,
-             py::arg("opaque_outside") = false)
-        .def_property_readonly("opaque", [](const Texture& t) { return t.opaque; });
+             py::arg("opaque_outside") = false);
 
     py::class_<RenderSettings>(m, "RenderSettings")
         .def(py::init<>())

@@ -32,7 +32,7 @@ class ImageTexture:
     key: int  # the image's pointer
     extension: str  # the renderer's names: repeat, extend, clip, mirror
     interpolation: str  # linear or closest
-    alpha_linked: bool  # the node's Alpha output is linked (its Color output is then straight)
+    alpha_linked: bool  # the node's Alpha output feeds the material through unmuted links (Color is then straight)
     alpha: bool  # the material's alpha is the image's
     uv_map: str = field(default="", compare=False)  # the UV map it reads ("": the mesh's active render one)
     # What the renderer reads differently from Blender (a Mapping node, a projection, UDIM tiles), to report.

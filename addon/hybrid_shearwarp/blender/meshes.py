@@ -172,7 +172,7 @@ class MeshCollector:
 
     _chunks: dict[bool, list[_Chunk]] = field(default_factory=lambda: {True: [], False: []})
     _attribute_chunks: dict[bool, list[_Chunk]] = field(default_factory=lambda: {True: [], False: []})
-    # Per image texture (its image, whether its alpha counts) and lit or not.
+    # Per image texture (its image and node settings) and lit or not.
     _textured_chunks: dict[tuple[ImageTexture, bool], list[_Chunk]] = field(default_factory=dict)
     _colors: dict[int, SurfaceColor] = field(default_factory=dict)
     bounds_min: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
@@ -205,12 +205,15 @@ class MeshCollector:
                                       corner_normals)
         visible &= ~textured
         vertex_normals = _vertex_normals(mesh.corner_verts, normals, len(world_positions))
+        # The points corners stand for, where the triangles index corners (read at most once per object).
+        needs_points = vertex_normals is None or (by_attribute.any() and not per_vertex)
+        corner_points = _dense_points(mesh.corner_verts, len(world_positions)) if needs_points else None
         if vertex_normals is not None:
             vertices, normals, triangles = world_positions, vertex_normals, mesh.corner_verts[mesh.triangles]
             points = None
         else:
-            points = _dense_points(mesh.corner_verts, len(world_positions))
             vertices, triangles = world_positions[mesh.corner_verts], mesh.triangles
+            points = corner_points
         for flag in (True, False):
             keep = visible & (lit == flag)
             if (keep & ~by_attribute).any():
@@ -227,8 +230,7 @@ class MeshCollector:
             else:
                 self._attribute_chunks[flag].append(_Chunk(world_positions[mesh.corner_verts], corner_normals,
                                                            mesh.triangles[keep & by_attribute], corner_rgba,
-                                                           points=_dense_points(mesh.corner_verts,
-                                                                                len(world_positions))))
+                                                           points=corner_points))
 
     def _add_textured(self, object_name: str, mesh: TriangleMesh, surfaces: list[SurfaceColor], slots: np.ndarray,
                       visible: np.ndarray, lit: np.ndarray, colors: np.ndarray, world_positions: np.ndarray,
@@ -246,8 +248,9 @@ class MeshCollector:
                 self._warn(f"Object '{object_name}': the Image Texture of '{texture.image.name}': {caveat}")
             uvs = mesh.corner_uvs.get(texture.uv_map)
             if uvs is None:
-                self._warn(f"Object '{object_name}': no UV map {texture.uv_map or '(none active)'!s} for image "
-                           f"'{texture.image.name}': read as (0, 0) everywhere, as Blender does")
+                which = f"UV map '{texture.uv_map}'" if texture.uv_map else "active render UV map"
+                self._warn(f"Object '{object_name}': no {which} for image '{texture.image.name}': read as (0, 0) "
+                           "everywhere, as Blender does")
                 uvs = np.zeros((len(mesh.corner_verts), 2), np.float32)
             for flag in (True, False):
                 keep = triangles & visible & (lit == flag)

@@ -296,7 +296,8 @@ class Texture:
         if pixels.dtype in (np.uint8, np.uint16):
             scaled = pixels.astype(np.float32) / np.iinfo(pixels.dtype).max
             texels[..., :3] = srgb_to_linear(scaled[..., :3])
-            texels[..., 3:] = scaled[..., 3:] if pixels.shape[2] == 4 else 1.0
+            if pixels.shape[2] == 4:
+                texels[..., 3] = scaled[..., 3]
         elif np.issubdtype(pixels.dtype, np.floating):
             texels[..., :pixels.shape[2]] = pixels
         else:

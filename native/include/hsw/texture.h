@@ -1,12 +1,11 @@
 #pragma once
 // Image textures on meshes (labels, decals, printed instruments): RGBA texels sampled at a fragment's texture
 // coordinates, bilinearly between texel centres or from the nearest texel, beyond [0, 1] repeated, extended,
-// clipped (transparent) or mirrored as Blender's Image Texture node does. Texture coordinates (0, 0) are the
-// image's bottom-left corner, (1, 1) its top-right; row 0 of the texels is the image's top row, as images are
-// usually held. Texels are filtered premultiplied by their opacity, so that transparent texels lend no colour to
-// their neighbours' edges. The alpha is the mesh's opacity there, or (`opacity` false) only weighs the filter,
-// the mesh staying opaque. Scan conversion and the reference ray caster sample alike.
-#include <algorithm>
+// clipped (to `outside`: transparent, or opaque black) or mirrored as Blender's Image Texture node does. Texture
+// coordinates (0, 0) are the image's bottom-left corner, (1, 1) its top-right; row 0 of the texels is the image's
+// top row, as images are usually held. Texels are filtered premultiplied by their opacity, so that transparent
+// texels lend no colour to their neighbours' edges. The alpha is the mesh's opacity there, or (`opacity` false)
+// only weighs the filter, the mesh staying opaque. Scan conversion and the reference ray caster sample alike.
 #include <cmath>
 #include <cstddef>
 #include <cstring>
