@@ -94,15 +94,15 @@ def world_color(world: Any) -> tuple[float, float, float]:
     return (r, g, b)
 
 
+def _output_node(tree: Any) -> Any:
+    """The node tree's active output node (for all renderers, else Cycles', else EEVEE's), or None."""
+    return next((output for output in map(tree.get_output_node, _OUTPUT_TARGETS) if output is not None), None)
+
+
 def _surface_shader(owner: Any) -> Any:
     tree = owner.node_tree
-    if tree is None:
-        return None
-    for target in _OUTPUT_TARGETS:
-        output = tree.get_output_node(target)
-        if output is not None:
-            break
-    else:
+    output = _output_node(tree) if tree is not None else None
+    if output is None:
         return None
     surface = output.inputs.get("Surface")
     return _source_node(surface) if surface is not None else None
@@ -179,20 +179,18 @@ def _texture(node: Any, alpha: bool = False) -> ImageTexture | None:
 def _feeds_output(node: Any, output: str) -> bool:
     """Whether the node's output reaches the material's output through unmuted links (Blender treats a link to a
     node that reaches nothing as no link)."""
-    tree = node.id_data
-    target = next((tree.get_output_node(t) for t in _OUTPUT_TARGETS if tree.get_output_node(t) is not None), None)
+    target = _output_node(node.id_data)
     if target is None:
         return False
-    feeding, pending = set(), [target]
-    while pending:  # the nodes the output reads, through unmuted links
+    feeding, pending = {target.as_pointer()}, [target]
+    while pending:  # the output and the nodes it reads, through unmuted links
         current = pending.pop()
         for socket in current.inputs:
             for link in socket.links:
                 if not link.is_muted and link.from_node.as_pointer() not in feeding:
                     feeding.add(link.from_node.as_pointer())
                     pending.append(link.from_node)
-    return any(not link.is_muted and link.to_node.as_pointer() in feeding | {target.as_pointer()}
-               for link in node.outputs[output].links)
+    return any(not link.is_muted and link.to_node.as_pointer() in feeding for link in node.outputs[output].links)
 
 
 def _rgba(rgb: tuple[float, ...] | list[float], alpha: float) -> tuple[float, float, float, float]:
