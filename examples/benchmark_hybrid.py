@@ -23,11 +23,11 @@ import paper_figures  # noqa: E402  (the Fig. 4 scene and brainsmall's orientati
 
 
 def median_ms(scenes: dict[str, hsw.Scene], cameras: list[hsw.Camera], repeats: int, chunk: int,
-              **settings: object) -> tuple[dict[str, float], dict[str, float], dict[str, dict]]:
-    """Median ms per scene, and each scene's ratio to the first, measured in rounds: each scene renders a run of
+              **settings: object) -> tuple[dict[str, float], dict[str, list[float]], dict[str, dict]]:
+    """Median ms per scene, and each scene's ratios to the first, one per round: each scene renders a run of
     `chunk` consecutive views in turn (as a turntable or a viewport does, so each scene's data stays in the
-    caches it would have), a fraction of a second apart. A ratio is the median of the rounds' own ratios, so
-    that a slow spell of a shared machine, which hits the scenes of a round alike, does not move it."""
+    caches it would have), a fraction of a second apart. The reported ratio is the median of the rounds' own
+    ratios, so that a slow spell of a shared machine, which hits the scenes of a round alike, does not move it."""
     times: dict[str, list[float]] = {name: [] for name in scenes}
     round_ratios: dict[str, list[float]] = {name: [] for name in scenes}
     stats: dict[str, dict] = {name: {} for name in scenes}
@@ -49,8 +49,7 @@ def median_ms(scenes: dict[str, hsw.Scene], cameras: list[hsw.Camera], repeats: 
             reference = next(iter(medians.values()))
             for name in scenes:
                 round_ratios[name].append(medians[name] / reference)
-    return ({name: float(np.median(t)) for name, t in times.items()},
-            {name: float(np.median(r)) for name, r in round_ratios.items()}, stats)
+    return {name: float(np.median(t)) for name, t in times.items()}, round_ratios, stats
 
 
 def main() -> int:
@@ -89,18 +88,25 @@ def main() -> int:
     scenes = {"volume alone": volume_only, "Fig. 4 props (2 planes + sphere)": figure4,
               "100k-triangle translucent sphere": hundred_k}
     rows: dict[str, list[float]] = {name: [] for name in scenes}
+    spreads: dict[str, list[str]] = {name: [] for name in scenes}
     nodes = dict.fromkeys(scenes, 0)
     for rate in (1.0, None):
-        ms, ratio, stats = median_ms(scenes, cameras, args.repeats, args.chunk, threads=args.threads,
-                                     sampling_rate=rate, min_voxel_opacity=0.05, max_ray_opacity=0.95)
+        ms, ratios, stats = median_ms(scenes, cameras, args.repeats, args.chunk, threads=args.threads,
+                                      sampling_rate=rate, min_voxel_opacity=0.05, max_ray_opacity=0.95)
         for name in scenes:
-            rows[name] += [ms[name], ratio[name]]
+            rows[name] += [ms[name], float(np.median(ratios[name]))]
+            low, high = np.percentile(ratios[name], [25, 75])
+            spreads[name].append(f"{low:.2f}-{high:.2f}x")
             nodes[name] = max(nodes[name], int(stats[name].get("zlist_nodes", 0)))
     for name, scene in scenes.items():
         row = rows[name]
         triangles = sum(len(m.triangles) for m in scene.meshes)
         print(f"{name:34} {triangles:>9} | {row[0]:>15.1f} {row[1]:>5.2f}x | {row[2]:>8.1f} {row[3]:>5.2f}x |"
               f" {nodes[name]:>11}")
+    rounds = len(next(iter(ratios.values())))
+    print(f"the middle half of the rounds' ratios ({rounds} rounds per sampling rate): how far the machine moves them")
+    for name in list(scenes)[1:]:
+        print(f"  {name:32} sampling_rate=1 {spreads[name][0]}, default {spreads[name][1]}")
     print("targets (sampling_rate=1): Fig. 4 props <= 1.25x the volume alone, 100k-triangle prop <= 3x")
     return 0
 
