@@ -313,7 +313,8 @@ def _labelled_quad(image, alpha_from_image: bool = False, uv_map: str | None = N
                   for loop in mesh.loops]
     layer.uv.foreach_set("vector", np.array(corner_uvs, np.float32).ravel())
     if uv_map:
-        mesh.uv_layers.new(name="Unused")  # the active render map stays the first: the node must pick its own
+        # Made the active render map, so that only reading the node's own map gives the label's UVs.
+        mesh.uv_layers.new(name="Unused").active_render = True
     material = _material(PRINCIPLED)
     tree = material.node_tree
     node = tree.nodes.new("ShaderNodeTexImage")

@@ -44,9 +44,13 @@ void find_solids(const MeshData& mesh, std::vector<std::int8_t>& orientation, st
     // A solid needs at least a tetrahedron. Edges are counted in 32 bits below.
     if (m < 4 || 3 * m > std::numeric_limits<std::uint32_t>::max() / 2) return;
     // The surface's topology is over its points: the vertices themselves, or the points they stand for.
-    std::vector<std::int32_t> corners(mesh.triangles);  // each triangle corner's point
-    if (!mesh.points.empty())
-        for (std::int32_t& c : corners) c = static_cast<std::int32_t>(mesh.points[static_cast<std::size_t>(c)]);
+    std::vector<std::int32_t> mapped;  // each triangle corner's point, where vertices name points
+    if (!mesh.points.empty()) {
+        mapped.reserve(mesh.triangles.size());
+        for (std::int32_t c : mesh.triangles)
+            mapped.push_back(static_cast<std::int32_t>(mesh.points[static_cast<std::size_t>(c)]));
+    }
+    const std::vector<std::int32_t>& corners = mesh.points.empty() ? mesh.triangles : mapped;
     // Every point of a closed surface is a corner of three triangles at least: that rules out at once the meshes
     // whose triangles have corners of their own and no points to join them.
     std::vector<std::uint32_t> uses(n, 0);

@@ -189,9 +189,9 @@ class MeshCollector:
             raise SceneError(f"Object '{object_name}': vertex positions are NaN or infinite in world space")
         self.bounds_min = np.minimum(self.bounds_min, world_positions.min(axis=0))
         self.bounds_max = np.maximum(self.bounds_max, world_positions.max(axis=0))
-        normals = _transformed(mesh.corner_normals, _normal_matrix(linear))
-        lengths = np.linalg.norm(normals, axis=1, keepdims=True)
-        normals = (normals / np.maximum(lengths, 1e-20)).astype(np.float32)
+        corner_normals = _transformed(mesh.corner_normals, _normal_matrix(linear))
+        lengths = np.linalg.norm(corner_normals, axis=1, keepdims=True)
+        corner_normals = (corner_normals / np.maximum(lengths, 1e-20)).astype(np.float32)
         surfaces = [self._surface(material) for material in materials] or [self._surface(None)]
         palette = np.array([s.rgba for s in surfaces], np.float32)
         lit_palette = np.array([s.lit for s in surfaces])
@@ -200,11 +200,10 @@ class MeshCollector:
         colors, lit = palette[slots], lit_palette[slots]
         visible = colors[:, 3] > 0
         corner_rgba, by_attribute, per_vertex = _attribute_colors(mesh, surfaces, slots)
-        corner_normals = normals
         textured = self._add_textured(object_name, mesh, surfaces, slots, visible, lit, colors, world_positions,
                                       corner_normals)
         visible &= ~textured
-        vertex_normals = _vertex_normals(mesh.corner_verts, normals, len(world_positions))
+        vertex_normals = _vertex_normals(mesh.corner_verts, corner_normals, len(world_positions))
         # The points corners stand for, where the triangles index corners (read at most once per object).
         needs_points = vertex_normals is None or (by_attribute.any() and not per_vertex)
         corner_points = _dense_points(mesh.corner_verts, len(world_positions)) if needs_points else None
@@ -212,7 +211,7 @@ class MeshCollector:
             vertices, normals, triangles = world_positions, vertex_normals, mesh.corner_verts[mesh.triangles]
             points = None
         else:
-            vertices, triangles = world_positions[mesh.corner_verts], mesh.triangles
+            vertices, normals, triangles = world_positions[mesh.corner_verts], corner_normals, mesh.triangles
             points = corner_points
         for flag in (True, False):
             keep = visible & (lit == flag)

@@ -1,4 +1,5 @@
-"""Writing rendered images to files (PNG/JPEG as 8-bit sRGB, EXR/TIFF as linear float) with OpenImageIO."""
+"""Writing rendered images to files (PNG/JPEG as 8-bit sRGB, EXR/TIFF as linear float) with OpenImageIO, and the
+sRGB transfer function both ways (also for decoding textures)."""
 
 from __future__ import annotations
 

@@ -36,19 +36,15 @@ struct Texture {
     Float4 sample(double u, double v) const {
         const double x = u * width - 0.5, y = (1.0 - v) * height - 0.5;
         if (!std::isfinite(x) || !std::isfinite(y)) return straight(outside);
+        // The texel containing (u, v), counted from the bottom row as Blender's Closest does (so that a coordinate
+        // on a row boundary falls into the row above it).
+        if (nearest) return straight(texel(std::floor(u * width), height - 1 - std::floor(v * height)));
         const double left = std::floor(x), up = std::floor(y);
-        Float4 p;
-        if (nearest) {
-            // The texel containing (u, v), counted from the bottom row as Blender's Closest does (so that a
-            // coordinate on a row boundary falls into the row above it).
-            p = texel(std::floor(u * width), height - 1 - std::floor(v * height));
-        } else {
-            const Float4 across = splat(static_cast<float>(x - left)), down = splat(static_cast<float>(y - up));
-            const Float4 top = texel(left, up) + across * (texel(left + 1, up) - texel(left, up));
-            const Float4 bottom = texel(left, up + 1) + across * (texel(left + 1, up + 1) - texel(left, up + 1));
-            p = top + down * (bottom - top);
-        }
-        return straight(p);
+        const Float4 across = splat(static_cast<float>(x - left)), down = splat(static_cast<float>(y - up));
+        const Float4 top_left = texel(left, up), bottom_left = texel(left, up + 1);
+        const Float4 top = top_left + across * (texel(left + 1, up) - top_left);
+        const Float4 bottom = bottom_left + across * (texel(left + 1, up + 1) - bottom_left);
+        return straight(top + down * (bottom - top));
     }
 
 private:

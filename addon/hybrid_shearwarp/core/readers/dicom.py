@@ -59,7 +59,7 @@ class _Frame:
         per_frame = ds.get("PerFrameFunctionalGroupsSequence") or []
         shared = ds.get("SharedFunctionalGroupsSequence") or []
         groups = ([per_frame[frame]] if frame < len(per_frame) else []) + list(shared[:1])
-        self._values: dict[str, Any] = {"NumberOfFrames": 1}
+        self._values: dict[str, Any] = {}
         for sequence, keywords in self._MACROS:
             for keyword in keywords:
                 for group in groups:
@@ -76,9 +76,6 @@ class _Frame:
         if value is None:
             raise AttributeError(keyword)
         return value
-
-    def __contains__(self, keyword: str) -> bool:
-        return keyword in self._values or keyword in self._image
 
 
 def _frames(ds: Any) -> list[Any]:
