@@ -461,6 +461,17 @@ struct TriangleFill {
     SpanLighting* span;  // the worker's (kinds Highlight and Everything)
 };
 
+// Whether a triangle's fragments share its unit normal, and its one colour: by definition for kind Highlight
+// (and Key, for the colour), else as the triangle says.
+template <Varying Kind>
+bool has_flat_normal(const TriangleShading& ts) {
+    return Kind == Varying::Highlight || ts.flat;
+}
+template <Varying Kind>
+bool has_one_colour(const TriangleShading& ts) {
+    return Kind == Varying::Key || Kind == Varying::Highlight || ts.one_colour;
+}
+
 // Kinds Highlight and Everything light the fragments of a span of at least kLitAheadSpan pixels before they are
 // inserted, four at a time (lane by lane as Shader::affine lights one, so each comes out the same): a fragment's
 // lighting is a long chain of square roots and divisions, and four side by side take little longer than one.
@@ -474,12 +485,11 @@ constexpr int kLitAheadSpan = 4;
 template <bool Perspective, Varying Kind>
 __attribute__((always_inline)) inline bool surface_at(const TriangleShading& ts, const CameraView& view, double b1,
                                                       double b2, Float4& straight, float normal[3], float to_eye[3]) {
-    const bool flat = Kind == Varying::Highlight || ts.flat;  // kind Highlight is flat by definition
     for (int q = 0; q < 3; ++q) {
-        normal[q] = flat ? ts.unit_normal[q] : static_cast<float>(ts.normal.at(q, b1, b2));
+        normal[q] = has_flat_normal<Kind>(ts) ? ts.unit_normal[q] : static_cast<float>(ts.normal.at(q, b1, b2));
         if constexpr (Perspective) to_eye[q] = static_cast<float>(view.eye[q] - ts.position.at(q, b1, b2));
     }
-    if (Kind == Varying::Everything && !ts.one_colour) return varying_colour(ts, b1, b2, straight);
+    if (!has_one_colour<Kind>(ts)) return varying_colour(ts, b1, b2, straight);
     straight = Float4{ts.colour[0], ts.colour[1], ts.colour[2], ts.colour[3]};
     return ts.colour[3] > 0;
 }
@@ -493,8 +503,7 @@ void light_span(const TriangleFill& t, double ww, const double* interpolants, in
     double val[kAttrs];
     std::copy(interpolants, interpolants + kAttrs, val);
     // A flat triangle's normal and a triangle's one colour are the same in every lane: not stored per fragment.
-    const bool flat = Kind == Varying::Highlight || ts.flat;
-    const bool one_colour = Kind == Varying::Highlight || ts.one_colour;
+    const bool flat = has_flat_normal<Kind>(ts), one_colour = has_one_colour<Kind>(ts);
     const Float4 colour{ts.colour[0], ts.colour[1], ts.colour[2], ts.colour[3]};
     // Per fragment, as the insertion steps through them: the barycentrics, the straight colour, and the
     // unnormalised normal and direction to the eye, lane by lane.
@@ -595,7 +604,7 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                 float normal[3], to_eye[3];
                 const double b1 = here[1] * inv, b2 = here[2] * inv;
                 if (!surface_at<Perspective, Kind>(ts, *t.in->view, b1, b2, straight, normal, to_eye)) return false;
-                if (!ts.flat) normalize3(normal);
+                if (!has_flat_normal<Kind>(ts)) normalize3(normal);
                 if constexpr (Perspective) normalize3(to_eye);
                 const Float4 gain = Kind == Varying::Highlight ? ts.shading.gain : t.in->shader->diffuse_gain(normal);
                 colour = premultiplied(Float4{straight[0], straight[1], straight[2], 0} * gain +
