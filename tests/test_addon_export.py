@@ -456,6 +456,24 @@ def test_one_image_makes_one_texture_for_lit_and_unlit_meshes_and_any_uv_map(dem
     assert sorted(m.lit for m in meshes) == [False, True] and meshes[0].texture is meshes[1].texture
 
 
+def test_an_image_two_nodes_use_differently_is_read_and_reported_once(demo, tmp_path):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    image = bpy.data.images.new("Gone image", 2, 2)
+    image.filepath = str(tmp_path / "gone.png")
+    image.source = "FILE"
+    image.reload()  # no pixels: magenta, with a warning
+    _labelled_quad(image)
+    closest = _labelled_quad(image)
+    closest.location = (3.0, 0.0, 0.0)
+    _image_node(closest).interpolation = "Closest"
+    exported = _export()
+    meshes = _textured(exported)
+    assert sorted(m.texture.interpolation for m in meshes) == ["closest", "linear"]  # two textures
+    for mesh in meshes:
+        np.testing.assert_allclose(mesh.texture.texels, [[(1, 0, 1, 1)]])
+    assert sum("'Gone image'" in w for w in exported.warnings) == 1
+
+
 def test_point_domain_uvs_from_geometry_nodes_are_read(demo):
     demo.sphere.hide_render = demo.plane.hide_render = True
     obj = _labelled_quad(_two_row_image(), uv_map="Point UVs")

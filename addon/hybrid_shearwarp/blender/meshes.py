@@ -289,9 +289,10 @@ class MeshCollector:
                     name = ("lit surfaces" if lit else "emitting surfaces") + (", colour attributes" * per_vertex)
                     result.append(_merged(chunks, per_vertex, lit, name))
         textures = {}  # one renderer texture per image and node settings, shared by its lit and unlit meshes
+        decoded: dict[int, tuple[np.ndarray, bool]] = {}  # each image's texels, whatever the nodes' settings
         for (source, lit), chunks in self._textured_chunks.items():
             if source not in textures:
-                textures[source] = make_texture(source, self.warnings)
+                textures[source] = make_texture(source, self.warnings, decoded)
             name = f"{'lit' if lit else 'emitting'} surfaces textured with '{source.image.name}'"
             result.append(_merged(chunks, False, lit, name, textures[source]))
         return result

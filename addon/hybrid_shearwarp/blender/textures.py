@@ -26,9 +26,16 @@ _LINEAR_SPACES = ("ACEScg", "ACES2065-1", "scene_linear")
 _NOT_SRGB_ENCODINGS = ("Log", "ACEScc", "PQ", "HLG")
 
 
-def make_texture(source: ImageTexture, warnings: list[str]) -> Texture:
-    """The renderer's texture for an Image Texture node (see the module's notes)."""
-    texels, raw = _texels(source, warnings)
+def make_texture(source: ImageTexture, warnings: list[str],
+                 decoded: dict[int, tuple[np.ndarray, bool]] | None = None) -> Texture:
+    """The renderer's texture for an Image Texture node (see the module's notes). ``decoded``, kept by the caller
+    across nodes, holds each image's texels once (keyed by its pointer): an image several nodes use with different
+    settings is read, converted and warned about once."""
+    if decoded is None:
+        decoded = {}
+    if source.key not in decoded:
+        decoded[source.key] = _texels(source, warnings)
+    texels, raw = decoded[source.key]
     if source.alpha:
         alpha = "opacity"
     elif source.alpha_linked or raw:
