@@ -251,6 +251,21 @@ def test_colour_attributes_colour_each_corner(demo, domain, data_type):
     np.testing.assert_allclose(missing.colors[np.unique(missing.triangles)], [(0.0, 0.0, 0.0, 1.0)] * 4)
 
 
+def test_a_colour_attribute_node_reads_the_attribute_it_names(demo):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    obj = _coloured_quad("CORNER", "FLOAT_COLOR", name="Paint")
+    grey = obj.data.color_attributes.new("Grey", "FLOAT_COLOR", "CORNER")
+    grey.data.foreach_set("color", np.full(4 * len(obj.data.loops), 0.5, np.float32))
+    obj.data.color_attributes.default_color_name = "Grey"
+    obj.data.materials.append(_colour_attribute_material("Paint"))
+    painted = _export().scene.meshes[0]
+    used = np.unique(painted.triangles)
+    assert {tuple(c) for c in painted.colors[used]} == {(1.0, 0.0, 0.0, 1.0), (0.0, 0.0, 1.0, 1.0)}
+    obj.data.materials[0] = _colour_attribute_material()  # no name: the default attribute
+    painted = _export().scene.meshes[0]
+    np.testing.assert_allclose(painted.colors[np.unique(painted.triangles), :3], 0.5)
+
+
 def test_a_painted_smooth_solid_stays_a_solid(demo):
     demo.plane.hide_render = True
     sphere = demo.sphere.data

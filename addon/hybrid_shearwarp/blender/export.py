@@ -144,8 +144,8 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
             planes[plane.point + plane.normal] = plane
         elif role == "MESH":
             materials = _materials(obj)
-            # Colour attributes are read only for the meshes whose materials show them.
-            key = (obj.data.as_pointer(), collector.shows_attributes(materials), collector.uv_maps(materials))
+            # Only the colour attributes and UV maps the object's materials read are read.
+            key = (obj.data.as_pointer(), collector.color_attributes(materials), collector.uv_maps(materials))
             if key not in triangulated:
                 triangulated[key] = triangulate(obj.data, colors=key[1], uv_maps=key[2])
             collector.add(owner.name, triangulated[key], matrix_world, materials)

@@ -32,15 +32,16 @@ class TriangleMesh:
     corner_normals: np.ndarray  # (L, 3) float32
     triangles: np.ndarray  # (M, 3) int32 corner indices
     material_indices: np.ndarray  # (M,) int32
-    corner_colors: dict[str, np.ndarray] = field(default_factory=dict)  # colour attribute -> (L, 4) linear RGBA
-    point_colors: frozenset[str] = frozenset()  # those of them stored per vertex
-    default_color: str = ""  # the colour attribute a Color Attribute node without a name reads
+    # Colour attribute ("": the default one, which a Color Attribute node without a name reads) -> (L, 4) linear
+    # RGBA, and those of them stored per vertex.
+    corner_colors: dict[str, np.ndarray] = field(default_factory=dict)
+    point_colors: frozenset[str] = frozenset()
     corner_uvs: dict[str, np.ndarray] = field(default_factory=dict)  # UV map ("": active render one) -> (L, 2)
 
 
-def triangulate(mesh: Any, colors: bool = False, uv_maps: tuple[str, ...] = ()) -> TriangleMesh:
-    """Read an (evaluated) mesh with ``foreach_get`` only: no per-element Python; its colour attributes too when
-    ``colors``, and the UV maps named (those it has)."""
+def triangulate(mesh: Any, colors: tuple[str, ...] = (), uv_maps: tuple[str, ...] = ()) -> TriangleMesh:
+    """Read an (evaluated) mesh with ``foreach_get`` only: no per-element Python; with it the colour attributes and
+    UV maps named (those it has)."""
     mesh.calc_loop_triangles()
     n_verts, n_corners, n_tris = len(mesh.vertices), len(mesh.loops), len(mesh.loop_triangles)
     if n_tris == 0:
@@ -64,10 +65,10 @@ def triangulate(mesh: Any, colors: bool = False, uv_maps: tuple[str, ...] = ()) 
         triangle_faces = np.empty(n_tris, np.int32)
         mesh.loop_triangle_polygons.foreach_get("value", triangle_faces)
         material_indices = per_face[triangle_faces]
-    corner_colors, point_colors = _corner_colors(mesh, corner_verts) if colors else ({}, frozenset())
+    corner_colors, point_colors = _corner_colors(mesh, corner_verts, colors)
     return TriangleMesh(positions.reshape(-1, 3), corner_verts, corner_normals.reshape(-1, 3),
                         triangles.reshape(-1, 3), material_indices, corner_colors, point_colors,
-                        mesh.color_attributes.default_color_name or "", _corner_uvs(mesh, corner_verts, uv_maps))
+                        _corner_uvs(mesh, corner_verts, uv_maps))
 
 
 def _corner_uvs(mesh: Any, corner_verts: np.ndarray, names: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -86,21 +87,25 @@ def _corner_uvs(mesh: Any, corner_verts: np.ndarray, names: tuple[str, ...]) -> 
     return uvs
 
 
-def _corner_colors(mesh: Any, corner_verts: np.ndarray) -> tuple[dict[str, np.ndarray], frozenset[str]]:
-    """The mesh's colour attributes on points or corners, corner by corner (scene-linear, as bpy reads both
-    float and byte colours); face-domain ones are left out (their colour is the flat one)."""
+def _corner_colors(mesh: Any, corner_verts: np.ndarray,
+                   names: tuple[str, ...]) -> tuple[dict[str, np.ndarray], frozenset[str]]:
+    """The named colour attributes ("": the default one) the mesh has on points or corners, corner by corner
+    (scene-linear, as bpy reads both float and byte colours), and which of them are per point; face-domain ones
+    are left out (their colour is the flat one)."""
+    default = mesh.color_attributes.default_color_name or ""
     colors: dict[str, np.ndarray] = {}
     per_point: set[str] = set()
-    for attribute in mesh.color_attributes:
-        if attribute.domain not in ("POINT", "CORNER"):
+    for name in names:
+        attribute = mesh.color_attributes.get(name or default)
+        if attribute is None or attribute.domain not in ("POINT", "CORNER"):
             continue
         values = np.empty(len(attribute.data) * 4, np.float32)
         attribute.data.foreach_get("color", values)
         values = values.reshape(-1, 4)
         if attribute.domain == "POINT":
             values = values[corner_verts]
-            per_point.add(attribute.name)
-        colors[attribute.name] = values
+            per_point.add(name)
+        colors[name] = values
     return colors, frozenset(per_point)
 
 
@@ -128,7 +133,7 @@ def _attribute_colors(mesh: TriangleMesh, surfaces: list[SurfaceColor],
         triangles = slots == index
         if surface.attribute is None or not triangles.any():
             continue
-        name = surface.attribute or mesh.default_color
+        name = surface.attribute
         values = mesh.corner_colors.get(name)
         if corner_rgba is None:
             corner_rgba = np.zeros((len(mesh.corner_verts), 4), np.float32)
@@ -266,9 +271,10 @@ class MeshCollector:
         if message not in self.warnings:
             self.warnings.append(message)
 
-    def shows_attributes(self, materials: list[Any]) -> bool:
-        """Whether any of these materials takes its colour from a colour attribute."""
-        return any(self._surface(material).attribute is not None for material in materials)
+    def color_attributes(self, materials: list[Any]) -> tuple[str, ...]:
+        """The colour attributes these materials take their colour from ("": the mesh's default one)."""
+        return tuple(sorted({surface.attribute for surface in map(self._surface, materials)
+                             if surface.attribute is not None}))
 
     def uv_maps(self, materials: list[Any]) -> tuple[str, ...]:
         """The UV maps these materials' image textures read ("": the active render one)."""
