@@ -386,9 +386,13 @@ struct TriangleShading {
 // blended (opacity clamped to 1), times its texture there. False where the fragment is fully transparent.
 inline bool varying_colour(const TriangleShading& ts, double b1, double b2, Float4& straight) {
     const double alpha = ts.rgba.at(3, b1, b2);
+    if (!(alpha > 0)) {  // no texel makes it visible: the texture is not sampled
+        straight = Float4{0, 0, 0, 0};
+        return false;
+    }
     straight = Float4{static_cast<float>(ts.rgba.at(0, b1, b2)), static_cast<float>(ts.rgba.at(1, b1, b2)),
                       static_cast<float>(ts.rgba.at(2, b1, b2)), static_cast<float>(std::min(alpha, 1.0))};
-    if (!ts.texture) return alpha > 0;
+    if (!ts.texture) return true;
     straight *= ts.texture->sample(ts.uv.at(0, b1, b2), ts.uv.at(1, b1, b2));
     return straight[3] > 0;
 }

@@ -123,7 +123,7 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
     camera = _export_camera(depsgraph, camera_object.evaluated_get(depsgraph), layout)
     hidden = _render_hidden_test(scene) if depsgraph.mode == "VIEWPORT" else (lambda instance: False)
     collector = MeshCollector()
-    triangulated: dict[tuple[int, bool, tuple[str, ...]], TriangleMesh] = {}
+    triangulated: dict[tuple[int, tuple[str, ...], tuple[str, ...]], TriangleMesh] = {}
     volume_names: list[str] = []
     planes: dict[tuple[float, ...], CuttingPlane] = {}
     lights: list[_LightSource] = []

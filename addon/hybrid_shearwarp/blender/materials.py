@@ -159,12 +159,11 @@ def _texture(node: Any, alpha: bool = False) -> ImageTexture | None:
     if node is None:
         return None
     caveats = []
-    vector = _source_node(node.inputs["Vector"])
+    vector, output = _linked_output(node.inputs["Vector"]) or (None, "")
     uv_map = ""
     if vector is not None and vector.bl_idname == "ShaderNodeUVMap":
         uv_map = vector.uv_map
-    elif vector is not None and not (vector.bl_idname == "ShaderNodeTexCoord" and
-                                     _linked_output(node.inputs["Vector"])[1] == "UV"):
+    elif vector is not None and not (vector.bl_idname == "ShaderNodeTexCoord" and output == "UV"):
         caveats.append(f"its Vector comes from a {vector.bl_label} node, read as the plain UV map")
     if node.projection != "FLAT":
         caveats.append(f"its {node.projection.lower()} projection is read as flat")

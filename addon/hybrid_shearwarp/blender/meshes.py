@@ -75,15 +75,16 @@ def _corner_uvs(mesh: Any, corner_verts: np.ndarray, names: tuple[str, ...]) -> 
     """The named UV maps ("": the active render one) the mesh has, per corner (2D vectors on corners, or on points
     as geometry nodes may store them)."""
     render = next((layer.name for layer in mesh.uv_layers if layer.active_render), None)
-    uvs = {}
+    uvs: dict[str, np.ndarray] = {}
+    read: dict[str, np.ndarray] = {}  # per attribute: "" and the active map's own name read it once
     for name in names:
         attribute = mesh.attributes.get(name or render or "")
         if attribute is None or attribute.domain not in ("CORNER", "POINT") or attribute.data_type != "FLOAT2":
             continue
-        values = np.empty(len(attribute.data) * 2, np.float32)
-        attribute.data.foreach_get("vector", values)
-        values = np.nan_to_num(values.reshape(-1, 2), nan=0.0, posinf=0.0, neginf=0.0)
-        uvs[name] = values[corner_verts] if attribute.domain == "POINT" else values
+        if attribute.name not in read:
+            values = _corner_values(attribute, corner_verts, "vector", 2)
+            read[attribute.name] = np.nan_to_num(values, nan=0.0, posinf=0.0, neginf=0.0)
+        uvs[name] = read[attribute.name]
     return uvs
 
 
@@ -94,19 +95,26 @@ def _corner_colors(mesh: Any, corner_verts: np.ndarray,
     are left out (their colour is the flat one)."""
     default = mesh.color_attributes.default_color_name or ""
     colors: dict[str, np.ndarray] = {}
+    read: dict[str, np.ndarray] = {}  # per attribute: "" and the default's own name read it once
     per_point: set[str] = set()
     for name in names:
         attribute = mesh.color_attributes.get(name or default)
         if attribute is None or attribute.domain not in ("POINT", "CORNER"):
             continue
-        values = np.empty(len(attribute.data) * 4, np.float32)
-        attribute.data.foreach_get("color", values)
-        values = values.reshape(-1, 4)
+        if attribute.name not in read:
+            read[attribute.name] = _corner_values(attribute, corner_verts, "color", 4)
+        colors[name] = read[attribute.name]
         if attribute.domain == "POINT":
-            values = values[corner_verts]
             per_point.add(name)
-        colors[name] = values
     return colors, frozenset(per_point)
+
+
+def _corner_values(attribute: Any, corner_verts: np.ndarray, field_name: str, width: int) -> np.ndarray:
+    """A point or corner attribute's values (``width`` floats each), corner by corner."""
+    values = np.empty(len(attribute.data) * width, np.float32)
+    attribute.data.foreach_get(field_name, values)
+    values = values.reshape(-1, width)
+    return values[corner_verts] if attribute.domain == "POINT" else values
 
 
 @dataclass

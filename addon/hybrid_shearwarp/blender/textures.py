@@ -26,13 +26,10 @@ _LINEAR_SPACES = ("ACEScg", "ACES2065-1", "scene_linear")
 _NOT_SRGB_ENCODINGS = ("Log", "ACEScc", "PQ", "HLG")
 
 
-def make_texture(source: ImageTexture, warnings: list[str],
-                 decoded: dict[int, tuple[np.ndarray, bool]] | None = None) -> Texture:
+def make_texture(source: ImageTexture, warnings: list[str], decoded: dict[int, tuple[np.ndarray, bool]]) -> Texture:
     """The renderer's texture for an Image Texture node (see the module's notes). ``decoded``, kept by the caller
     across nodes, holds each image's texels once (keyed by its pointer): an image several nodes use with different
     settings is read, converted and warned about once."""
-    if decoded is None:
-        decoded = {}
     if source.key not in decoded:
         decoded[source.key] = _texels(source, warnings)
     texels, raw = decoded[source.key]
@@ -59,15 +56,16 @@ def _texels(source: ImageTexture, warnings: list[str]) -> tuple[np.ndarray, bool
     step = -(-max(width, height) // Texture.MAX_SIDE)
     if step > 1:
         warnings.append(f"Image '{image.name}' ({width}x{height}) is larger than the renderer's textures "
-                        f"({Texture.MAX_SIDE} per side): every {step}th texel is used")
+                        f"({Texture.MAX_SIDE} per side): one texel in {step} is used along each axis")
     pixels = np.empty(width * height * channels, np.float32)
     image.pixels.foreach_get(pixels)
-    pixels = pixels.reshape(height, width, channels)
+    # Row 0 at the top, and strided before the per-texel passes below (they would give the same texels after).
+    pixels = pixels.reshape(height, width, channels)[::-step, ::step]
     # Whole-array passes over one contiguous RGBA buffer (strided channel views made a 2k image take 0.6 s).
     if channels == 4:
-        rgba = pixels
+        rgba = np.ascontiguousarray(pixels)
     else:
-        rgba = np.empty((height, width, 4), np.float32)
+        rgba = np.empty(pixels.shape[:2] + (4,), np.float32)
         rgba[..., :3] = pixels[..., :1] if channels < 3 else pixels[..., :3]
         rgba[..., 3] = pixels[..., -1] if channels == 2 else 1.0
     space = image.colorspace_settings
@@ -91,4 +89,4 @@ def _texels(source: ImageTexture, warnings: list[str]) -> tuple[np.ndarray, bool
         np.divide(colour, opacity, out=colour, where=opacity > 1e-6)
         colour[np.broadcast_to(opacity <= 1e-6, colour.shape)] = 0.0
         np.minimum(colour, np.finfo(np.float32).max, out=colour)
-    return np.ascontiguousarray(rgba[::-step, ::step]), raw  # row 0 at the top
+    return rgba, raw

@@ -103,6 +103,10 @@ def merge(meshes: Sequence[Mesh], name: str = "merged") -> Mesh:
     normals = None
     if all(m.normals is not None for m in meshes):
         normals = np.vstack([m.normals for m in meshes])
+    points = None  # the points parts name, so that their solids stay solids
+    if any(m.points is not None for m in meshes):
+        points = np.concatenate([(m.points if m.points is not None else np.arange(len(m.vertices))) + o
+                                 for m, o in zip(meshes, offsets, strict=True)])
     return Mesh(np.vstack([m.vertices for m in meshes]),
                 np.vstack([m.triangles + o for m, o in zip(meshes, offsets, strict=True)]),
-                np.vstack(colors), normals=normals, lit=all(m.lit for m in meshes), name=name)
+                np.vstack(colors), normals=normals, lit=all(m.lit for m in meshes), name=name, points=points)

@@ -38,12 +38,22 @@ struct Texture {
         if (!std::isfinite(x) || !std::isfinite(y)) return straight(outside);
         // The texel containing (u, v), counted from the bottom row as Blender's Closest does (so that a coordinate
         // on a row boundary falls into the row above it).
-        if (nearest) return straight(texel(std::floor(u * width), height - 1 - std::floor(v * height)));
+        if (nearest) {
+            int i, j;
+            const bool inside = index(std::floor(u * width), width, i) &&
+                                index(height - 1 - std::floor(v * height), height, j);
+            return straight(inside ? texel(i, j) : outside);
+        }
         const double left = std::floor(x), up = std::floor(y);
         const Float4 across = splat(static_cast<float>(x - left)), down = splat(static_cast<float>(y - up));
-        const Float4 top_left = texel(left, up), bottom_left = texel(left, up + 1);
-        const Float4 top = top_left + across * (texel(left + 1, up) - top_left);
-        const Float4 bottom = bottom_left + across * (texel(left + 1, up + 1) - bottom_left);
+        // The two columns and rows the four texels lie on (false: clipped).
+        int i0, i1, j0, j1;
+        const bool in_i0 = index(left, width, i0), in_i1 = index(left + 1, width, i1);
+        const bool in_j0 = index(up, height, j0), in_j1 = index(up + 1, height, j1);
+        auto at = [&](bool in_i, int i, bool in_j, int j) { return in_i && in_j ? texel(i, j) : outside; };
+        const Float4 top_left = at(in_i0, i0, in_j0, j0), bottom_left = at(in_i0, i0, in_j1, j1);
+        const Float4 top = top_left + across * (at(in_i1, i1, in_j0, j0) - top_left);
+        const Float4 bottom = bottom_left + across * (at(in_i1, i1, in_j1, j1) - bottom_left);
         return straight(top + down * (bottom - top));
     }
 
@@ -53,10 +63,8 @@ private:
         const float alpha = opacity ? p[3] : 1.0f;
         return p[3] > 0 ? Float4{p[0] / p[3], p[1] / p[3], p[2] / p[3], alpha} : Float4{0, 0, 0, alpha};
     }
-    // The premultiplied texel at whole coordinates (x, y), any distance off the image.
-    Float4 texel(double x, double y) const {
-        int i, j;
-        if (!index(x, width, i) || !index(y, height, j)) return outside;  // clipped
+    // The premultiplied texel at column i, row j of the image.
+    Float4 texel(int i, int j) const {
         Float4 t;
         std::memcpy(&t, &texels[4 * (static_cast<std::size_t>(j) * width + i)], sizeof t);
         return t;
