@@ -266,6 +266,32 @@ def test_a_colour_attribute_node_reads_the_attribute_it_names(demo):
     np.testing.assert_allclose(painted.colors[np.unique(painted.triangles), :3], 0.5)
 
 
+def test_objects_sharing_a_mesh_read_what_their_own_materials_need(demo):
+    # One mesh, two objects: the second's object-linked material reads the colour attribute, the first's does not.
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    plain = _coloured_quad("CORNER", "FLOAT_COLOR")
+    plain.data.materials.append(_material("ShaderNodeBsdfDiffuse", Color=(0.5, 0.5, 0.5, 1.0)))
+    painted = bpy.data.objects.new("Painted too", plain.data)
+    bpy.context.scene.collection.objects.link(painted)
+    painted.location = (0.0, 0.0, 3.0)
+    painted.material_slots[0].link = "OBJECT"
+    painted.material_slots[0].material = _colour_attribute_material()
+    meshes = {mesh.name: mesh for mesh in _export().scene.meshes}
+    colours = meshes["lit surfaces, colour attributes"]
+    used = np.unique(colours.triangles)
+    assert {tuple(c) for c in colours.colors[used]} == {(1.0, 0.0, 0.0, 1.0), (0.0, 0.0, 1.0, 1.0)}
+
+
+def test_byte_colour_attributes_are_read_scene_linear(demo):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    obj = _coloured_quad("CORNER", "BYTE_COLOR")
+    obj.data.color_attributes["Col"].data.foreach_set("color", np.full(4 * len(obj.data.loops), 0.5, np.float32))
+    obj.data.materials.append(_colour_attribute_material())
+    painted = {mesh.name: mesh for mesh in _export().scene.meshes}["lit surfaces, colour attributes"]
+    # Stored as sRGB bytes: 0.5 comes back within a byte's step (an sRGB-encoded read would give about 0.74).
+    np.testing.assert_allclose(painted.colors[np.unique(painted.triangles), :3], 0.5, atol=0.01)
+
+
 def test_a_painted_smooth_solid_stays_a_solid(demo):
     demo.plane.hide_render = True
     sphere = demo.sphere.data
@@ -469,6 +495,20 @@ def test_one_image_makes_one_texture_for_lit_and_unlit_meshes_and_any_uv_map(dem
     first.data.materials[0] = emission
     meshes = _textured(_export())
     assert sorted(m.lit for m in meshes) == [False, True] and meshes[0].texture is meshes[1].texture
+
+
+def test_images_larger_than_the_renderer_takes_are_strided(demo):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    side = hsw.Texture.MAX_SIDE + 1  # every second texel of it fits
+    image = bpy.data.images.new("Wide image", side, 1, float_buffer=True)
+    ramp = np.zeros((side, 4), np.float32)
+    ramp[:, 0], ramp[:, 3] = np.arange(side) / side, 1.0
+    image.pixels.foreach_set(ramp.ravel())
+    _labelled_quad(image)
+    exported = _export()
+    (label,) = _textured(exported)
+    np.testing.assert_allclose(label.texture.texels[0, :, 0], ramp[::2, 0])
+    assert any("'Wide image'" in w and "one texel in 2" in w for w in exported.warnings)
 
 
 def test_an_image_two_nodes_use_differently_is_read_and_reported_once(demo, tmp_path):

@@ -193,3 +193,16 @@ def test_culling_leaves_the_hybrid_image_unchanged():
             images.append(hsw.render(scene, camera))
         np.testing.assert_array_equal(images[0], images[1])
         assert np.abs(images[0] - images[2]).max(axis=2).astype(bool).sum() > 100  # the ball shows
+
+
+def test_merged_welded_solids_stay_solids():
+    """shapes.merge keeps the points its parts name: a flat-shaded (welded) box merged with a quad still culls,
+    and draws what the unculled mesh draws."""
+    box = _posed(_solids()[1], np.eye(3), np.zeros(3), shared=False, welded=True)
+    quad = shapes.quad((0, 0, -30), (30, 0, 0), (0, 30, 0), (0.9, 0.9, 0.2, 1.0))
+    merged = shapes.merge([quad, box])
+    camera = _camera(np.random.default_rng(4), perspective=True)
+    culled, stats = _render(merged, camera)
+    drawn, open_stats = _render(_posed(merged, np.eye(3), np.zeros(3), shared=False), camera)
+    assert stats["triangles_culled"] > 0 and open_stats["triangles_culled"] == 0
+    np.testing.assert_array_equal(culled, drawn)
