@@ -92,6 +92,24 @@ def test_threads_change_nothing_with_props():
         assert np.array_equal(one, hsw.render(scene, camera, threads=threads))
 
 
+def test_kept_buffers_leave_nothing_behind_as_frame_sizes_change():
+    # Each thread keeps its working memory between renders and never shrinks it; a turntable's views alternate
+    # between larger and smaller intermediate images. Every render must equal one made with fresh memory.
+    from hybrid_shearwarp.core.render import release_render_buffers
+
+    scene, _ = _small_scene(cutting_planes=[hsw.CuttingPlane((0, 0, 0), (0.3, -1, 0.2), show=True)])
+    c, _ = _box_centre_size(scene.volume)
+    cameras = [orbit_camera(c, 500.0, d, perspective, size, 260.0)
+               for d, perspective, size in (((0.6, -1.0, 0.45), True, 140), ((1.0, 0.1, 0.2), False, 48),
+                                            ((0.2, -1.0, -0.3), True, 160), ((0.1, 0.3, 1.0), False, 72))]
+    fresh = []
+    for camera in cameras:
+        release_render_buffers()
+        fresh.append(hsw.render(scene, camera, threads=2))
+    for camera, expected in zip(cameras + cameras[::-1], fresh + fresh[::-1], strict=True):
+        assert np.array_equal(hsw.render(scene, camera, threads=2), expected)
+
+
 @pytest.mark.parametrize("merged", [False, True], ids=["one mesh each", "one mesh of all"])
 def test_translucent_polygons_alone_match_sorted_reference(merged):
     rng = np.random.default_rng(4)

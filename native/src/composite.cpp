@@ -8,6 +8,7 @@
 #include <limits>
 #include <memory>
 
+#include "hsw/dense_array.h"
 #include "hsw/parallel.h"
 
 namespace hsw {
@@ -571,11 +572,11 @@ const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers,
     const Factorization& f = *in.factor;
     st.width = f.width;
     const std::size_t pixels = static_cast<std::size_t>(f.width) * f.height;
-    st.image.resize(pixels);
+    hold_at_least(st.image, pixels);  // both are set up row by row below
     // Buffers may come from an earlier render: what this one does not use must be empty (paths test for it).
-    st.exponent.clear(), st.skip.clear(), st.last_sample.clear(), st.last_slice.clear();
+    st.exponent.clear(), st.last_sample.clear(), st.last_slice.clear();
     if (pixels == 0) return st.image;
-    if (in.rle) st.skip.resize(static_cast<std::size_t>(f.width + 1) * f.height);
+    if (in.rle) hold_at_least(st.skip, static_cast<std::size_t>(f.width + 1) * f.height);
     // Per-pixel state, row by row in parallel: a hybrid frame's intermediate image is the output's size.
     workers.parallel_for(static_cast<std::size_t>(f.height), [&](std::size_t y, int) {
         const std::size_t row = y * static_cast<std::size_t>(f.width);

@@ -6,6 +6,7 @@
 #include <string>
 
 #include "hsw/classify.h"  // physical_memory_bytes
+#include "hsw/dense_array.h"
 
 namespace hsw {
 
@@ -49,8 +50,8 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
         store_.arenas[band].reset(static_cast<NodeIndex>(band), store_.budget);
     counts_.resize(static_cast<std::size_t>(bands_));
     std::size_t pixels = static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_);
-    store_.heads.resize(pixels);
-    store_.head_keys.resize(pixels);
+    hold_at_least(store_.heads, pixels);  // a row's are set up when it is first given fragments
+    hold_at_least(store_.head_keys, pixels);
     store_.rows.assign(static_cast<std::size_t>(height_), {std::numeric_limits<float>::infinity(), false, width_, 0});
 }
 
