@@ -141,17 +141,33 @@ struct alignas(64) Setup {
     SpanLighting span;
 };
 
+// A triangle's corners. In perspective, from the lexicographically smallest position on, in the same turn (its
+// winding kept), so that whichever corner a mesh lists first and however it numbers its vertices, the spans set up
+// in single precision (set_up_lanes) come out the same, bit for bit; orthographic fills interpolate in double, whose
+// results the order has not changed in any test, and keep the mesh's order (the search cost the Fig. 4 scan
+// conversion 1% more instructions).
+std::array<std::int32_t, 3> corners(const RasterInput& in, const MeshData& mesh, std::size_t t) {
+    const std::int32_t* i = &mesh.triangles[3 * t];
+    if (!in.view->perspective) return {i[0], i[1], i[2]};
+    auto before = [&](int a, int b) {
+        const float* p = &mesh.vertices[3 * static_cast<std::size_t>(i[a])];
+        const float* q = &mesh.vertices[3 * static_cast<std::size_t>(i[b])];
+        return std::lexicographical_compare(p, p + 3, q, q + 3);
+    };
+    const int first = before(1, 0) ? (before(2, 1) ? 2 : 1) : (before(2, 0) ? 2 : 0);
+    return {i[first], i[(first + 1) % 3], i[(first + 2) % 3]};
+}
+
 // Clipped polygon of one triangle in intermediate coordinates; false when nothing is left.
-bool setup_polygon(const RasterInput& in, const MeshData& mesh, const ProjectedMesh& projected, std::size_t t,
-                   Setup& s) {
+bool setup_polygon(const RasterInput& in, const MeshData& mesh, const ProjectedMesh& projected,
+                   const std::array<std::int32_t, 3>& idx, Setup& s) {
     std::vector<ScreenVertex>& out = s.screen;
     const Factorization& f = *in.factor;
-    const std::int32_t* idx = &mesh.triangles[3 * t];
     constexpr double corner[3][2] = {{0, 0}, {1, 0}, {0, 1}};
     out.clear();
     const ProjectedVertex* pv[3];
     for (int c = 0; c < 3; ++c) pv[c] = &projected.vertices[static_cast<std::size_t>(idx[c])];
-    if (projected.kept(idx)) {
+    if (projected.kept(idx.data())) {
         for (int c = 0; c < 3; ++c) {
             // Written in place: a vertex built on the stack and copied whole is read back in wider pieces than
             // it was written, which stalls every load (a third of this function's time).
@@ -325,7 +341,7 @@ bool covered_rows(const RasterInput& in, const MeshData& mesh, const ProjectedMe
         for (last = y1 - 1; !edges.row_span(last, f.width, x0, x1);) --last;
         return true;
     }
-    if (!setup_polygon(in, mesh, projected, t, s)) return false;
+    if (!setup_polygon(in, mesh, projected, corners(in, mesh, t), s)) return false;
     double ymin = std::numeric_limits<double>::infinity(), ymax = -ymin;
     double xmin = ymin, xmax = ymax;
     for (const auto& p : s.screen)
@@ -404,9 +420,10 @@ void unit_normal(const Blend<3>& normal, double b1, double b2, float out[3]) {
     normalize3(out);
 }
 
-TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, std::size_t t) {
+// Triangle t of the mesh, from its corners (as its polygon was set up).
+TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, std::size_t t,
+                                 const std::array<std::int32_t, 3>& idx) {
     TriangleShading ts;
-    const std::int32_t* idx = &mesh.triangles[3 * t];
     const bool perspective = in.view->perspective;
     double rgba[3][4], normal[3][3], position[3][3];
     for (int c = 0; c < 3; ++c) {
@@ -477,8 +494,10 @@ bool has_one_colour(const TriangleShading& ts) {
 }
 
 // Kinds Highlight and Everything light the fragments of a span of at least kLitAheadSpan pixels before they are
-// inserted, four at a time (lane by lane as Shader::affine lights one, so each comes out the same): a fragment's
-// lighting is a long chain of square roots and divisions, and four side by side take little longer than one.
+// inserted, four at a time (lane by lane as Shader::affine lights one, so each comes out the same; in perspective,
+// spans of one colour are set up four at a time too, which differs from one by one only by rounding: set_up_lanes):
+// a fragment's lighting is a long chain of square roots and divisions, and four side by side take little longer
+// than one.
 // Lit planes in perspective: scan conversion -31%; the Fig. 4 sphere's spans are shorter and lit one by one.
 constexpr int kLitAheadSpan = 4;
 
@@ -498,6 +517,57 @@ __attribute__((always_inline)) inline bool surface_at(const TriangleShading& ts,
     return ts.colour[3] > 0;
 }
 
+// Perspective spans of one colour (most lit props under Blender's cameras): each group of four fragments' key,
+// direction to the eye and (unless the triangle is flat) normal, set up at once in single precision rather than one
+// by one in double: the Fig. 4 planes' perspective scan conversion -23% of its instructions, -0.04 to -0.09 ms a
+// frame at sampling_rate=1 and -0.15 ms at the default rate (in-process A/B). Images differ from the one-by-one
+// set-up only by rounding (at most 2e-6).
+void set_up_lanes(const TriangleFill& t, double ww, const double val[kAttrs], std::size_t padded, int count, bool flat,
+                  SpanLighting& out) {
+    const TriangleShading& ts = *t.shading;
+    // What the loop reads, converted once and held in locals (the key's store may alias anything).
+    struct Stepped {  // along the span, at fragment i
+        Float4 start, step;
+        Float4 at(Float4 i) const { return start + step * i; }
+    };
+    struct Blended {  // at barycentrics (b1, b2)
+        Float4 v0, d1, d2;
+        Float4 at(Float4 b1, Float4 b2) const { return v0 + b1 * d1 + b2 * d2; }
+    };
+    auto stepped = [](double start, double step) {
+        return Stepped{splat(static_cast<float>(start)), splat(static_cast<float>(step))};
+    };
+    const Stepped w = stepped(ww, t.w.vx), key_w = stepped(val[0], t.attr[0].vx), b1_w = stepped(val[1], t.attr[1].vx),
+                  b2_w = stepped(val[2], t.attr[2].vx);
+    Blended to_eye[3], normal[3];
+    for (int q = 0; q < 3; ++q) {
+        const Blend<3>& p = ts.position;
+        const Blend<3>& n = ts.normal;
+        to_eye[q] = {splat(static_cast<float>(t.in->view->eye[q] - p.v0[q])), splat(static_cast<float>(-p.d1[q])),
+                     splat(static_cast<float>(-p.d2[q]))};
+        normal[q] = {splat(static_cast<float>(n.v0[q])), splat(static_cast<float>(n.d1[q])),
+                     splat(static_cast<float>(n.d2[q]))};
+    }
+    const int visible = ts.colour[3] > 0 ? -1 : 0;
+    const Int4 shown{visible, visible, visible, visible};
+    const Float4 last = splat(static_cast<float>(count));
+    for (std::size_t first = 0; first < padded; first += 4) {
+        const Float4 i = Float4{0, 1, 2, 3} + splat(static_cast<float>(first));
+        const Float4 w_i = w.at(i);
+        const Int4 in_front = w_i > splat(0.0f);
+        const Float4 inv = in_front ? splat(1.0f) / w_i : splat(1.0f);
+        const Float4 key = key_w.at(i) * inv, b1 = b1_w.at(i) * inv, b2 = b2_w.at(i) * inv;
+        const Int4 valid = in_front & (i < last) & shown;
+        const std::size_t group = 3 * (first >> 2);
+        for (int q = 0; q < 3; ++q) {
+            out.to_eye[group + q] = to_eye[q].at(b1, b2);
+            if (!flat) out.normal[group + q] = normal[q].at(b1, b2);
+        }
+        for (int lane = 0; lane < 4; ++lane) out.valid[first + static_cast<std::size_t>(lane)] = valid[lane] != 0;
+        std::memcpy(&out.key[first], &key, sizeof key);
+    }
+}
+
 template <bool Perspective, Varying Kind>
 void light_span(const TriangleFill& t, double ww, const double* interpolants, int count, SpanLighting& out) {
     const TriangleShading& ts = *t.shading;
@@ -509,24 +579,29 @@ void light_span(const TriangleFill& t, double ww, const double* interpolants, in
     // A flat triangle's normal and a triangle's one colour are the same in every lane: not stored per fragment.
     const bool flat = has_flat_normal<Kind>(ts), one_colour = has_one_colour<Kind>(ts);
     const Float4 colour{ts.colour[0], ts.colour[1], ts.colour[2], ts.colour[3]};
-    // Per fragment, as the insertion steps through them: the barycentrics, the straight colour, and the
-    // unnormalised normal and direction to the eye, lane by lane.
-    for (std::size_t i = 0; i < padded; ++i) {
-        const bool in_front = !Perspective || ww > 0;
-        const double inv = Perspective && in_front ? 1.0 / ww : 1.0;
-        const double b1 = val[1] * inv, b2 = val[2] * inv;
-        out.key[i] = static_cast<float>(val[0] * inv);
-        for (int q = 0; q < kAttrs; ++q) val[q] += t.attr[q].vx;
-        if constexpr (Perspective) ww += t.w.vx;
-        Float4 straight;
-        float normal[3], to_eye[3] = {0, 0, 0};
-        const bool opaque_enough = surface_at<Perspective, Kind>(ts, *t.in->view, b1, b2, straight, normal, to_eye);
-        out.valid[i] = opaque_enough && in_front && i < static_cast<std::size_t>(count);
-        if (!one_colour) out.straight[i] = straight;
-        const std::size_t lane = i & 3, group = 3 * (i >> 2);
-        for (int q = 0; q < 3; ++q) {
-            if (!flat) out.normal[group + q][lane] = normal[q];
-            if constexpr (Perspective) out.to_eye[group + q][lane] = to_eye[q];
+    if (Perspective && one_colour) {
+        set_up_lanes(t, ww, val, padded, count, flat, out);
+    } else {
+        // Per fragment, as the insertion steps through them: the barycentrics, the straight colour, and the
+        // unnormalised normal and direction to the eye, lane by lane.
+        for (std::size_t i = 0; i < padded; ++i) {
+            const bool in_front = !Perspective || ww > 0;
+            const double inv = Perspective && in_front ? 1.0 / ww : 1.0;
+            const double b1 = val[1] * inv, b2 = val[2] * inv;
+            out.key[i] = static_cast<float>(val[0] * inv);
+            for (int q = 0; q < kAttrs; ++q) val[q] += t.attr[q].vx;
+            if constexpr (Perspective) ww += t.w.vx;
+            Float4 straight;
+            float normal[3], to_eye[3] = {0, 0, 0};
+            const bool opaque_enough =
+                surface_at<Perspective, Kind>(ts, *t.in->view, b1, b2, straight, normal, to_eye);
+            out.valid[i] = opaque_enough && in_front && i < static_cast<std::size_t>(count);
+            if (!one_colour) out.straight[i] = straight;
+            const std::size_t lane = i & 3, group = 3 * (i >> 2);
+            for (int q = 0; q < 3; ++q) {
+                if (!flat) out.normal[group + q][lane] = normal[q];
+                if constexpr (Perspective) out.to_eye[group + q][lane] = to_eye[q];
+            }
         }
     }
     Float4 flat_normal[3] = {splat(ts.unit_normal[0]), splat(ts.unit_normal[1]), splat(ts.unit_normal[2])};
@@ -746,8 +821,9 @@ RasterCounts rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& work
             if (n + kAhead < end) prefetch_vertices(meshes, projected, drawn[bucket[n + kAhead]]);
             const DrawnTriangle& d = drawn[bucket[n]];
             const MeshData& mesh = *meshes[d.mesh];
-            if (!setup_polygon(in, mesh, projected[d.mesh], d.triangle, setup)) continue;
-            const TriangleShading ts = triangle_shading(in, mesh, d.triangle);
+            const std::array<std::int32_t, 3> idx = corners(in, mesh, d.triangle);
+            if (!setup_polygon(in, mesh, projected[d.mesh], idx, setup)) continue;
+            const TriangleShading ts = triangle_shading(in, mesh, d.triangle, idx);
             for (std::size_t v = 1; v + 1 < poly.size(); ++v)
                 rasterize_triangle(in, ts, poly[0], poly[v], poly[v + 1], row_begin, row_end, zlists, f.width,
                                    setup.span);
