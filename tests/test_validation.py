@@ -72,6 +72,28 @@ def test_bad_camera_matrices():
         hsw.Camera(EYE4, np.full((4, 4), np.inf), 8, 8)
 
 
+@pytest.mark.parametrize(("options", "message"), [
+    ({"near": 5, "far": 5}, "less than far"),
+    ({"near": 20, "far": 10}, "less than far"),
+    ({"near": 0}, "near distance must be > 0"),
+    ({"near": -1}, "near distance must be > 0"),
+    ({"near": float("nan")}, "near must be finite"),
+    ({"fov_degrees": 180}, "between 0 and 180"),
+    ({"fov_degrees": -20}, "between 0 and 180"),
+    ({"fov_degrees": "wide"}, "must be a number"),
+    ({"fov_degrees": None}, "needs fov_degrees"),
+    ({"ortho_scale": 0}, "ortho_scale .* must be > 0"),
+    ({"ortho_scale": -5}, "ortho_scale .* must be > 0"),
+    ({"ortho_scale": 10, "near": 5, "far": 5}, "less than far"),
+])
+def test_bad_look_at_cameras(options, message):
+    # Each of these divided by zero, made a mirrored or degenerate camera, or raised TypeError before.
+    with pytest.raises(ValueError, match=message):
+        hsw.Camera.look_at((0, -50, 0), (0, 0, 0), width=32, height=32, **options)
+    # An orthographic camera may see behind its position (Blender's clip start may be negative there).
+    assert not hsw.Camera.look_at((0, -50, 0), (0, 0, 0), ortho_scale=10, near=-100, far=10).is_perspective
+
+
 def test_bad_settings():
     scene = hsw.Scene(volume=hsw.Volume(np.ones((4, 4, 4), np.uint8), EYE4))
     camera = _camera()

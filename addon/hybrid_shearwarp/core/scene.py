@@ -45,6 +45,16 @@ def _vector3(value: object, name: str, *, unit: bool = False) -> np.ndarray:
     return v
 
 
+def _finite_number(value: object, name: str) -> float:
+    try:
+        number = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(number):
+        raise ValueError(f"{name} must be finite, got {number}")
+    return number
+
+
 def _color(value: object, name: str, channels: int) -> tuple[float, ...]:
     v = np.array(value, dtype=np.float64).reshape(-1)
     if v.shape != (channels,) or not np.isfinite(v).all():
@@ -236,9 +246,9 @@ class Light:
         if min(c) < 0:
             raise ValueError(f"Light.color must be >= 0, got {c}")
         object.__setattr__(self, "color", c)
-        intensity = float(intensity)
-        if not np.isfinite(intensity) or intensity < 0:
-            raise ValueError(f"Light.intensity must be a finite number >= 0, got {intensity}")
+        intensity = _finite_number(intensity, "Light.intensity")
+        if intensity < 0:
+            raise ValueError(f"Light.intensity must be >= 0, got {intensity}")
         object.__setattr__(self, "intensity", intensity)
 
 
@@ -505,6 +515,22 @@ class Camera:
         """A convenience camera: perspective with a horizontal ``fov_degrees``, or orthographic when
         ``ortho_scale`` (the width of the view in world units, as Blender's) is given."""
         width, height = _image_size(width, height)
+        near, far = _finite_number(near, "look_at: near"), _finite_number(far, "look_at: far")
+        if not near < far:
+            raise ValueError(f"look_at: near ({near}) must be less than far ({far})")
+        if ortho_scale is not None:
+            ortho_scale = _finite_number(ortho_scale, "look_at: ortho_scale")
+            if ortho_scale <= 0:
+                raise ValueError(f"look_at: ortho_scale (the view's width in world units) must be > 0, "
+                                 f"got {ortho_scale}")
+        elif fov_degrees is None:
+            raise ValueError("look_at needs fov_degrees (a perspective camera) or ortho_scale (an orthographic one)")
+        else:
+            fov_degrees = _finite_number(fov_degrees, "look_at: fov_degrees")
+            if not 0 < fov_degrees < 180:
+                raise ValueError(f"look_at: fov_degrees must be between 0 and 180, got {fov_degrees}")
+            if near <= 0:
+                raise ValueError(f"look_at: a perspective camera's near distance must be > 0, got {near}")
         e, t = _vector3(eye, "eye"), _vector3(target, "target")
         u = _vector3(up, "up", unit=True)
         forward = t - e
@@ -527,7 +553,7 @@ class Camera:
             proj[0, 0], proj[1, 1] = 1 / half_w, 1 / half_h
             proj[2, 2], proj[2, 3], proj[3, 3] = -2 / (far - near), -(far + near) / (far - near), 1.0
         else:
-            half = np.tan(np.radians(float(fov_degrees)) / 2)
+            half = np.tan(np.radians(fov_degrees) / 2)
             half_w, half_h = (half, half / aspect) if aspect >= 1 else (half * aspect, half)
             proj[0, 0], proj[1, 1] = 1 / half_w, 1 / half_h
             proj[2, 2], proj[2, 3] = -(far + near) / (far - near), -2 * far * near / (far - near)
