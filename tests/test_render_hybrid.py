@@ -204,6 +204,25 @@ def test_eye_inside_a_room_sees_its_walls_everywhere():
         assert psnr(image, reference) > 34.0
 
 
+@pytest.mark.parametrize("height", [1.0, 0.01])
+def test_highlights_close_to_the_eye_match_the_reference(height):
+    # A 2000-unit lit plane seen from just above it, the highlight a few heights ahead: there the direction to the
+    # eye is tiny beside the triangle's size, and setting it up in single precision lit it 5% off at height 0.01.
+    plane = shapes.quad((-1000, -1000, 0), (2000, 0, 0), (0, 2000, 0), (0.8, 0.7, 0.6, 1.0))
+    camera = hsw.Camera.look_at((0, 0, height), (0, 40 * height, 0), width=96, height=72, fov_degrees=70,
+                                near=0.01 * height, far=5000)
+    scene = hsw.Scene(meshes=[plane], lights=[hsw.Light((0.0, 1.0, 0.3))],
+                      material=hsw.Material(specular=1.0, shininess=8))
+    image, reference = hsw.render(scene, camera), hsw.render_reference(scene, camera)
+    pad = np.pad(reference, ((2, 2), (2, 2), (0, 0)), constant_values=np.nan)
+    neighbours = np.stack([pad[dy:dy + 72, dx:dx + 96, 3] for dy in range(5) for dx in range(5)])
+    interior = np.all(neighbours == reference[..., 3], axis=0) & (reference[..., 3] > 0)
+    assert interior.sum() > 3000 and reference[..., :3].max() > 1.0
+    # Measured 1.8e-3 at both heights (the warp's interpolation of the highlight); 0.069 at 0.01 when every span
+    # was set up in single precision.
+    assert np.abs(image - reference)[interior].max() < 3e-3
+
+
 def test_meshes_without_volume_and_empty_scene():
     camera = orbit_camera(np.zeros(3), 6.0, (0.2, -1.0, 0.3), True, 64, 3.0)
     image = hsw.render(hsw.Scene(meshes=[shapes.uv_sphere((0, 0, 0), 1.0, (1, 0, 0, 1))]), camera)

@@ -81,6 +81,7 @@ def test_bad_camera_matrices():
     ({"fov_degrees": 180}, "between 0 and 180"),
     ({"fov_degrees": -20}, "between 0 and 180"),
     ({"fov_degrees": "wide"}, "must be a number"),
+    ({"near": 10**400}, "must be a number"),
     ({"fov_degrees": None}, "needs fov_degrees"),
     ({"ortho_scale": 0}, "ortho_scale .* must be > 0"),
     ({"ortho_scale": -5}, "ortho_scale .* must be > 0"),

@@ -396,7 +396,23 @@ struct TriangleShading {
     // every fragment would blend it (opacity clamped to 1). Never with a texture.
     bool one_colour = false;
     float colour[4] = {0, 0, 0, 0};
+    // In perspective, whether its spans may be set up in single precision (see set_up_lanes).
+    bool single_precision = false;
 };
+
+// Whether a perspective triangle's spans may be set up in single precision (set_up_lanes). There the direction to the
+// eye comes out of terms as long as the triangle's size and its corner's distance from the eye, each rounded to about
+// 6e-8 of itself, while the direction may be as short as the eye's distance from the triangle's plane: kept to
+// within 16 times that (a relative error below 1e-6). A large triangle seen from close by or nearly edge on is set
+// up one fragment at a time in double (a 2000-unit plane 0.01 units below the eye was lit 1% off, in a test).
+bool single_precision_suffices(const TriangleShading& ts, const CameraView& view) {
+    const Blend<3>& p = ts.position;
+    const Vec3 to_corner = view.eye - Vec3{p.v0[0], p.v0[1], p.v0[2]};
+    const Vec3 d1{p.d1[0], p.d1[1], p.d1[2]}, d2{p.d2[0], p.d2[1], p.d2[2]};
+    const Vec3 n = cross(d1, d2);
+    const double distance = std::fabs(dot(n, to_corner)) / length(n);  // NaN for a degenerate triangle: false
+    return length(to_corner) + length(d1) + length(d2) <= 16 * distance;
+}
 
 // The straight colour and opacity at barycentrics (b1, b2) of a triangle whose colour varies: its corners' colours
 // blended (opacity clamped to 1), times its texture there. False where the fragment is fully transparent.
@@ -455,6 +471,7 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
     }
     ts.normal.set(normal);
     ts.position.set(position);
+    ts.single_precision = perspective && single_precision_suffices(ts, *in.view);
     if (!mesh.lit || (!perspective && ts.normal.constant())) {
         if (mesh.lit) {
             const Vec3 n = normalized({ts.normal.v0[0], ts.normal.v0[1], ts.normal.v0[2]});
@@ -520,8 +537,9 @@ __attribute__((always_inline)) inline bool surface_at(const TriangleShading& ts,
 // Perspective spans of one colour (most lit props under Blender's cameras): each group of four fragments' key,
 // direction to the eye and (unless the triangle is flat) normal, set up at once in single precision rather than one
 // by one in double: the Fig. 4 planes' perspective scan conversion -23% of its instructions, -0.04 to -0.09 ms a
-// frame at sampling_rate=1 and -0.15 ms at the default rate (in-process A/B). Images differ from the one-by-one
-// set-up only by rounding (at most 2e-6).
+// frame at sampling_rate=1 and -0.15 ms at the default rate (in-process A/B). For the triangles it takes
+// (single_precision_suffices), images differ from the one-by-one set-up by rounding only (at most 2e-6 in the tests'
+// and the benchmarks' scenes).
 void set_up_lanes(const TriangleFill& t, double ww, const double val[kAttrs], std::size_t padded, int count, bool flat,
                   SpanLighting& out) {
     const TriangleShading& ts = *t.shading;
@@ -579,7 +597,7 @@ void light_span(const TriangleFill& t, double ww, const double* interpolants, in
     // A flat triangle's normal and a triangle's one colour are the same in every lane: not stored per fragment.
     const bool flat = has_flat_normal<Kind>(ts), one_colour = has_one_colour<Kind>(ts);
     const Float4 colour{ts.colour[0], ts.colour[1], ts.colour[2], ts.colour[3]};
-    if (Perspective && one_colour) {
+    if (Perspective && one_colour && ts.single_precision) {
         set_up_lanes(t, ww, val, padded, count, flat, out);
     } else {
         // Per fragment, as the insertion steps through them: the barycentrics, the straight colour, and the
