@@ -404,7 +404,8 @@ struct TriangleShading {
 // eye comes out of terms as long as the triangle's size and its corner's distance from the eye, each rounded to about
 // 6e-8 of itself, while the direction may be as short as the eye's distance from the triangle's plane: kept to
 // within 16 times that (a relative error below 1e-6). A large triangle seen from close by or nearly edge on is set
-// up one fragment at a time in double (a 2000-unit plane 0.01 units below the eye was lit 1% off, in a test).
+// up one fragment at a time in double (a 2000-unit plane 0.01 units below the eye had its direction to the eye 1.3%
+// off and its highlight 0.07 off the reference's: tests/test_render_hybrid.py).
 bool single_precision_suffices(const TriangleShading& ts, const CameraView& view) {
     const Blend<3>& p = ts.position;
     const Vec3 to_corner = view.eye - Vec3{p.v0[0], p.v0[1], p.v0[2]};
