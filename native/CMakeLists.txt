@@ -12,7 +12,7 @@ find_package(Threads REQUIRED)
 
 add_library(hsw_core STATIC
   src/parallel.cpp src/volume.cpp src/classify.cpp src/rle.cpp src/shade.cpp src/factor.cpp src/zlist.cpp src/raster.cpp
-  src/mesh.cpp src/clip.cpp src/composite.cpp src/warp.cpp src/render.cpp src/reference.cpp)
+  src/mesh.cpp src/texture.cpp src/clip.cpp src/composite.cpp src/warp.cpp src/render.cpp src/reference.cpp)
 target_include_directories(hsw_core PUBLIC include)
 target_link_libraries(hsw_core PUBLIC Threads::Threads)
 target_compile_options(hsw_core PRIVATE -Wall -Wextra $<$<CONFIG:Release>:-O3>)

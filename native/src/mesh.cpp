@@ -41,8 +41,10 @@ private:
 void find_solids(const MeshData& mesh, std::vector<std::int8_t>& orientation, std::vector<std::uint32_t>& part_of) {
     orientation.clear(), part_of.clear();
     const std::size_t m = mesh.triangle_count(), n = mesh.vertex_count();  // point numbers lie in [0, n)
-    // A solid needs at least a tetrahedron. Edges are counted in 32 bits below.
-    if (m < 4 || 3 * m > std::numeric_limits<std::uint32_t>::max() / 2) return;
+    // A solid needs at least a tetrahedron. Edges are counted in 32 bits below, and filed under a point number
+    // shifted left by one bit.
+    constexpr std::size_t kMax32 = std::numeric_limits<std::uint32_t>::max();
+    if (m < 4 || 3 * m > kMax32 || n > kMax32 / 2) return;
     // The surface's topology is over its points: the vertices themselves, or the points they stand for.
     std::vector<std::int32_t> mapped;  // each triangle corner's point, where vertices name points
     if (!mesh.points.empty()) {
@@ -138,27 +140,6 @@ void find_solids(const MeshData& mesh, std::vector<std::int8_t>& orientation, st
 }
 
 }  // namespace
-
-void Texture::validate() {
-    const std::string which = "mesh texture";
-    if (width < 1 || height < 1 || width > kMaxSide || height > kMaxSide)
-        throw std::invalid_argument(which + ": size " + std::to_string(width) + "x" + std::to_string(height) +
-                                    " is out of range (1 to " + std::to_string(kMaxSide) + " per side)");
-    if (texels.size() != 4 * static_cast<std::size_t>(width) * static_cast<std::size_t>(height))
-        throw std::invalid_argument(which + ": needs 4 channels per texel");
-    opaque = true;
-    for (std::size_t i = 0; i < texels.size(); i += 4) {
-        const float alpha = texels[i + 3];
-        for (int c = 0; c < 4; ++c)
-            if (!std::isfinite(texels[i + c]) || texels[i + c] < 0 || (c == 3 && alpha > 1))
-                throw std::invalid_argument(which + ": texels must be finite and >= 0, with alpha in [0, 1]");
-        opaque = opaque && alpha >= 1;
-        for (int c = 0; c < 3; ++c) texels[i + c] *= alpha;
-    }
-    // Clipped, a texture fades to its outside beyond [0, 1].
-    if (extension == TextureExtension::Clip && outside[3] < 1) opaque = false;
-    if (!opacity) opaque = true;
-}
 
 void MeshData::validate() {
     const std::string which = "mesh";

@@ -472,7 +472,8 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
     }
     ts.normal.set(normal);
     ts.position.set(position);
-    ts.single_precision = perspective && single_precision_suffices(ts, *in.view);
+    // Only lit spans of one colour are set up four at a time (light_span).
+    ts.single_precision = perspective && mesh.lit && one_colour && single_precision_suffices(ts, *in.view);
     if (!mesh.lit || (!perspective && ts.normal.constant())) {
         if (mesh.lit) {
             const Vec3 n = normalized({ts.normal.v0[0], ts.normal.v0[1], ts.normal.v0[2]});
