@@ -327,6 +327,33 @@ def test_flat_shaded_solids_are_culled_too(demo):
     np.testing.assert_array_equal(image, hsw.render(scene, exported.camera, **exported.settings))
 
 
+def test_textured_solids_are_culled_too(demo):
+    # A flat cube printed with an opaque image: its triangles index corners (they carry the UVs), each naming its
+    # point, so it is still a closed solid and loses its back faces.
+    demo.plane.hide_render = demo.sphere.hide_render = True
+    bpy.ops.mesh.primitive_cube_add(size=1.0)
+    cube_object = bpy.context.active_object
+    image = bpy.data.images.new("Print", 2, 2, alpha=False)
+    image.pixels.foreach_set(np.tile((0.9, 0.5, 0.1, 1.0), 4).astype(np.float32))
+    material = _material(PRINCIPLED)
+    tree = material.node_tree
+    node = tree.nodes.new("ShaderNodeTexImage")
+    node.image = image
+    tree.links.new(node.outputs["Color"], tree.nodes["Principled BSDF"].inputs["Base Color"])
+    cube_object.data.materials.append(material)
+    exported = _export()
+    (cube,) = _textured(exported)
+    assert cube.points is not None
+    stats: dict = {}
+    image = hsw.render(exported.scene, exported.camera, stats=stats, **exported.settings)
+    assert stats["triangles_culled"] > 0
+    whole = hsw.Mesh(cube.vertices, cube.triangles, cube.colors, normals=cube.normals, lit=cube.lit, uvs=cube.uvs,
+                     texture=cube.texture)
+    scene = hsw.Scene(volume=exported.scene.volume, transfer=exported.scene.transfer, meshes=[whole],
+                      lights=exported.scene.lights, shading=exported.scene.shading)
+    np.testing.assert_array_equal(image, hsw.render(scene, exported.camera, **exported.settings))
+
+
 def test_painted_colours_reach_the_image(demo):
     demo.sphere.hide_render = demo.plane.hide_render = True
     demo.volume.hide_render = True

@@ -211,11 +211,11 @@ class MeshCollector:
         # Blender clamps out-of-range material indices to the last slot.
         slots = np.clip(mesh.material_indices, 0, len(surfaces) - 1)
         colors, lit = palette[slots], lit_palette[slots]
-        visible = colors[:, 3] > 0
+        textured = self._add_textured(object_name, mesh, surfaces, slots, world_positions, corner_normals)
+        visible = (colors[:, 3] > 0) & ~textured
+        if not visible.any():  # all textured or invisible: nothing more to file
+            return
         corner_rgba, by_attribute, per_vertex = _attribute_colors(mesh, surfaces, slots)
-        textured = self._add_textured(object_name, mesh, surfaces, slots, visible, lit, colors, world_positions,
-                                      corner_normals)
-        visible &= ~textured
         vertex_normals = _vertex_normals(mesh.corner_verts, corner_normals, len(world_positions))
         # The points corners stand for, where the triangles index corners (read at most once per object).
         needs_points = vertex_normals is None or (by_attribute.any() and not per_vertex)
@@ -245,8 +245,7 @@ class MeshCollector:
                                                            points=corner_points))
 
     def _add_textured(self, object_name: str, mesh: TriangleMesh, surfaces: list[SurfaceColor], slots: np.ndarray,
-                      visible: np.ndarray, lit: np.ndarray, colors: np.ndarray, world_positions: np.ndarray,
-                      corner_normals: np.ndarray) -> np.ndarray:
+                      world_positions: np.ndarray, corner_normals: np.ndarray) -> np.ndarray:
         """Files the triangles whose material takes an image texture under it, indexing the corners they use (which
         carry the UV coordinates); returns which triangles those are."""
         textured = np.zeros(len(slots), bool)
@@ -264,15 +263,14 @@ class MeshCollector:
                 self._warn(f"Object '{object_name}': no {which} for image '{texture.image.name}': read as (0, 0) "
                            "everywhere, as Blender does")
                 uvs = np.zeros((len(mesh.corner_verts), 2), np.float32)
-            for flag in (True, False):
-                keep = triangles & visible & (lit == flag)
-                if not keep.any():
-                    continue
-                corners, renumbered = np.unique(mesh.triangles[keep], return_inverse=True)
-                points = _dense_points(mesh.corner_verts[corners], len(world_positions))
-                self._textured_chunks.setdefault((texture, flag), []).append(
-                    _Chunk(world_positions[mesh.corner_verts[corners]], corner_normals[corners],
-                           renumbered.reshape(-1, 3).astype(np.int32), colors[keep], uvs[corners], points))
+            if not surface.rgba[3] > 0:  # an invisible material draws nothing
+                continue
+            corners, renumbered = np.unique(mesh.triangles[triangles], return_inverse=True)
+            points = _dense_points(mesh.corner_verts[corners], len(world_positions))
+            colors = np.broadcast_to(np.asarray(surface.rgba, np.float32), (np.count_nonzero(triangles), 4))
+            self._textured_chunks.setdefault((texture, surface.lit), []).append(
+                _Chunk(world_positions[mesh.corner_verts[corners]], corner_normals[corners],
+                       renumbered.reshape(-1, 3).astype(np.int32), colors, uvs[corners], points))
         return textured
 
     def _warn(self, message: str) -> None:

@@ -15,13 +15,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.imageio import srgb_to_linear
+from ..core.imageio import decode_srgb_levels
 from ..core.scene import Texture
 from .materials import ImageTexture
 
 MISSING = np.array([[[1.0, 0.0, 1.0, 1.0]]], np.float32)  # what Blender renders for an image it cannot load
-# Byte images hold k / 255: decoding them is a lookup (np.power took 0.6 s of a 2k image).
-_SRGB_BYTES = srgb_to_linear(np.arange(256) / 255.0).astype(np.float32)
 _LINEAR_SPACES = ("ACEScg", "ACES2065-1", "scene_linear")
 _NOT_SRGB_ENCODINGS = ("Log", "ACEScc", "PQ", "HLG")
 
@@ -76,7 +74,7 @@ def _texels(source: ImageTexture, warnings: list[str]) -> tuple[np.ndarray, bool
         if any(encoding in space.name for encoding in _NOT_SRGB_ENCODINGS):
             warnings.append(f"Image '{image.name}': its {space.name} encoding is decoded as sRGB")
         opacity = rgba[..., 3].copy()
-        rgba = _SRGB_BYTES[(rgba * 255 + 0.5).astype(np.uint8)]
+        rgba = decode_srgb_levels((rgba * 255 + 0.5).astype(np.uint8))  # byte images hold k / 255
         rgba[..., 3] = opacity
     np.clip(rgba, 0.0, None, out=rgba)
     np.clip(rgba[..., 3], 0.0, 1.0, out=rgba[..., 3])

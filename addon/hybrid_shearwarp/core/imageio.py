@@ -3,6 +3,7 @@ sRGB transfer function both ways (also for decoding textures)."""
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -18,6 +19,17 @@ def srgb_to_linear(encoded: np.ndarray) -> np.ndarray:
     """The sRGB transfer function's inverse: 8- and 16-bit images hold sRGB-encoded colour."""
     c = np.clip(encoded, 0.0, 1.0)
     return np.where(c <= 0.04045, c / 12.92, np.power((c + 0.055) / 1.055, 2.4))
+
+
+def decode_srgb_levels(levels: np.ndarray) -> np.ndarray:
+    """8- or 16-bit sRGB-encoded values (uint8 or uint16) as linear float32: a lookup in a table of every level
+    (np.power over a 2k byte image took a second)."""
+    return _srgb_table(np.iinfo(levels.dtype).max + 1)[levels]
+
+
+@functools.cache
+def _srgb_table(levels: int) -> np.ndarray:
+    return srgb_to_linear(np.arange(levels) / (levels - 1.0)).astype(np.float32)
 
 
 def save_image(path: str | Path, image: np.ndarray, background: Sequence[float] | None = None) -> Path:

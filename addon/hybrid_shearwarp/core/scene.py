@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _core
-from .imageio import srgb_to_linear
+from .imageio import decode_srgb_levels
 from .linalg import determinant3
 
 SCALAR_DTYPES = (np.uint8, np.uint16, np.int16, np.float32)
@@ -304,10 +304,9 @@ class Texture:
                              "per side: scale it down")
         texels = np.ones(pixels.shape[:2] + (4,), np.float32)  # its own copy; alpha 1 unless given
         if pixels.dtype in (np.uint8, np.uint16):
-            scaled = pixels.astype(np.float32) / np.iinfo(pixels.dtype).max
-            texels[..., :3] = srgb_to_linear(scaled[..., :3])
+            texels[..., :3] = decode_srgb_levels(pixels[..., :3])
             if pixels.shape[2] == 4:
-                texels[..., 3] = scaled[..., 3]
+                texels[..., 3] = pixels[..., 3].astype(np.float32) / np.iinfo(pixels.dtype).max
         elif np.issubdtype(pixels.dtype, np.floating):
             texels[..., :pixels.shape[2]] = pixels
         else:
