@@ -101,8 +101,9 @@ def _corner_colors(mesh: Any, corner_verts: np.ndarray,
         attribute = mesh.color_attributes.get(name or default)
         if attribute is None or attribute.domain not in ("POINT", "CORNER"):
             continue
-        if attribute.name not in read:
-            read[attribute.name] = _corner_values(attribute, corner_verts, "color", 4)
+        if attribute.name not in read:  # colours may be any float; NaN and infinities read as 0, once per mesh
+            values = _corner_values(attribute, corner_verts, "color", 4)
+            read[attribute.name] = np.nan_to_num(values, nan=0.0, posinf=0.0, neginf=0.0)
         colors[name] = read[attribute.name]
         if attribute.domain == "POINT":
             per_point.add(name)
@@ -146,8 +147,7 @@ def _attribute_colors(mesh: TriangleMesh, surfaces: list[SurfaceColor],
         if corner_rgba is None:
             corner_rgba = np.zeros((len(mesh.corner_verts), 4), np.float32)
         corners = mesh.triangles[triangles].ravel()
-        # A missing attribute reads as black, as in Blender; colours may be any float.
-        rgb = np.nan_to_num(values[corners, :3], nan=0.0, posinf=0.0, neginf=0.0) if values is not None else 0.0
+        rgb = values[corners, :3] if values is not None else 0.0  # a missing attribute reads as black, as in Blender
         corner_rgba[corners, :3] = np.maximum(rgb, 0.0) * np.asarray(surface.rgba[:3], np.float32)
         corner_rgba[corners, 3] = surface.rgba[3]
         by_attribute |= triangles
