@@ -156,12 +156,19 @@ def _attribute_colors(mesh: TriangleMesh, surfaces: list[SurfaceColor],
     return corner_rgba, by_attribute, per_vertex
 
 
+def _compacted(ids: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct values of ``ids`` (each in [0, count)) in increasing order, and each id's place among them:
+    what ``np.unique(ids, return_inverse=True)`` gives, in linear time (a 200k-triangle mesh's corners: a sort
+    took 18 ms for every instance)."""
+    used = np.zeros(count, bool)
+    used[ids] = True
+    return np.flatnonzero(used), (np.cumsum(used) - 1)[ids]
+
+
 def _dense_points(vertex_ids: np.ndarray, vertex_count: int) -> np.ndarray:
     """The vertices corners name, numbered 0, 1, ... in order: the points a chunk's corners stand for, numbered
-    within the chunk (loose vertices would number past its corners). Linear, no sort."""
-    used = np.zeros(vertex_count, bool)
-    used[vertex_ids] = True
-    return (np.cumsum(used) - 1)[vertex_ids].astype(np.uint32)
+    within the chunk (loose vertices would number past its corners)."""
+    return _compacted(vertex_ids, vertex_count)[1].astype(np.uint32)
 
 
 def _vertex_normals(corner_verts: np.ndarray, corner_normals: np.ndarray, vertex_count: int) -> np.ndarray | None:
@@ -265,7 +272,7 @@ class MeshCollector:
                 uvs = np.zeros((len(mesh.corner_verts), 2), np.float32)
             if not surface.rgba[3] > 0:  # an invisible material draws nothing
                 continue
-            corners, renumbered = np.unique(mesh.triangles[triangles], return_inverse=True)
+            corners, renumbered = _compacted(mesh.triangles[triangles], len(mesh.corner_verts))
             points = _dense_points(mesh.corner_verts[corners], len(world_positions))
             colors = np.broadcast_to(np.asarray(surface.rgba, np.float32), (np.count_nonzero(triangles), 4))
             self._textured_chunks.setdefault((texture, surface.lit), []).append(
