@@ -596,6 +596,40 @@ def test_projections_are_reported(demo):
     assert any("box projection is read as flat" in w for w in warnings)
 
 
+def test_udim_tiles_and_other_vectors_are_reported(demo):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    image = bpy.data.images.new("Tiled image", 2, 2, float_buffer=True, tiled=True)
+    image.pixels.foreach_set(np.tile(np.float32((0.2, 0.4, 0.6, 1.0)), 4))  # the first tile's pixels
+    obj = _labelled_quad(image)
+    exported = _export()
+    (label,) = _textured(exported)
+    np.testing.assert_allclose(label.texture.texels, np.broadcast_to((0.2, 0.4, 0.6, 1.0), (2, 2, 4)), rtol=1e-6)
+    assert any("'Label'" in w and "'Tiled image'" in w and "UDIM tiles are read as the first tile" in w
+               for w in exported.warnings), exported.warnings
+    tree = obj.data.materials[0].node_tree
+    coordinates = tree.nodes.new("ShaderNodeTexCoord")
+    tree.links.new(coordinates.outputs["Generated"], _image_node(obj).inputs["Vector"])
+    assert any("Vector comes from a Texture Coordinate node, read as the plain UV map" in w
+               for w in _export().warnings)
+    tree.links.new(coordinates.outputs["UV"], _image_node(obj).inputs["Vector"])  # the UV output is the UV map
+    assert not any("Vector comes from" in w for w in _export().warnings)
+
+
+@pytest.mark.parametrize("colour_space", ["Filmic Log", "AgX Log", "ACEScct", "Rec.2100-PQ", "Rec.2100-HLG", "sRGB"])
+def test_byte_images_in_log_and_hdr_encodings_are_decoded_as_srgb_and_reported(demo, colour_space):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    image = bpy.data.images.new("Encoded image", 2, 2, float_buffer=False)
+    image.colorspace_settings.name = colour_space  # before the pixels, as above
+    image.pixels.foreach_set(np.full(16, 0.5, np.float32))  # stored as 128 / 255
+    _labelled_quad(image)
+    exported = _export()
+    (label,) = _textured(exported)
+    np.testing.assert_allclose(label.texture.texels[0, 0, :3], srgb_to_linear(128 / 255), rtol=1e-5)
+    reported = [w for w in exported.warnings if "decoded as sRGB" in w]
+    assert reported == ([] if colour_space == "sRGB" else
+                        [f"Image 'Encoded image': its {colour_space} encoding is decoded as sRGB"])
+
+
 def test_image_textures_reach_the_image(demo):
     demo.sphere.hide_render = demo.plane.hide_render = demo.volume.hide_render = True
     _labelled_quad(_two_row_image())
