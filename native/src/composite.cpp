@@ -178,10 +178,6 @@ struct alignas(64) Scratch {
     std::vector<Interval> a, merged, other;
 };
 
-// What may split a scanline's samples: nothing; fragments only (a hybrid scene's rows, whose fragment keys are at
-// hand, with no clipping: tested without checking for either); or fragments and clipping bounds.
-enum class Splits { None, Fragments, Any };
-
 class Compositor {
 public:
     Compositor(const CompositeInput& in, CompositeBuffers& st)
@@ -197,7 +193,12 @@ public:
     }
 
     void block(int y_begin, int y_end, Scratch& s) {
-        if (in_.rle) slices(y_begin, y_end, s);
+        if (in_.rle) {
+            if (clip_ || in_.zlists)
+                slices<true>(y_begin, y_end, s);
+            else
+                slices<false>(y_begin, y_end, s);
+        }
         if (in_.zlists) remaining_fragments(y_begin, y_end);
     }
 
@@ -304,6 +305,7 @@ private:
         return true;
     }
 
+    template <bool Split>
     void slices(int y_begin, int y_end, Scratch& s) {
         const RleVolume& rle = *in_.rle;
         auto order = [&](std::size_t n) { return f_.sign > 0 ? n : rle.nk - 1 - n; };
@@ -346,48 +348,31 @@ private:
                               nullptr, nullptr};
                 fragments_of_row(y, line.cursor, line.next_key);
                 rows_for(here ? r0 : -1, here ? r1 : -1, s, line.row0, line.row1);
-                // A row without fragments, or whose fragments all lie beyond this slice's samples, and no clipping:
-                // composited as if there were no fragments (every sample of slice k ends at or before key + 0.5,
-                // and the keys along a list only grow), so that its samples need no test. Rows with fragments in
-                // reach test for nothing else (the Fig. 4 planes' share of compositing: 17% fewer instructions
-                // than one kernel testing for clipping too; time within the noise).
-                if (clip_)
-                    scanline<Splits::Any>(line);
-                else if (line.next_key && in_.zlists->row_first_key(y) < key + 0.5f)
-                    scanline<Splits::Fragments>(line);
+                // A row whose fragments all lie beyond this slice's samples, and no clipping: composited as if
+                // there were no fragments (every sample of slice k ends at or before key + 0.5, and the keys
+                // along a list only grow), so that its samples need no test.
+                if (Split && !clip_ && !(in_.zlists->row_first_key(y) < key + 0.5f))
+                    scanline<false>(line);
                 else
-                    scanline<Splits::None>(line);
+                    scanline<Split>(line);
             }
         }
     }
 
-    // Composites one scanline of one slice, splitting samples at what S says may split them.
-    template <Splits S>
+    // Composites one scanline of one slice, splitting samples at fragments and clipping bounds (Split) or not.
+    template <bool Split>
     void scanline(const Scanline& line) {
         if (samples_ == 1 && st_.exponent.empty() && line.m->a_i == 1.0 && line.here && line.key - 0.5f >= key_lo_ &&
             line.key + 0.5f <= key_hi_)
-            unit_scale_scanline<S>(line);
+            unit_scale_scanline<Split>(line);
         else
-            magnified_scanline<S>(line);
-    }
-
-    // Whether a fragment lies before `end` in pixel x's list (next_key: the scanline's), and whether clipping
-    // bounds cut the segment [s0, s1] of pixel p, as far as S lets either happen.
-    template <Splits S>
-    static bool fragment_before(const float* next_key, int x, float end) {
-        if constexpr (S == Splits::None) return false;
-        else if constexpr (S == Splits::Fragments) return next_key[x] < end;
-        else return next_key && next_key[x] < end;
-    }
-    template <Splits S>
-    bool clipped(std::size_t p, float s0, float s1) const {
-        return S == Splits::Any && (clip_->lo[p] > s0 || clip_->hi[p] < s1);
+            magnified_scanline<Split>(line);
     }
 
     // The general case: magnified slices, depth samples between slices, perspective, partial slices at the
     // volume's ends. Magnified slices put many pixels between the same two voxels: their rows are blended once
     // per voxel.
-    template <Splits S>
+    template <bool Split>
     void magnified_scanline(const Scanline& line) {
         const SliceMap& m = *line.m;
         const double inv_ai = 1.0 / m.a_i;
@@ -426,22 +411,22 @@ private:
                     st_.last_slice[p] = n;
                     for (int q = 1; q < samples_ && acc[3] < max_opacity_; ++q) {
                         const float t = q * step_;
-                        composite_sample<S>(acc, before + (sample - before) * splat(t), key - 1.0f + t, step_,
-                                            key_lo_, key_hi_, line, x, p, max_opacity_);
+                        composite_sample<Split>(acc, before + (sample - before) * splat(t), key - 1.0f + t, step_,
+                                                key_lo_, key_hi_, line, x, p, max_opacity_);
                     }
                 }
                 if (whole_slice && samples_ == 1) {
                     // The usual sample: the slice's whole unit segment, so no segment bounds to work out.
                     if (!(sample[3] > 0)) continue;
-                    const bool plain =
-                        !fragment_before<S>(line.next_key, x, key + 0.5f) && !clipped<S>(p, key - 0.5f, key + 0.5f);
+                    const bool plain = !Split || ((!line.next_key || line.next_key[x] >= key + 0.5f) &&
+                                                  (!clip_ || (clip_->lo[p] <= key - 0.5f && clip_->hi[p] >= key + 0.5f)));
                     if (plain)
                         composite_over(acc, st_.exponent.empty() ? sample * splat(table_->factor(sample[3]))
                                                                  : corrected(sample, st_.exponent[p]));
                     else
-                        composite_sample<S>(acc, sample, key, step_, key_lo_, key_hi_, line, x, p, max_opacity_);
+                        composite_sample<Split>(acc, sample, key, step_, key_lo_, key_hi_, line, x, p, max_opacity_);
                 } else if (acc[3] < max_opacity_) {
-                    composite_sample<S>(acc, sample, key, step_, key_lo_, key_hi_, line, x, p, max_opacity_);
+                    composite_sample<Split>(acc, sample, key, step_, key_lo_, key_hi_, line, x, p, max_opacity_);
                 }
                 if (acc[3] >= max_opacity_) st_.mark_opaque(skip, x);
             }
@@ -450,7 +435,7 @@ private:
 
     // The common case of classic shear-warp (one intermediate pixel per voxel, orthographic, a whole slice):
     // every pixel of the scanline has the same bilinear weights and the voxel under pixel x is x + offset.
-    template <Splits S>
+    template <bool Split>
     void unit_scale_scanline(const Scanline& line) {
         const SliceMap& m = *line.m;
         RowCache& row0 = *line.row0;
@@ -470,7 +455,9 @@ private:
         const long long x_first = -offset, x_last = ni - 1 - offset - (wi > 0 ? 1 : 0);
         const Float4 c00 = w0 * u0, c01 = w0 * u1, c10 = w1 * u0, c11 = w1 * u1;
         const OpacityTable& table = *table_;
-        const float* const next_key = line.next_key;  // at hand for every sample's test
+        // What the split test reads, at hand for every sample: the row's next keys (none without props) and clip.
+        const float* const next_key = line.next_key;
+        const KeyIntervals* const clip = clip_;
         for (const Interval& iv : *line.intervals) {
             const int lo = static_cast<int>(std::max<long long>(iv.lo, x_first));
             const int hi = static_cast<int>(std::min<long long>(iv.hi, x_last));
@@ -489,10 +476,12 @@ private:
                 const Float4 sample = c00 * a0 + c01 * a1 + c10 * b0 + c11 * b1;
                 if (!(sample[3] > 0)) continue;
                 Float4& acc = image_row[x];
-                if constexpr (S != Splits::None) {
+                if constexpr (Split) {
                     // Pixels whose segment holds a fragment or a clipping boundary take the general path.
                     const std::size_t p = row_start + static_cast<std::size_t>(x);
-                    if (fragment_before<S>(next_key, x, s1) || clipped<S>(p, s0, s1)) {
+                    const bool fragment = next_key && next_key[x] < s1;
+                    const bool clipped = clip && (clip->lo[p] > s0 || clip->hi[p] < s1);
+                    if (fragment || clipped) {
                         split_sample(acc, sample, s0, s1, 1.0f, exponent_, line, x, p, max_opacity);
                         if (acc[3] >= max_opacity) st_.mark_opaque(skip, x);
                         continue;
@@ -505,7 +494,7 @@ private:
     }
 
     // One sample standing for keys [centre - step / 2, centre + step / 2] within the volume's [lo, hi].
-    template <Splits S>
+    template <bool Split>
     void composite_sample(Float4& acc, Float4 sample, float centre, float step, float lo, float hi,
                           const Scanline& line, int x, std::size_t p, float max_opacity) {
         const bool per_pixel = !st_.exponent.empty();
@@ -514,8 +503,9 @@ private:
         const float a = std::max(centre - 0.5f * step, lo), b = std::min(centre + 0.5f * step, hi);
         if (!(b > a)) return;
         const bool full = b - a >= step;
-        if constexpr (S != Splits::None) {
-            if (full && !fragment_before<S>(line.next_key, x, b) && S != Splits::Any)
+        if constexpr (Split) {
+            const bool fragment_inside = line.next_key && line.next_key[x] < b;
+            if (full && !fragment_inside && !clip_)
                 composite_over(acc, per_pixel ? corrected(sample, e) : sample * splat(table_->factor(sample[3])));
             else
                 split_sample(acc, sample, a, b, step, e, line, x, p, max_opacity);
