@@ -11,8 +11,9 @@ from mathutils import Matrix
 
 import hybrid_shearwarp as hsw
 from addon_helpers import image_pixels
-from hybrid_shearwarp.blender import volumes
+from hybrid_shearwarp.blender import export, volumes
 from hybrid_shearwarp.blender.export import export_scene
+from hybrid_shearwarp.blender.meshes import triangulate
 from hybrid_shearwarp.core.imageio import srgb_to_linear
 
 
@@ -266,8 +267,10 @@ def test_a_colour_attribute_node_reads_the_attribute_it_names(demo):
     np.testing.assert_allclose(painted.colors[np.unique(painted.triangles), :3], 0.5)
 
 
-def test_objects_sharing_a_mesh_read_what_their_own_materials_need(demo):
+def test_objects_sharing_a_mesh_read_what_their_own_materials_need(demo, monkeypatch):
     # One mesh, two objects: the second's object-linked material reads the colour attribute, the first's does not.
+    triangulated = []
+    monkeypatch.setattr(export, "triangulate", lambda mesh: triangulated.append(mesh.name) or triangulate(mesh))
     demo.sphere.hide_render = demo.plane.hide_render = True
     plain = _coloured_quad("CORNER", "FLOAT_COLOR")
     plain.data.materials.append(_material("ShaderNodeBsdfDiffuse", Color=(0.5, 0.5, 0.5, 1.0)))
@@ -280,6 +283,8 @@ def test_objects_sharing_a_mesh_read_what_their_own_materials_need(demo):
     colours = meshes["lit surfaces, colour attributes"]
     used = np.unique(colours.triangles)
     assert {tuple(c) for c in colours.colors[used]} == {(1.0, 0.0, 0.0, 1.0), (0.0, 0.0, 1.0, 1.0)}
+    assert len(meshes["lit surfaces"].triangles) == 3  # the plain object, flat grey
+    assert triangulated == ["Painted"]  # once for both objects
 
 
 def test_byte_colour_attributes_are_read_scene_linear(demo):

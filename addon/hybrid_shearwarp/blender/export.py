@@ -34,7 +34,7 @@ from ..core.linalg import determinant3, inverse_transpose3
 from ..core.scene import Camera, CuttingPlane, Light, Scene, TransferFunction, Volume
 from .errors import SceneError
 from .materials import world_color
-from .meshes import MeshCollector, TriangleMesh, triangulate
+from .meshes import MeshCollector, TriangleMesh, triangulate, with_attributes
 from .transfer import transfer_from_settings
 from .volumes import dense_grid_of
 
@@ -123,7 +123,8 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
     camera = _export_camera(depsgraph, camera_object.evaluated_get(depsgraph), layout)
     hidden = _render_hidden_test(scene) if depsgraph.mode == "VIEWPORT" else (lambda instance: False)
     collector = MeshCollector()
-    triangulated: dict[tuple[int, tuple[str, ...], tuple[str, ...]], TriangleMesh] = {}
+    geometry: dict[int, TriangleMesh] = {}  # per mesh datablock
+    triangulated: dict[tuple[int, tuple[str, ...], tuple[str, ...]], TriangleMesh] = {}  # and what is read of it
     volume_names: list[str] = []
     planes: dict[tuple[float, ...], CuttingPlane] = {}
     lights: list[_LightSource] = []
@@ -147,7 +148,9 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
             # Only the colour attributes and UV maps the object's materials read are read.
             key = (obj.data.as_pointer(), collector.color_attributes(materials), collector.uv_maps(materials))
             if key not in triangulated:
-                triangulated[key] = triangulate(obj.data, colors=key[1], uv_maps=key[2])
+                if key[0] not in geometry:
+                    geometry[key[0]] = triangulate(obj.data)
+                triangulated[key] = with_attributes(obj.data, geometry[key[0]], key[1], key[2])
             collector.add(owner.name, triangulated[key], matrix_world, materials)
         elif role == "VOLUME":
             volume_names.append(owner.name)

@@ -11,7 +11,7 @@ each corner's UV coordinates (textured triangles index corners).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -39,9 +39,9 @@ class TriangleMesh:
     corner_uvs: dict[str, np.ndarray] = field(default_factory=dict)  # UV map ("": active render one) -> (L, 2)
 
 
-def triangulate(mesh: Any, colors: tuple[str, ...] = (), uv_maps: tuple[str, ...] = ()) -> TriangleMesh:
-    """Read an (evaluated) mesh with ``foreach_get`` only: no per-element Python; with it the colour attributes and
-    UV maps named (those it has)."""
+def triangulate(mesh: Any) -> TriangleMesh:
+    """Read an (evaluated) mesh's triangles and their corners with ``foreach_get`` only: no per-element Python. No
+    colour attributes or UV maps: ``with_attributes`` adds those a use of the mesh needs."""
     mesh.calc_loop_triangles()
     n_verts, n_corners, n_tris = len(mesh.vertices), len(mesh.loops), len(mesh.loop_triangles)
     if n_tris == 0:
@@ -65,10 +65,19 @@ def triangulate(mesh: Any, colors: tuple[str, ...] = (), uv_maps: tuple[str, ...
         triangle_faces = np.empty(n_tris, np.int32)
         mesh.loop_triangle_polygons.foreach_get("value", triangle_faces)
         material_indices = per_face[triangle_faces]
-    corner_colors, point_colors = _corner_colors(mesh, corner_verts, colors)
     return TriangleMesh(positions.reshape(-1, 3), corner_verts, corner_normals.reshape(-1, 3),
-                        triangles.reshape(-1, 3), material_indices, corner_colors, point_colors,
-                        _corner_uvs(mesh, corner_verts, uv_maps))
+                        triangles.reshape(-1, 3), material_indices)
+
+
+def with_attributes(mesh: Any, triangulated: TriangleMesh, colors: tuple[str, ...],
+                    uv_maps: tuple[str, ...]) -> TriangleMesh:
+    """The mesh's triangulation with the colour attributes and UV maps named (those it has): objects sharing a mesh
+    whose own materials read different ones triangulate it once."""
+    if not (colors or uv_maps) or not len(triangulated.triangles):
+        return triangulated
+    corner_colors, point_colors = _corner_colors(mesh, triangulated.corner_verts, colors)
+    return replace(triangulated, corner_colors=corner_colors, point_colors=point_colors,
+                   corner_uvs=_corner_uvs(mesh, triangulated.corner_verts, uv_maps))
 
 
 def _corner_uvs(mesh: Any, corner_verts: np.ndarray, names: tuple[str, ...]) -> dict[str, np.ndarray]:
