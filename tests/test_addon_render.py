@@ -101,6 +101,12 @@ def test_world_colour_is_the_background_unless_film_is_transparent(demo):
     corner = image_pixels()[0, 0]
     np.testing.assert_allclose(corner, (0.1, 0.2, 0.05, 1.0), atol=1e-6)
     assert np.all(image_pixels()[..., 3] == 1.0)
+    # Everywhere: the render over the world colour ("over" with premultiplied colour).
+    exported = export_scene(bpy.context.evaluated_depsgraph_get())
+    rendered = hsw.render(exported.scene, exported.camera, **exported.settings)
+    expected = rendered[..., :3] + (1.0 - rendered[..., 3:]) * np.float32((0.1, 0.2, 0.05))
+    assert (rendered[..., 3] > 0.5).any() and (rendered[..., 3] < 0.01).any()  # covered and uncovered pixels
+    np.testing.assert_allclose(image_pixels()[..., :3], expected, rtol=1e-6, atol=1e-7)
 
 
 @pytest.mark.parametrize("crop", [True, False])
