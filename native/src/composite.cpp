@@ -24,24 +24,54 @@ inline float bits_to_float(std::int32_t i) {
     return f;
 }
 
-// 1 - (1 - a) ** e for a in [0, 1] and e > 0, to about 2e-6, with polynomial log2 and exp2 (no libm call in
-// the innermost loop; exact for e == 1).
-inline float fast_opacity(float a, float e) {
-    if (a >= 1.0f) return 1.0f;
-    if (e == 1.0f) return a;
-    const float x = 1.0f - a;  // in [2^-24, 1]
+// log2(x) for x in (0, 1], in double precision at compile time (for the table below).
+constexpr double log2_of(double x) {
+    int exponent = 0;
+    for (; x < 1.0; x *= 2.0) --exponent;  // x in [1, 2)
+    // log2(x) = 2 / ln 2 * atanh(z), z = (x - 1) / (x + 1) in [0, 1/3): 20 odd terms reach double precision.
+    const double z = (x - 1.0) / (x + 1.0), z2 = z * z;
+    double sum = 0.0, power = z;
+    for (int k = 1; k < 40; k += 2, power *= z2) sum += power / k;
+    return exponent + sum * 2.8853900817779268;
+}
+
+// log2(1 - a) at a = n * kLogStep, n = 0 .. kLogSize + 1, for linear interpolation on [0, kLogTop]. Samples'
+// opacities per unit length are mostly well under 0.9; there a lookup replaces the series' division, the longest
+// step of a perspective sample's correction (compositing -5.5% at the default rate). The curve is steep near
+// a = 1, so higher opacities take the series.
+constexpr int kLogSize = 1024;
+constexpr float kLogTop = 0.9f;
+constexpr double kLogStep = double(kLogTop) / kLogSize;
+constexpr std::array<float, kLogSize + 2> log2_transmittance_table() {
+    std::array<float, kLogSize + 2> table{};
+    for (int n = 0; n <= kLogSize + 1; ++n) table[n] = static_cast<float>(log2_of(1.0 - n * kLogStep));
+    return table;
+}
+constexpr std::array<float, kLogSize + 2> kLog2Transmittance = log2_transmittance_table();
+
+// log2(1 - a) for a in [0, 1): from the table for a <= kLogTop (1 - (1 - a) ** e then within 1.6e-6 of exact for
+// e up to 8, against 1e-5 with the series alone), else by the series.
+inline float log2_transmittance(float a) {
+    if (a <= kLogTop) {
+        const float x = a * float(1.0 / kLogStep);
+        const int n = static_cast<int>(x);
+        return kLog2Transmittance[n] + (x - float(n)) * (kLog2Transmittance[n + 1] - kLog2Transmittance[n]);
+    }
+    const float x = 1.0f - a;  // in [2^-24, 0.1)
     std::int32_t bits;
     std::memcpy(&bits, &x, sizeof bits);
     const float exponent = static_cast<float>(((bits >> 23) & 255) - 127);
     const float m = bits_to_float((bits & 0x007FFFFF) | 0x3F800000);  // mantissa in [1, 2)
     // log2(m) = 2 / ln 2 * atanh(z), z = (m - 1) / (m + 1) in [0, 1/3): odd series to z^9.
     const float z = (m - 1.0f) / (m + 1.0f), z2 = z * z;
-    const float log2m = z * (2.8853900818f + z2 * (0.9617966939f + z2 * (0.5770780164f + z2 * (0.4121985831f + z2 * 0.3205988980f))));
-    const float y = e * (exponent + log2m);  // log2 of the transmittance, <= 0
-    if (y < -125.0f) return 1.0f;
-    // 2^y = 2^n 2^f with n = round(y) and f in [-0.5, 0.5]: adding 1.5 * 2^23 rounds y to a whole number held in
-    // the low bits of the sum. 2^f: degree 5 (a Chebyshev fit, relative error 2.3e-7), its terms paired to keep
-    // the chain short (in perspective every sample takes this path: -3% of a frame against Taylor to f^7).
+    return exponent + z * (2.8853900818f + z2 * (0.9617966939f + z2 * (0.5770780164f + z2 * (0.4121985831f + z2 * 0.3205988980f))));
+}
+
+// 2^y for y in [-125, 0]: 2^n 2^f with n = round(y) and f in [-0.5, 0.5]. Adding 1.5 * 2^23 rounds y to a whole
+// number held in the low bits of the sum. 2^f: degree 5 (a Chebyshev fit, relative error 2.3e-7), its terms
+// paired to keep the chain short (in perspective every sample takes this path: -3% of a frame against Taylor to
+// f^7).
+inline float fast_exp2(float y) {
     const float shifted = y + 12582912.0f;
     const float f = y - (shifted - 12582912.0f);
     std::int32_t whole;
@@ -50,7 +80,17 @@ inline float fast_opacity(float a, float e) {
     const float f2 = f * f;
     const float p = (1.0f + f * 0.6931471825f) + f2 * ((0.2402221113f + f * 0.0555034056f) +
                                                         f2 * (0.0096707633f + f * 0.0013395280f));
-    return 1.0f - p * bits_to_float((whole + 127) << 23);
+    return p * bits_to_float((whole + 127) << 23);
+}
+
+// 1 - (1 - a) ** e for a in [0, 1] and e > 0, to about 2e-6, with no libm call in the innermost loop (exact for
+// e == 1).
+inline float fast_opacity(float a, float e) {
+    if (a >= 1.0f) return 1.0f;
+    if (e == 1.0f) return a;
+    const float y = e * log2_transmittance(a);  // log2 of the transmittance, <= 0
+    if (y < -125.0f) return 1.0f;
+    return 1.0f - fast_exp2(y);
 }
 
 // A sample whose opacity is per unit length, made to stand for `e` unit lengths.
