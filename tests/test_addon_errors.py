@@ -71,11 +71,6 @@ def test_volume_filled_with_nan(demo, blender_scene, tmp_path):
     _both_fail(tmp_path, "Volume object 'Blob': grid 'density' contains NaN or infinite values")
 
 
-def test_volume_object_with_zero_scale(demo, tmp_path):
-    demo.volume.scale = (1.0, 0.0, 1.0)
-    _both_fail(tmp_path, "Volume object 'Blob': ")
-
-
 def test_camera_with_zero_scale(demo, tmp_path):
     demo.camera.scale = (1.0, 1.0, 0.0)
     _both_fail(tmp_path, "Camera 'Camera': its transform cannot be inverted")

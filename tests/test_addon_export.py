@@ -116,6 +116,46 @@ def test_modifiers_and_collection_instances_are_exported(demo):
     assert exported.scene.meshes[0].vertices[:, 0].max() > 2.0 + 0.3 - 1e-3
 
 
+def _instance_of(collection, name: str = "Instancer"):
+    empty = bpy.data.objects.new(name, None)
+    empty.instance_type, empty.instance_collection = "COLLECTION", collection
+    bpy.context.scene.collection.objects.link(empty)
+    return empty
+
+
+def test_an_instancers_camera_visibility_applies_to_what_it_instances(demo):
+    base = _triangle_count(_export())
+    instanced = bpy.data.collections.new("Instanced")
+    instanced.objects.link(demo.sphere)
+    instancer = _instance_of(instanced)
+    sphere_triangles = base - 2
+    assert _triangle_count(_export()) == base + sphere_triangles
+    instancer.visible_camera = False  # Cycles then shows none of the instances
+    assert _triangle_count(_export()) == base
+
+
+def test_the_operator_skips_collections_hidden_from_renders_inside_instanced_ones(demo):
+    base = _triangle_count(_export())
+    instanced = bpy.data.collections.new("Instanced")
+    inner = bpy.data.collections.new("Inner")
+    instanced.children.link(inner)
+    inner.objects.link(demo.sphere)
+    _instance_of(instanced)
+    sphere_triangles = base - 2
+    assert _triangle_count(_export()) == base + sphere_triangles
+    inner.hide_render = True  # F12 hides the instance; the viewport depsgraph still holds it
+    assert _triangle_count(_export()) == base
+    inner.hide_render = False
+    instanced.hide_render = True
+    assert _triangle_count(_export()) == base
+    instanced.hide_render = False
+    nested = bpy.data.collections.new("Nested")  # an instancer inside the instanced collection
+    instanced.objects.link(_instance_of(nested, "Inner instancer"))
+    demo.scene.collection.objects.unlink(bpy.data.objects["Inner instancer"])
+    nested.objects.link(demo.plane)
+    assert _triangle_count(_export()) == base + sphere_triangles + 2
+
+
 def test_text_and_curves_come_through_their_evaluated_mesh_once(empty_blender, blender_scene, tmp_path):
     demo = blender_scene.build_demo_scene(str(tmp_path))
     base = _triangle_count(_export())
@@ -189,6 +229,20 @@ def test_material_colours(demo, shader, inputs, rgba, lit):
     (mesh,) = _export().scene.meshes
     np.testing.assert_allclose(mesh.colors, np.broadcast_to(rgba, mesh.colors.shape), atol=1e-6)
     assert mesh.lit == lit
+
+
+def test_a_volume_shader_without_a_surface_shader_is_invisible_and_reported(demo):
+    material = bpy.data.materials.new("Smoke")
+    tree = material.node_tree
+    tree.nodes.remove(tree.nodes["Principled BSDF"])
+    volume = tree.nodes.new("ShaderNodeVolumePrincipled")
+    tree.links.new(volume.outputs[0], tree.get_output_node("ALL").inputs["Volume"])
+    demo.sphere.data.materials[0] = material
+    exported = _export()
+    assert _triangle_count(exported) == 2  # the plane alone
+    assert exported.warnings == [f"Object '{demo.sphere.name}': material 'Smoke': its Volume shader is not rendered "
+                                 "(meshes render as surfaces only) and it has no Surface shader, so the object is "
+                                 "invisible"]
 
 
 def test_faces_pick_their_material_slot_and_no_material_is_grey(demo):
@@ -679,6 +733,26 @@ def test_without_lights_the_renderer_lights_from_the_camera(demo, blender_scene)
     assert image_pixels()[y, x, 0] > 0.5  # the sphere faces the camera: lit, not black
 
 
+def test_lights_at_zero_energy_leave_the_scene_dark(demo, blender_scene):
+    x, y = blender_scene.pixel_of(demo.scene, demo.camera, blender_scene.SPHERE_CENTRE)
+    demo.sun.data.energy = 0.0  # a light faded out: dark, not the headlight of a scene without lights
+    (sun,) = _export().scene.lights
+    assert sun.intensity == 0.0
+    bpy.ops.hybrid_shearwarp.render_image()
+    dark = image_pixels()[y, x, 0]
+    bpy.data.objects.remove(demo.sun)
+    bpy.ops.hybrid_shearwarp.render_image()
+    headlit = image_pixels()[y, x, 0]
+    assert dark < 0.5 * headlit, (dark, headlit)
+
+
+def test_negative_light_energy_renders_as_zero_and_is_reported(demo):
+    demo.sun.data.energy = -3.0
+    exported = _export()
+    assert [light.intensity for light in exported.scene.lights] == [0.0]
+    assert exported.warnings == ["Light 'Sun': negative energy (-3) is not supported; rendered as 0"]
+
+
 def test_cutting_plane_objects_cut_and_are_not_drawn(demo, blender_scene):
     demo.plane.hybrid_shearwarp.is_cutting_plane = True
     demo.plane.rotation_euler = (0.0, math.radians(90), 0.0)  # normal along +x
@@ -798,6 +872,15 @@ def test_a_grid_one_voxel_thick_is_reported(demo, blender_scene, tmp_path):
     assert _export().warnings == ["Volume object 'Blob': grid 'density' is one voxel thick along z (its active "
                                   "voxels): a volume spans its voxel centres, so it has no depth there and renders "
                                   "invisible"]
+
+
+def test_a_volume_scaled_to_zero_is_left_out_and_reported(demo):
+    demo.volume.scale = (1.0, 0.0, 1.0)  # a scale keyed in from 0: nothing to see at that frame
+    exported = _export()
+    assert exported.scene.volume is None
+    assert exported.warnings == ["Volume object 'Blob': its scale is 0 along some axis (on it or a parent); rendered "
+                                 "without it"]
+    assert bpy.ops.render.render() == {"FINISHED"}
 
 
 def test_default_transfer_fits_any_value_range(empty_blender, blender_scene, tmp_path):

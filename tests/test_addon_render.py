@@ -66,6 +66,33 @@ def test_image_name_setting_renames_the_datablock(demo):
     assert "My Render" in bpy.data.images and "Hybrid Shear-Warp" not in bpy.data.images
 
 
+@pytest.mark.parametrize("name", ["", "x" * 300])
+def test_an_image_name_blender_would_change_fails_and_leaves_no_image(demo, name):
+    demo.scene.hybrid_shearwarp.image_name = name  # before: a new image with a fake user on every render
+    images = set(bpy.data.images.keys())
+    for _ in range(2):
+        with pytest.raises(RuntimeError, match="cannot name a Blender image"):
+            bpy.ops.hybrid_shearwarp.render_image()
+    assert set(bpy.data.images.keys()) == images
+
+
+def test_with_several_view_layers_the_image_shows_the_first_as_the_saved_file_does(demo, blender_scene, tmp_path):
+    scene = demo.scene
+    hidden = bpy.data.collections.new("Sphere only")
+    scene.collection.children.link(hidden)
+    scene.collection.objects.unlink(demo.sphere)
+    hidden.objects.link(demo.sphere)
+    second = scene.view_layers.new("Second")
+    second.layer_collection.children["Sphere only"].exclude = True
+    path = render_still(scene, tmp_path / "layers.png", "PNG")
+    x, y = _pixel(demo, blender_scene, blender_scene.SPHERE_CENTRE)
+    # The red sphere, the first layer's (AgX desaturates the file's: 0.87, 0.55, 0.50; the second layer shows the
+    # volume there: 0.75, 0.73, 0.71 in the file, 0.88, 0.74, 0.65 in the image).
+    saved, image = file_pixels(path)[y, x], image_pixels()[y, x]
+    assert saved[0] > saved[1] + 0.2, saved
+    assert image[0] > 4 * image[1], image
+
+
 def test_image_loaded_from_a_file_is_never_overwritten(demo, tmp_path):
     path = render_still(demo.scene, tmp_path / "first.exr")
     bpy.data.images.remove(bpy.data.images["Hybrid Shear-Warp"])

@@ -58,7 +58,8 @@ class HybridShearWarpRenderEngine(bpy.types.RenderEngine):
             self.report({"WARNING"}, warning)
         start = time.perf_counter()
         self._fill_combined(result, frame)
-        write_image_from_any_thread(depsgraph.scene.hybrid_shearwarp.image_name, frame.output_image)
+        if _shown_in_saved_image(depsgraph):
+            write_image_from_any_thread(depsgraph.scene.hybrid_shearwarp.image_name, frame.output_image)
         self.update_stats("", f"Hybrid Shear-Warp | {record_timings(frame, time.perf_counter() - start)}")
         self.update_progress(1.0)
 
@@ -70,3 +71,13 @@ class HybridShearWarpRenderEngine(bpy.types.RenderEngine):
             raise RuntimeError(f"the render result holds {len(rect)} pixels, the render {width}x{height}")
         # The result is stored bottom row first.
         rect.foreach_set(np.ascontiguousarray(frame.region[::-1]).ravel())
+
+
+def _shown_in_saved_image(depsgraph: Any) -> bool:
+    """Whether this view layer is the one a single-layer output file shows (Blender calls ``render()`` once per
+    view layer; the file shows the first that renders), so that the add-on's image holds the same."""
+    scene = depsgraph.scene
+    if scene.render.use_single_layer:
+        return True
+    rendered = [layer.name for layer in scene.view_layers if layer.use]
+    return not rendered or rendered[0] == depsgraph.view_layer.name

@@ -17,8 +17,10 @@ What is exported:
   pixel aspect) cropped to the render border;
 - the world colour as an opaque background, unless Film > Transparent.
 
-In a viewport depsgraph (the render-image operator) objects hidden from renders are skipped as well, so that
-the operator shows what F12 would; modifiers are evaluated with their viewport settings there.
+In a viewport depsgraph (the render-image operator) objects hidden from renders are skipped as well, in instanced
+collections too. The viewport's depsgraph is all that operator has: objects hidden in the viewport (the eye or the
+monitor icon, on them or their collection) are missing from it, and modifiers take their viewport settings; F12
+renders what renders.
 """
 
 from __future__ import annotations
@@ -139,7 +141,7 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
         # Settings and names come from the original object: for geometry-nodes output and instances, the
         # object that produced the geometry or is instanced.
         owner = obj.original
-        role = _role(obj)
+        role = _role(instance)
         matrix_world = np.array(instance.matrix_world)
         if role == "LIGHT":
             light = obj.data
@@ -164,7 +166,8 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
     warnings: list[str] = []
     volume = _export_volume(depsgraph, hidden, volume_names, warnings)
     bounds = _scene_bounds(collector, volume.volume)
-    directional = [light.directional(bounds) for light in lights if light.energy > 0]
+    # Lights at energy 0 stay (dark, as in Blender): the renderer's headlight is for scenes without light objects.
+    directional = [light.directional(bounds, warnings) for light in lights]
     if volume.volume is None and collector.is_empty:
         warnings.append(f"Scene '{scene.name}': nothing to render (no visible meshes or volumes)")
     try:
@@ -229,14 +232,17 @@ def _materials(obj: Any) -> list[Any]:
     return materials
 
 
-def _role(obj: Any) -> str | None:
-    """What an evaluated object contributes: LIGHT, CUTTING_PLANE, MESH, VOLUME, or None."""
+def _role(instance: Any) -> str | None:
+    """What a depsgraph object instance contributes: LIGHT, CUTTING_PLANE, MESH, VOLUME, or None."""
+    obj = instance.object
     if obj.type == "LIGHT":
         return "LIGHT"
     settings = obj.original.hybrid_shearwarp
     if settings.is_cutting_plane and obj.original.type != "VOLUME":
         return "CUTTING_PLANE"
-    if obj.type in ("MESH", "VOLUME") and obj.visible_camera:
+    # As in Cycles, an instancer's Camera visibility applies to what it instances.
+    seen = obj.visible_camera and (not instance.is_instance or instance.parent.visible_camera)
+    if obj.type in ("MESH", "VOLUME") and seen:
         return obj.type
     return None
 
@@ -266,7 +272,7 @@ def _export_volume(depsgraph: Any, hidden: Callable[[Any], bool], names: list[st
         skipped = ", ".join(f"'{n}'" for n in sorted(names)[1:])
         warnings.append(f"only one volume is rendered: '{name}'; skipped {skipped}")
     rank = names.index(name)
-    volume_instances = (i for i in _visible_instances(depsgraph, hidden) if _role(i.object) == "VOLUME")
+    volume_instances = (i for i in _visible_instances(depsgraph, hidden) if _role(i) == "VOLUME")
     for index, instance in enumerate(volume_instances):
         if index == rank:
             return _read_volume(name, instance, warnings)
@@ -280,8 +286,14 @@ def _read_volume(name: str, instance: Any, warnings: list[str]) -> _ExportedVolu
         warnings.append(f"Volume object '{name}': grid '{grid_name}' is empty or absent at this frame;"
                         " rendered without it")
         return _ExportedVolume()
+    matrix_world = np.array(instance.matrix_world)
+    if not abs(determinant3(matrix_world)) > 1e-18:
+        # Collapsed to a plane or a point (a scale keyed in from 0): nothing to see, as in Blender.
+        warnings.append(f"Volume object '{name}': its scale is 0 along some axis (on it or a parent); rendered "
+                        "without it")
+        return _ExportedVolume()
     try:
-        volume = dense.volume(np.array(instance.matrix_world))
+        volume = dense.volume(matrix_world)
     except ValueError as exc:
         raise SceneError(f"Volume object '{name}': {exc}") from None
     flat = [axis for axis, n in zip("xyz", volume.shape, strict=True) if n == 1]
@@ -325,38 +337,57 @@ class _LightSource:
     energy: float
     matrix_world: np.ndarray
 
-    def directional(self, bounds: tuple[np.ndarray, np.ndarray]) -> Light:
+    def directional(self, bounds: tuple[np.ndarray, np.ndarray], warnings: list[str]) -> Light:
         axis = self.matrix_world[:3, 2]
         offset = self.matrix_world[:3, 3] - (bounds[0] + bounds[1]) / 2
         distance = float(np.linalg.norm(offset))
+        energy = self.energy
+        if energy < 0:
+            warnings.append(f"Light '{self.name}': negative energy ({energy:g}) is not supported; rendered as 0")
+            energy = 0.0
         try:
             if self.kind == "SUN" or distance < 1e-9:
-                return Light(axis, self.color, self.energy)
+                return Light(axis, self.color, energy)
             solid_angle = math.pi if self.kind == "AREA" else 4 * math.pi
-            return Light(offset, self.color, self.energy / (solid_angle * distance * distance))
+            return Light(offset, self.color, energy / (solid_angle * distance * distance))
         except ValueError as exc:
             raise SceneError(f"Light '{self.name}': {exc}") from None
 
 
 def _render_hidden_test(scene: Any) -> Callable[[Any], bool]:
     """A predicate for instances hidden from renders, for viewport depsgraphs that include them: an object
-    with 'Disable in Renders', or in no collection that renders (hiding a collection hides its children)."""
-    rendered: set[int] = set()
+    with 'Disable in Renders', or in no collection that renders (hiding a collection hides its children), the
+    collections an instancer instances included."""
+    rendered: dict[int, set[int]] = {}  # per collection: the objects it renders
 
-    def visit(collection: Any) -> None:
-        for obj in collection.objects:
-            rendered.add(obj.as_pointer())
-        for child in collection.children:
-            if not child.hide_render:
-                visit(child)
-
-    visit(scene.collection)
+    def objects_rendered(collection: Any) -> set[int]:
+        """The collection's objects, those of its children that render and of the collections its instancers
+        instance."""
+        key = collection.as_pointer()
+        if key not in rendered:
+            rendered[key] = found = set()
+            pending, seen = [collection], {key}
+            while pending:
+                current = pending.pop()
+                nested = [child for child in current.children if not child.hide_render]
+                for obj in current.objects:
+                    found.add(obj.as_pointer())
+                    if obj.instance_type == "COLLECTION" and obj.instance_collection and not obj.hide_render:
+                        nested.append(obj.instance_collection)
+                for child in nested:
+                    if child.as_pointer() not in seen:
+                        seen.add(child.as_pointer())
+                        pending.append(child)
+        return rendered[key]
 
     def hidden(instance: Any) -> bool:
         obj = instance.object.original
         if obj.hide_render:
             return True
         top = instance.parent.original if instance.is_instance else obj
-        return top.hide_render or top.as_pointer() not in rendered
+        if top.hide_render or top.as_pointer() not in objects_rendered(scene.collection):
+            return True
+        source = top.instance_collection if instance.is_instance and top.instance_type == "COLLECTION" else None
+        return source is not None and (source.hide_render or obj.as_pointer() not in objects_rendered(source))
 
     return hidden

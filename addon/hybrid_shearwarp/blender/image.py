@@ -25,11 +25,17 @@ def write_image(name: str, pixels: np.ndarray) -> bpy.types.Image:
     image = bpy.data.images.get((name, None))
     if image is None:
         image = bpy.data.images.new(name, width, height, alpha=True, float_buffer=True)
+        if image.name != name:  # Blender named it otherwise (an empty or too long name): never found again
+            shown = image.name
+            bpy.data.images.remove(image)
+            quoted = f"'{name}'" if len(name) <= 40 else f"'{name[:40]}...' ({len(name)} characters)"
+            raise SceneError(f"Image name {quoted} cannot name a Blender image (Blender would name it "
+                             f"'{shown[:40]}'); choose another image name in the Hybrid Shear-Warp render settings")
     elif image.source != "GENERATED":
-        raise SceneError(
-            f"Image '{name}' is loaded from '{image.filepath}' and is not the add-on's to overwrite; choose"
-            " another image name in the Hybrid Shear-Warp render settings"
-        )
+        own = image.type in ("RENDER_RESULT", "COMPOSITING")
+        what = "Blender's own render or viewer image" if own else f"loaded from '{image.filepath}'"
+        raise SceneError(f"Image '{name}' is {what} and is not the add-on's to overwrite; choose another image name"
+                         " in the Hybrid Shear-Warp render settings")
     if tuple(image.size) != (width, height) or not image.is_float:
         image.generated_width, image.generated_height = width, height
         image.use_generated_float = True

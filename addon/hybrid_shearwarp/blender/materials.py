@@ -9,8 +9,9 @@ imported vertex colours), and one fed by an Image Texture node's Color takes tha
 UV map its Vector reads (unlinked or from Texture Coordinate's UV: the mesh's active render UV map; from a UV Map
 node: that map; anything else between, such as a Mapping node, is read as unlinked and reported), with the node's
 extension and interpolation (Cubic and Smart read as Linear); Principled Alpha fed by the same node's Alpha takes
-the image's alpha. Anything else (procedural textures, mixes, groups) falls back to the viewport colour
-(``diffuse_color``).
+the image's alpha. A material with a Volume shader and no Surface shader (a smoke or fog domain) is invisible,
+as in Blender, and reported: meshes render as surfaces only. Anything else (procedural textures, mixes, groups)
+falls back to the viewport colour (``diffuse_color``).
 """
 
 from __future__ import annotations
@@ -47,12 +48,17 @@ class SurfaceColor:
     # Color Attribute node with no name reads); None: the flat colour alone.
     attribute: str | None = None
     texture: ImageTexture | None = None  # an image whose colour multiplies ``rgba``'s
+    note: str = ""  # what the renderer leaves out of the material, to report
 
 
 def surface_color(material: Any) -> SurfaceColor:
     if material is None:
         return SurfaceColor(DEFAULT_SURFACE)
     viewport = tuple(material.diffuse_color)
+    if _volume_only(material):
+        # A smoke or fog domain: Blender renders its volume through a surface that is not there.
+        return SurfaceColor(_rgba(viewport, 0.0), note="its Volume shader is not rendered (meshes render as "
+                            "surfaces only) and it has no Surface shader, so the object is invisible")
     shader = _surface_shader(material)
     kind = shader.bl_idname if shader is not None else ""
     if kind == "ShaderNodeBsdfPrincipled":
@@ -106,6 +112,15 @@ def _surface_shader(owner: Any) -> Any:
         return None
     surface = output.inputs.get("Surface")
     return _source_node(surface) if surface is not None else None
+
+
+def _volume_only(material: Any) -> bool:
+    """Whether the material's output takes a Volume shader and no Surface shader."""
+    tree = material.node_tree
+    output = _output_node(tree) if tree is not None else None
+    if output is None or "Volume" not in output.inputs:
+        return False
+    return _source_node(output.inputs["Volume"]) is not None and _source_node(output.inputs["Surface"]) is None
 
 
 def _linked_output(socket: Any) -> tuple[Any, str] | None:

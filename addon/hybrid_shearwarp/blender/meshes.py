@@ -226,6 +226,11 @@ class MeshCollector:
         lit_palette = np.array([s.lit for s in surfaces])
         # Blender clamps out-of-range material indices to the last slot.
         slots = np.clip(mesh.material_indices, 0, len(surfaces) - 1)
+        if any(surface.note for surface in surfaces):
+            used = np.bincount(slots, minlength=len(surfaces)) > 0
+            for material, surface, in_use in zip(materials, surfaces, used, strict=False):
+                if surface.note and in_use:
+                    self._warn(f"Object '{object_name}': material '{material.name}': {surface.note}")
         colors, lit = palette[slots], lit_palette[slots]
         textured = self._add_textured(object_name, mesh, surfaces, slots, world_positions, corner_normals)
         visible = (colors[:, 3] > 0) & ~textured
