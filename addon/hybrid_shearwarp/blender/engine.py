@@ -49,6 +49,9 @@ class HybridShearWarpRenderEngine(bpy.types.RenderEngine):
             self.end_result(result)
 
     def _render_into(self, result: Any, depsgraph: Any) -> None:
+        if depsgraph.scene.render.use_multiview:  # each view would need its own eye: refuse, not one view twice
+            raise SceneError("stereoscopy and multi-view are not supported (Output Properties > Stereoscopy): turn "
+                             "it off, or render each eye with a camera of its own")
         self.update_stats("", "Hybrid Shear-Warp | exporting")
         frame = render_depsgraph(depsgraph, self.camera_override, progress=self.update_progress,
                                  cancelled=self.test_break)
