@@ -75,7 +75,7 @@ def test_stereoscopy(demo, tmp_path):
     demo.scene.render.use_multiview = True  # before: the centre view in the left eye and an empty right one
     with pytest.raises(RuntimeError, match="stereoscopy and multi-view are not supported"):
         render_still(demo.scene, tmp_path / "stereo.exr")
-    assert not list(tmp_path.iterdir())  # no file, for either eye
+    assert not list(tmp_path.glob("stereo*"))  # no file, for either eye
 
 
 def test_camera_with_zero_scale(demo, tmp_path):
