@@ -922,6 +922,11 @@ def test_transfer_settings(demo):
     assert len(settings.points) == 5
     bpy.ops.hybrid_shearwarp.transfer_point_remove()
     settings.points.clear()
+    for value, grey in ((0.75, 1.0), (0.5, 1.0), (0.5, 0.0)):  # a step down from white to black at 0.5, typed so
+        point = settings.points.add()
+        point.value, point.color, point.alpha = value, (grey, grey, grey), grey
+    assert _export().scene.transfer.points == ((0.5, 1, 1, 1, 1), (0.5, 0, 0, 0, 0), (0.75, 1, 1, 1, 1))
+    settings.points.clear()
     with pytest.raises(RuntimeError, match="'Blob': the Custom Points transfer function has no points"):
         bpy.ops.hybrid_shearwarp.render_image()
 

@@ -52,8 +52,9 @@ def _custom_points(settings: Any, object_name: str) -> TransferFunction:
             f"Volume object '{object_name}': the Custom Points transfer function has no points; add points or"
             " copy them from a preset"
         )
-    # Points are kept in the order the user typed them; the transfer function needs increasing values.
-    points = sorted((p.value, *p.color, p.alpha) for p in settings.points)
+    # Points are kept in the order the user typed them; the transfer function needs increasing values. The sort is
+    # by value alone (and stable), so that two points at one value make the step the user typed.
+    points = sorted(((p.value, *p.color, p.alpha) for p in settings.points), key=lambda point: point[0])
     return TransferFunction(points)
 
 
