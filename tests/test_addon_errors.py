@@ -109,3 +109,10 @@ def test_empty_grid_renders_the_rest_with_a_warning(demo, blender_scene, tmp_pat
     assert bpy.ops.hybrid_shearwarp.render_image() == {"FINISHED"}
     render_still(demo.scene, tmp_path / "still.exr")
     assert (tmp_path / "still.exr").exists()
+
+
+def test_gradient_ramp_with_equal_ends(demo, tmp_path):
+    settings = demo.volume.hybrid_shearwarp.volume
+    settings.use_gradient_opacity, settings.gradient_low, settings.gradient_high = True, 0.05, 0.05
+    # The settings are float32: the message shows what was typed, not 0.05000000074505806.
+    _both_fail(tmp_path, r"Volume object 'Blob': .*the gradient ramp needs low < high, got 0\.05 and 0\.05$")

@@ -27,5 +27,5 @@ def with_gradient_ramp(transfer: TransferFunction, low: float, high: float) -> T
     """Replace the gradient opacity with a ramp from 0 at magnitude ``low`` to 1 at ``high`` (value units per
     voxel step), which keeps boundaries and hides homogeneous regions."""
     if not high > low:
-        raise ValueError(f"the gradient ramp needs low < high, got {low} and {high}")
+        raise ValueError(f"the gradient ramp needs low < high, got {low:.6g} and {high:.6g}")
     return TransferFunction(transfer.points, [(low, 0.0), (high, 1.0)], transfer.unit_length)
