@@ -827,6 +827,11 @@ def test_vdb_sequence_follows_the_frame_and_grids_are_cached(empty_blender, blen
     scene.frame_set(5)  # past the sequence, which by default shows nothing there
     exported = _export()
     assert exported.scene.volume is None and "absent at this frame" in exported.warnings[0]
+    obj.data.frame_duration = 3  # a gap: frame 3's file is missing, and the message names that frame
+    scene.frame_set(3)
+    with pytest.raises(export.SceneError, match=r"'Smoke': cannot load frame 3 of the VDB sequence '.*smoke_0001"
+                                                r"\.vdb': smoke_0003\.vdb not found"):
+        _export()
 
 
 def test_grids_made_by_geometry_nodes_are_exported(empty_blender, blender_scene, tmp_path):

@@ -191,8 +191,11 @@ def dense_grid_of(obj: Any, is_instance: bool, requested_grid: str,
         grids.load()
     file_path = _source_file(obj, is_instance)
     if grids.error_message or (file_path and not os.path.isfile(file_path)):
-        shown = file_path or grids.frame_filepath or "its grids"
         reason = grids.error_message or "file not found"
+        if volume.is_sequence and not grids.frame_filepath:  # file_path is then the sequence's first file
+            raise SceneError(f"Volume object '{object_name}': cannot load frame {grids.frame} of the VDB sequence "
+                             f"'{file_path or volume.filepath}': {reason}")
+        shown = file_path or grids.frame_filepath or "its grids"
         raise SceneError(f"Volume object '{object_name}': cannot load '{shown}': {reason}")
     if not len(grids):
         return requested_grid, None
