@@ -12,9 +12,13 @@ import numpy as np
 
 
 def _cofactors_and_determinant(linear: np.ndarray) -> tuple[np.ndarray, float]:
-    rows = np.asarray(linear, dtype=np.float64)[:3, :3]
-    cofactors = np.array([np.cross(rows[1], rows[2]), np.cross(rows[2], rows[0]), np.cross(rows[0], rows[1])])
-    return cofactors, float((rows[0] * cofactors[0]).sum())
+    # In plain floats: np.cross on 3-vectors costs some 60 us a call (axis handling), and the add-on takes one
+    # normal matrix per object instance (5k instances of a scatter: 1.0 s of a 2.6 s export).
+    (a, b, c), (d, e, f), (g, h, i) = np.asarray(linear, dtype=np.float64)[:3, :3].tolist()
+    cofactors = np.array([[e * i - f * h, f * g - d * i, d * h - e * g],
+                          [h * c - i * b, i * a - g * c, g * b - h * a],
+                          [b * f - c * e, c * d - a * f, a * e - b * d]])
+    return cofactors, a * cofactors[0, 0] + b * cofactors[0, 1] + c * cofactors[0, 2]
 
 
 def determinant3(linear: np.ndarray) -> float:
