@@ -183,6 +183,20 @@ def test_exported_camera_projects_like_blender(demo, blender_scene):
             np.testing.assert_allclose(ndc, expected, atol=1e-5)
 
 
+@pytest.mark.parametrize("camera_type", ["PERSP", "ORTHO"])
+def test_clip_end_removes_what_lies_beyond(demo, blender_scene, camera_type):
+    demo.camera.data.type = camera_type
+    # Between the sphere (at most 4.80 from the camera along its axis) and the blob's box (4.95 on) and plane.
+    demo.camera.data.clip_end = 4.87
+    bpy.ops.hybrid_shearwarp.render_image()
+    image = image_pixels()
+    x, y = _pixel(demo, blender_scene, blender_scene.SPHERE_CENTRE)
+    assert image[y, x, 3] == pytest.approx(1.0, abs=1e-3) and image[y, x, 0] > 4 * image[y, x, 1]
+    for point in ((1.6, 0.0, 1.5), (-0.4, 0.0, -0.3)):  # the plane alone, the plane and the blob (see above)
+        x, y = _pixel(demo, blender_scene, point)
+        assert not image[y, x].any()
+
+
 def test_file_saved_to_disk_and_reopened_renders_the_same(demo, tmp_path):
     bpy.ops.hybrid_shearwarp.render_image()
     before = image_pixels()

@@ -189,6 +189,59 @@ def test_props_outside_the_volume_render_in_order():
         np.testing.assert_allclose(image[green].mean(axis=0), reference[green].mean(axis=0), atol=0.03)
 
 
+@pytest.mark.parametrize("perspective", [False, True])
+def test_meshes_beyond_the_far_plane_do_not_render(perspective):
+    front = shapes.uv_sphere((0, 0, 0), 1.0, (0.9, 0.2, 0.1, 1.0))
+    behind = shapes.uv_sphere((0, 40, 0), 8.0, (0.2, 0.9, 0.2, 1.0))  # 32 to 48 from the eye, around the front one
+    scene = hsw.Scene(meshes=[front, behind], lights=[hsw.Light((0.3, -1, 0.5))])
+    view = {"fov_degrees": 40} if perspective else {"ortho_scale": 20}
+    for far in (None, 30.0):
+        camera = hsw.Camera.look_at((0, -10, 0), (0, 0, 0), width=96, height=96, far=far, **view)
+        for image in (hsw.render(scene, camera), hsw.render_reference(scene, camera)):
+            green = image[..., 1] > image[..., 0] + 0.1
+            if far is None:
+                assert green.sum() > 800  # in view: measured 900 pixels in perspective, 4600 orthographic
+            else:
+                assert not green.any()
+            red = image[..., 0] > image[..., 1] + 0.1
+            assert red.sum() > 50  # the front sphere stays: 76 pixels of the reference orthographic, 544 perspective
+
+
+@pytest.mark.parametrize("perspective", [False, True])
+def test_look_at_by_default_clips_nothing_behind(perspective):
+    # A fixed default far of 1000 removed both spheres (and the far one of
+    # test_props_outside_the_volume_render_in_order, 1360 away). Perspective: no far plane, a sphere 1e5 away;
+    # orthographic: one 2000 away, within ten times the eye-target distance plus the view's width (2200).
+    if perspective:
+        camera = hsw.Camera.look_at((0, -10, 0), (0, 0, 0), width=32, height=32, fov_degrees=40)
+        sphere = shapes.uv_sphere((0, 1e5, 0), 2e4, (0.2, 0.9, 0.2, 1.0), lit=False)
+    else:
+        camera = hsw.Camera.look_at((0, -200, 0), (0, 0, 0), width=32, height=32, ortho_scale=20)
+        sphere = shapes.uv_sphere((0, 1800, 0), 5.0, (0.2, 0.9, 0.2, 1.0), lit=False)
+    scene = hsw.Scene(meshes=[sphere])
+    for image in (hsw.render(scene, camera), hsw.render_reference(scene, camera)):
+        assert image[16, 16, 3] == 1.0 and image[16, 16, 1] == pytest.approx(0.9)
+
+
+@pytest.mark.parametrize("perspective, edge_row", [(False, 48.0), (True, 48.0 * (1 - 0.1 / np.tan(np.radians(20))))])
+def test_a_triangle_crossing_the_far_plane_is_cut_where_it_crosses(perspective, edge_row):
+    # The quad rises from z = -5 at y = 0 to z = 5 at y = 20; the far plane (25 from the eye at y = -10, and 20
+    # orthographic) keeps it up to y = 15, z = 2.5 (seen 2.5 / 25 above the axis), or y = 10, z = 0 orthographic.
+    quad = shapes.quad((0, 10, 0), (5, 0, 0), (0, 10, 5), (0.8, 0.7, 0.6, 1.0), lit=False)
+    view = {"fov_degrees": 40, "far": 25.0} if perspective else {"ortho_scale": 8, "far": 20.0}
+    camera = hsw.Camera.look_at((0, -10, 0), (0, 0, 0), width=96, height=96, **view)
+    scene = hsw.Scene(meshes=[quad])
+    image, reference = hsw.render(scene, camera), hsw.render_reference(scene, camera)
+    columns = slice(40, 57)  # covered from the edge down to the bottom of the image
+    # The reference point-samples: its first covered row is the first whose centre lies below the edge.
+    first = (reference[:, columns, 3] > 0.5).argmax(axis=0)
+    assert (first == np.ceil(edge_row - 0.5)).all(), (first, edge_row)
+    # The renderer's edge, from the coverage of each column: measured 0.5 pixel off (orthographic) and 0.3
+    # (perspective), the bilinear warp's placement of an edge within one intermediate pixel.
+    edge = 96 - image[:, columns, 3].sum(axis=0)
+    assert np.abs(edge - edge_row).max() < 0.75, (edge, edge_row)
+
+
 def test_eye_inside_a_room_sees_its_walls_everywhere():
     """Perspective with the eye inside a closed opaque box around the head: the walls crossing the near plane are
     cut next to the eye, and their pieces must still fill the view (they once left holes and cracks)."""

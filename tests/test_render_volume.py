@@ -138,6 +138,24 @@ def test_camera_inside_or_behind_volume_renders_what_is_in_front():
     assert np.count_nonzero(hsw.render(scene, behind)) == 0
 
 
+@pytest.mark.parametrize("perspective", [False, True])
+def test_far_plane_through_the_volume_removes_what_lies_beyond(perspective):
+    # The far plane through the volume's centre, 400 from the eye, removes what a cutting plane there would.
+    volume = head_phantom((40, 40, 32), spacing=(4, 4, 4.5))
+    centre = _centre(volume)
+    scene = hsw.Scene(volume=volume, transfer=hsw.TransferFunction.ct_skin(0.4))
+    d = np.array((0.4, -1.0, 0.3)) / np.linalg.norm((0.4, -1.0, 0.3))
+    view = {"fov_degrees": 2 * np.degrees(np.arctan(110 / 400))} if perspective else {"ortho_scale": 220}
+    clipped = hsw.Camera.look_at(centre + 400 * d, centre, width=96, height=96, far=400.0, **view)
+    image = hsw.render(scene, clipped, max_ray_opacity=1.0)
+    # Measured 48.2 dB (orthographic) and 47.4 dB (perspective); the unclipped render is 31.1 and 40.9 dB from it.
+    assert psnr(image, hsw.render_reference(scene, clipped)) > 44.0
+    unclipped = hsw.Camera.look_at(centre + 400 * d, centre, width=96, height=96, **view)
+    halved = hsw.Scene(volume=volume, transfer=scene.transfer, cutting_planes=[hsw.CuttingPlane(centre, -d)])
+    # The same plane, taken from the projection rather than given: measured to differ by 1.2e-7 at most.
+    np.testing.assert_allclose(image, hsw.render(halved, unclipped, max_ray_opacity=1.0), atol=1e-5)
+
+
 def test_an_oblique_view_from_inside_keeps_the_intermediate_image_bounded():
     """Inside the head, looking obliquely to the principal axis: the base plane is strongly foreshortened, and an
     automatic sampling rate must not follow it to an intermediate image hundreds of times the output."""

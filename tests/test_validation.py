@@ -78,6 +78,7 @@ def test_bad_camera_matrices():
     ({"near": 0}, "near distance must be > 0"),
     ({"near": -1}, "near distance must be > 0"),
     ({"near": float("nan")}, "near must be finite"),
+    ({"far": float("inf")}, "far must be finite"),
     ({"fov_degrees": 180}, "between 0 and 180"),
     ({"fov_degrees": -20}, "between 0 and 180"),
     ({"fov_degrees": "wide"}, "must be a number"),

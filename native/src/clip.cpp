@@ -13,12 +13,17 @@ std::vector<ClipPlane> volume_clip_planes(const SceneData& scene, const CameraVi
     for (const auto& c : scene.cutting_planes) planes.push_back({c.normal, dot(c.normal, c.point)});
     if (scene.volume) {
         const auto& d = scene.volume->dims();
-        bool cuts = false;
-        for (int c = 0; c < 8 && !cuts; ++c) {
-            Vec3 corner{c & 1 ? d[0] - 1.0 : 0.0, c & 2 ? d[1] - 1.0 : 0.0, c & 4 ? d[2] - 1.0 : 0.0};
-            cuts = view.near_plane.signed_distance(scene.volume->index_to_world().point(corner)) > 0;
-        }
-        if (cuts) planes.push_back(view.near_plane);
+        auto add_if_cutting = [&](const ClipPlane& plane) {
+            for (int c = 0; c < 8; ++c) {
+                Vec3 corner{c & 1 ? d[0] - 1.0 : 0.0, c & 2 ? d[1] - 1.0 : 0.0, c & 4 ? d[2] - 1.0 : 0.0};
+                if (plane.signed_distance(scene.volume->index_to_world().point(corner)) > 0) {
+                    planes.push_back(plane);
+                    return;
+                }
+            }
+        };
+        add_if_cutting(view.near_plane);
+        if (view.has_far()) add_if_cutting(view.far_plane);
     }
     return planes;
 }

@@ -57,13 +57,20 @@ CameraView make_camera_view(const SceneData& scene) {
     Mat4 camera_to_world = scene.world_to_camera.inverse("world_to_camera");
     v.eye = camera_to_world.point({0, 0, 0});
     v.forward = normalized(camera_to_world.vector({0, 0, -1}));
-    Vec4 near_camera = p.inverse("projection") * Vec4{0, 0, -1, 1};
-    double near_z = near_camera.z / near_camera.w;
+    const Mat4 camera_from_clip = p.inverse("projection");
+    auto depth_at = [&](double ndc_z) {  // camera-space z of the plane at this NDC depth
+        Vec4 c = camera_from_clip * Vec4{0, 0, ndc_z, 1};
+        return c.z / c.w;
+    };
+    const double near_z = depth_at(-1.0), far_z = depth_at(1.0);
     v.near = -near_z;
     if (v.perspective && !(v.near > 0))
         throw std::invalid_argument("the perspective projection has no positive near clip distance");
+    // Camera z is row . x + row[3]; the camera looks down -z, so nearer points have larger z.
     const auto& row = scene.world_to_camera.m[2];
-    v.near_plane = {{row[0], row[1], row[2]}, -(row[3] - near_z)};
+    v.near_plane = {{row[0], row[1], row[2]}, near_z - row[3]};
+    v.far = -far_z > v.near && std::isfinite(far_z) ? -far_z : kInf;
+    if (v.has_far()) v.far_plane = {{-row[0], -row[1], -row[2]}, row[3] - far_z};
     return v;
 }
 

@@ -44,7 +44,7 @@ bool intersect(Vec3 o, Vec3 d, Vec3 a, Vec3 b, Vec3 c, double& t, double& u, dou
     return true;
 }
 
-void mesh_hits(const PreparedScene& prep, Vec3 o, Vec3 d, double t_min, std::vector<Hit>& hits) {
+void mesh_hits(const PreparedScene& prep, Vec3 o, Vec3 d, double t_min, double t_max, std::vector<Hit>& hits) {
     hits.clear();
     for (const MeshData* m : prep.meshes) {
         const MeshData& mesh = *m;
@@ -52,7 +52,7 @@ void mesh_hits(const PreparedScene& prep, Vec3 o, Vec3 d, double t_min, std::vec
             const std::int32_t* idx = &mesh.triangles[3 * tri];
             Vec3 p[3] = {mesh.vertex(idx[0]), mesh.vertex(idx[1]), mesh.vertex(idx[2])};
             double t, u, v;
-            if (!intersect(o, d, p[0], p[1], p[2], t, u, v) || t < t_min) continue;
+            if (!intersect(o, d, p[0], p[1], p[2], t, u, v) || t < t_min || t > t_max) continue;
             const double w[3] = {1 - u - v, u, v};
             float rgba[4];
             for (int ch = 0; ch < 4; ++ch) {
@@ -168,7 +168,11 @@ Image render_reference(const SceneData& scene, const RenderSettings& settings, d
             Vec3 origin = view.perspective ? view.eye : near;
             Vec3 dir = view.perspective ? normalized(near - view.eye) : view.forward;
             double t_start = view.perspective ? length(near - view.eye) : 0.0;
-            mesh_hits(prep, origin, dir, t_start, hits);
+            // Where the ray meets the far plane (the volume's end there is among prep.volume_clip).
+            double t_end = std::numeric_limits<double>::infinity();
+            if (view.has_far())
+                t_end = -view.far_plane.signed_distance(origin) / dot(view.far_plane.normal, dir);
+            mesh_hits(prep, origin, dir, t_start, t_end, hits);
 
             // The ray's stretch inside the volume box and on the kept side of every clipping plane.
             double t0 = t_start, t1 = -1;

@@ -131,6 +131,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
         // A guard band far enough out that it cuts next to nothing of an ordinary scene.
         RasterInput in{&prep.meshes, &f, &prep.view, &prep.mesh_shader, {}, 1e5};
         in.clip_planes.push_back(to_permuted(prep.view.near_plane, f));
+        if (prep.view.has_far()) in.clip_planes.push_back(to_permuted(prep.view.far_plane, f));
         if (f.perspective) in.clip_planes.push_back({{0, 0, -f.sign}, -f.sign * f.eye.z - 1e-6});
         const RasterCounts triangles = rasterize(in, *zlists, workers);
         stats["triangles_drawn"] = double(triangles.drawn);

@@ -13,8 +13,8 @@ What is exported:
   centre of the scene's bounding box, with the irradiance they give there: Power / (4 pi d^2) for point and
   spot lights, Power / (pi d^2) for area lights (on their axis). Without any light the renderer lights the
   scene from the camera;
-- the scene camera through ``calc_matrix_camera`` (sensor fit, shift, ortho scale, resolution percentage,
-  pixel aspect) cropped to the render border;
+- the scene camera through ``calc_matrix_camera`` (sensor fit, shift, ortho scale, clip start and end,
+  resolution percentage, pixel aspect) cropped to the render border;
 - the world colour as an opaque background, unless Film > Transparent.
 
 In a viewport depsgraph (the render-image operator) objects hidden from renders are skipped as well, in instanced

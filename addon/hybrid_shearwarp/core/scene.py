@@ -509,14 +509,22 @@ class Camera:
         fov_degrees: float | None = 40.0,
         ortho_scale: float | None = None,
         near: float = 0.01,
-        far: float = 1000.0,
+        far: float | None = None,
     ) -> Camera:
         """A convenience camera: perspective with a horizontal ``fov_degrees``, or orthographic when
-        ``ortho_scale`` (the width of the view in world units, as Blender's) is given."""
+        ``ortho_scale`` (the width of the view in world units, as Blender's) is given.
+
+        ``near`` and ``far`` are the clip distances: nothing nearer than ``near`` or beyond ``far`` renders. By
+        default (``far=None``) a perspective camera has no far plane (the projection's limit as ``far`` grows
+        without bound); an orthographic one, which has no such limit, ends ten times the eye-target distance plus
+        ``ortho_scale`` beyond ``near`` (more would leave the matrix too ill-conditioned to invert for extreme
+        ``ortho_scale``)."""
         width, height = _image_size(width, height)
-        near, far = _finite_number(near, "look_at: near"), _finite_number(far, "look_at: far")
-        if not near < far:
-            raise ValueError(f"look_at: near ({near}) must be less than far ({far})")
+        near = _finite_number(near, "look_at: near")
+        if far is not None:
+            far = _finite_number(far, "look_at: far")
+            if not near < far:
+                raise ValueError(f"look_at: near ({near}) must be less than far ({far})")
         if ortho_scale is not None:
             ortho_scale = _finite_number(ortho_scale, "look_at: ortho_scale")
             if ortho_scale <= 0:
@@ -547,6 +555,8 @@ class Camera:
         aspect = width / height
         proj = np.zeros((4, 4))
         if ortho_scale is not None:
+            if far is None:
+                far = near + 10 * (float(np.linalg.norm(forward)) + ortho_scale)
             half_w = ortho_scale / 2 if aspect >= 1 else ortho_scale / 2 * aspect
             half_h = half_w / aspect
             proj[0, 0], proj[1, 1] = 1 / half_w, 1 / half_h
@@ -555,7 +565,10 @@ class Camera:
             half = np.tan(np.radians(fov_degrees) / 2)
             half_w, half_h = (half, half / aspect) if aspect >= 1 else (half * aspect, half)
             proj[0, 0], proj[1, 1] = 1 / half_w, 1 / half_h
-            proj[2, 2], proj[2, 3] = -(far + near) / (far - near), -2 * far * near / (far - near)
+            if far is None:  # the limit of the rows below as far grows: NDC z = +1 at infinity
+                proj[2, 2], proj[2, 3] = -1.0, -2 * near
+            else:
+                proj[2, 2], proj[2, 3] = -(far + near) / (far - near), -2 * far * near / (far - near)
             proj[3, 2] = -1.0
         return cls(view, proj, width, height)
 

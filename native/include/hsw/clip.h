@@ -1,6 +1,6 @@
 #pragma once
-// Clipping of the volume by cutting planes and the camera's near plane: per intermediate pixel the interval
-// of keys along its ray where the volume is kept; and the visible cutting planes as two-sided polygons.
+// Clipping of the volume by cutting planes and the camera's near and far planes: per intermediate pixel the
+// interval of keys along its ray where the volume is kept; and the visible cutting planes as two-sided polygons.
 #include <vector>
 
 #include "hsw/parallel.h"
@@ -8,7 +8,8 @@
 
 namespace hsw {
 
-// World-space planes that remove volume: the cutting planes, plus the near plane where it cuts the volume.
+// World-space planes that remove volume: the cutting planes, plus the near and far planes where they cut the
+// volume.
 std::vector<ClipPlane> volume_clip_planes(const SceneData& scene, const CameraView& view);
 
 // Expresses a world-space plane in the factorisation's permuted index space.

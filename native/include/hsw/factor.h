@@ -1,7 +1,9 @@
 #pragma once
 // The view factorisation: camera quantities, the principal-axis permutation, the per-slice shear (and scale
 // for perspective) into the intermediate image, and the 2D projective warp from it to the output image.
+#include <cmath>
 #include <cstddef>
+#include <limits>
 #include <vector>
 
 #include "hsw/scene.h"
@@ -21,9 +23,14 @@ struct CameraView {
     Vec3 eye;      // camera origin (world)
     Vec3 forward;  // unit view direction (world)
     double near = 0;
+    // Infinite when the projection has none to use (an infinite-far projection, or one whose NDC z = +1 does not
+    // lie beyond the near plane): nothing is removed behind.
+    double far = std::numeric_limits<double>::infinity();
     ClipPlane near_plane;  // removes what is closer than the near clip distance
+    ClipPlane far_plane;   // removes what lies beyond the far clip distance (when far is finite)
     int width = 0, height = 0;
 
+    bool has_far() const { return std::isfinite(far); }
     // Centre of output pixel (px, py) in normalised device coordinates.
     double ndc_x(double px) const { return (px + 0.5) / width * 2.0 - 1.0; }
     double ndc_y(double py) const { return 1.0 - (py + 0.5) / height * 2.0; }

@@ -1,10 +1,10 @@
 #pragma once
 // Scan conversion of triangles into the zlist-buffer in the volume's sheared space: vertices go through the
-// same permutation and shear (and perspective scale) as the slices, are clipped against the near planes (and a
-// guard band far around the image), and are filled row by row with a half-open rule (x >= left, x < right;
-// y >= top, y < bottom) evaluated identically for shared edges, so closed meshes are watertight with no double
-// hits. Opaque closed meshes seen from outside skip the triangles facing away from the eye (their own front hides
-// them).
+// same permutation and shear (and perspective scale) as the slices, are clipped against the camera's near and
+// far planes (and a guard band far around the image), and are filled row by row with a half-open rule (x >= left,
+// x < right; y >= top, y < bottom) evaluated identically for shared edges, so closed meshes are watertight with no
+// double hits. Opaque closed meshes seen from outside skip the triangles facing away from the eye (their own front
+// hides them).
 #include <limits>
 #include <vector>
 
