@@ -45,9 +45,11 @@ def _compare(volume, transfer, perspective, size, seed, views=52):
     return np.array(values)
 
 
-# Measured on 2026-12-13, PSNR in dB over the views (min, mean); the bound is 33 dB. Prop edges dominate
-# the error: the reference point-samples each pixel, shear-warp resamples the intermediate image bilinearly.
-@pytest.mark.parametrize("perspective, measured", [(False, "min 36.1, mean 39.0"), (True, "min 36.4, mean 40.2")])
+# PSNR in dB over the views (min, mean), measured with the base plane through the volume's centre (through the
+# centre of all the content on 2026-12-13: the phantom's means 0.3 dB lower, brainsmall's perspective minimum
+# 0.5 dB); the bound is 33 dB. Prop edges dominate the error: the reference point-samples each pixel,
+# shear-warp resamples the intermediate image bilinearly.
+@pytest.mark.parametrize("perspective, measured", [(False, "min 36.1, mean 39.3"), (True, "min 36.4, mean 40.5")])
 def test_phantom_figure4_matches_reference(perspective, measured):
     volume = head_phantom((48, 52, 40), spacing=(4.0, 3.6, 4.5))
     values = _compare(volume, hsw.TransferFunction.ct_skin(0.4), perspective, 128, seed=3)
@@ -55,7 +57,7 @@ def test_phantom_figure4_matches_reference(perspective, measured):
     assert values.min() >= 33.0, values
 
 
-@pytest.mark.parametrize("perspective, measured", [(False, "min 34.6, mean 38.1"), (True, "min 37.2, mean 40.5")])
+@pytest.mark.parametrize("perspective, measured", [(False, "min 34.6, mean 38.1"), (True, "min 37.7, mean 40.5")])
 def test_brainsmall_figure4_matches_reference(perspective, measured):
     volume = brainsmall_volume()
     values = _compare(volume, hsw.TransferFunction.volpack_brain(), perspective, 256, seed=5)
@@ -85,6 +87,36 @@ def test_mesh_and_triangle_order_change_nothing():
     assert np.array_equal(expected, hsw.render(scene2, camera))
 
 
+@pytest.mark.parametrize("with_volume", [True, False], ids=["volume and props", "meshes only"])
+@pytest.mark.parametrize("perspective", [False, True])
+@pytest.mark.parametrize("sampling_rate", [None, 1.0])
+def test_a_prop_moving_in_depth_changes_nothing_else(with_volume, perspective, sampling_rate):
+    # A tiny triangle behind the scene at two depths. The base plane once sat at the centre of all the content, so
+    # that moving the triangle moved it, and with it the rays everything else is resampled on: the rest of the image
+    # changed by up to 0.27-0.71 (of about 1). Now only the intermediate image's extent may change, by whole pixels.
+    if with_volume:
+        scene, _ = _small_scene()
+        centre, _ = _box_centre_size(scene.volume)
+    else:
+        centre = np.zeros(3)
+        scene = hsw.Scene(meshes=[shapes.uv_sphere(centre, 60, (0.9, 0.1, 0.1, 1), smooth=False),
+                                  shapes.box((-80, 40, -30), (-20, 90, 30), (0.2, 0.9, 0.3, 0.5))],
+                          lights=[hsw.Light((0.5, -1, 0.7))])
+    camera = orbit_camera(centre, 500.0, (0.6, -1.0, 0.45), perspective, 120, 260.0)
+    images, beside = [], np.ones((120, 120), bool)
+    for depth in (150.0, 260.0):
+        at = centre + (-40.0, depth, 20.0)
+        triangle = hsw.Mesh([at, at + (1, 0, 0), at + (0, 0, 1)], [(0, 1, 2)], [(1, 1, 1, 1)], lit=False)
+        moved = hsw.Scene(volume=scene.volume, transfer=scene.transfer, meshes=[*scene.meshes, triangle],
+                          lights=scene.lights)
+        images.append(hsw.render(moved, camera, sampling_rate=sampling_rate))
+        clip = camera.projection @ camera.world_to_camera @ np.array((*at, 1.0))
+        x, y = ((clip[0] / clip[3] + 1) * 60).astype(int), ((1 - clip[1] / clip[3]) * 60).astype(int)
+        beside[max(y - 3, 0):y + 4, max(x - 3, 0):x + 4] = False  # the triangle and the warp's reach around it
+    assert images[0][..., 3].mean() > 0.1
+    assert np.array_equal(images[0][beside], images[1][beside])
+
+
 def test_threads_change_nothing_with_props():
     scene, camera = _small_scene(cutting_planes=[hsw.CuttingPlane((0, 0, 0), (0.3, -1, 0.2), show=True)])
     one = hsw.render(scene, camera, threads=1)
@@ -111,11 +143,13 @@ def test_kept_buffers_leave_nothing_behind_as_frame_sizes_change():
 
 
 @pytest.mark.parametrize("merged", [False, True], ids=["one mesh each", "one mesh of all"])
-def test_translucent_polygons_alone_match_sorted_reference(merged):
+@pytest.mark.parametrize("offset", [(0, 0, 0), (1e4, -1e4, 5e3)], ids=["at the origin", "1e4 away"])
+def test_translucent_polygons_alone_match_sorted_reference(merged, offset):
+    # 1e4 away, the base plane (through the world origin without a volume) lies 1e4 from the polygons.
     rng = np.random.default_rng(4)
     quads = []
     for n in range(12):
-        centre = rng.uniform(-1, 1, 3)
+        centre = np.asarray(offset) + rng.uniform(-1, 1, 3)
         u, v = rng.normal(size=3), rng.normal(size=3)
         # Merged, every quad but one shares a colour, and that one (among the largest in view) is merged last:
         # per-triangle colours that differ only at the end of the mesh.
@@ -126,7 +160,7 @@ def test_translucent_polygons_alone_match_sorted_reference(merged):
         quads.append(quads.pop(6))
     scene = hsw.Scene(meshes=[shapes.merge(quads)] if merged else quads)
     for perspective in (False, True):
-        camera = orbit_camera(np.zeros(3), 8.0, (0.3, -1.0, 0.4), perspective, 96, 6.0)
+        camera = orbit_camera(np.asarray(offset, float), 8.0, (0.3, -1.0, 0.4), perspective, 96, 6.0)
         image, reference = hsw.render(scene, camera), hsw.render_reference(scene, camera)
         # Away from polygon edges (where the reference's 5x5 neighbourhood is constant: the bilinear warp reaches
         # about one intermediate pixel) the image is the per-pixel sorted composite, up to float rounding. The

@@ -127,13 +127,14 @@ Factorization factorize(const SceneData& scene, const std::vector<const MeshData
 
     std::vector<Vec3> corners = content_corners(scene, meshes);
     if (corners.empty()) return f;  // nothing to render: a 0x0 intermediate image
-    Vec3 lo{kInf, kInf, kInf}, hi{-kInf, -kInf, -kInf};
-    for (Vec3& c : corners) {
-        c = f.world_to_perm.point(c);
-        for (int a = 0; a < 3; ++a) lo[a] = std::min(lo[a], c[a]), hi[a] = std::max(hi[a], c[a]);
-    }
-    double centre_k = 0.5 * (lo.z + hi.z);
-    f.k_ref = f.perspective ? f.eye.z + f.sign * std::max(f.sign * (centre_k - f.eye.z), 1.0) : centre_k;
+    for (Vec3& c : corners) c = f.world_to_perm.point(c);
+    // The base plane stays where the props cannot move it: through the volume's centre, or without a volume the
+    // plane k = 0 through the world origin. Centred on all the content, a prop moving in depth moved it, and with
+    // it the lattice of rays everything else is resampled on: static objects shimmered. In perspective it must lie
+    // in front of the eye: an anchor behind is mirrored there, at the same distance, so that a given sampling rate
+    // still counts pixels at that distance (the 1 keeps it off the eye).
+    const double anchor_k = scene.volume ? 0.5 * (double(f.nk) - 1.0) : 0.0;
+    f.k_ref = f.perspective ? f.eye.z + f.sign * std::max(std::fabs(anchor_k - f.eye.z), 1.0) : anchor_k;
 
     // Output pixel -> base plane, as ratios of affine functions (see header).
     const Mat4 clip_to_perm = f.world_to_perm * view.clip_to_world;
@@ -239,7 +240,11 @@ Factorization factorize(const SceneData& scene, const std::vector<const MeshData
         const double limit = automatic ? std::min(kMaxIntermediatePixels, std::max(kMaxOversampling * W * H, 65536.0))
                                        : kMaxIntermediatePixels;
         if (pixels <= limit && x1 - x0 < 32768 && y1 - y0 < 32768) {
-            f.origin_x = x0, f.origin_y = y0;
+            // Without a volume, half a pixel over: the world origin, on the base plane, then falls between pixel
+            // centres. On one, a model's edges through it ran along rows of centres, where a silhouette's front and
+            // back faces tie in depth and the image showed whichever colour sorts first.
+            const double phase = scene.volume ? 0.0 : 0.5;
+            f.origin_x = x0 + phase, f.origin_y = y0 + phase;
             f.width = static_cast<int>(x1 - x0 + 1), f.height = static_cast<int>(y1 - y0 + 1);
             return f;
         }
