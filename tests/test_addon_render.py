@@ -157,8 +157,9 @@ def test_render_border_renders_the_same_pixels_as_the_full_frame(demo, tmp_path,
         outside[rows, columns] = 0
         assert not outside.any()
     np.testing.assert_allclose(file_pixels(saved), image, atol=1e-3)
-    # Same rays; only the shear-warp intermediate image's resampling may differ slightly.
-    assert np.abs(region - full[rows, columns]).mean() < 0.01
+    # The same rays on the same intermediate lattice: only the rounding of the region's own projection and warp
+    # differs (2.9e-6 measured; 0.38 at the props' edges when a border took its own sampling rate).
+    np.testing.assert_allclose(region, full[rows, columns], rtol=0, atol=1e-5)
 
 
 def test_exported_camera_projects_like_blender(demo, blender_scene):

@@ -117,6 +117,31 @@ def test_a_prop_moving_in_depth_changes_nothing_else(with_volume, perspective, s
     assert np.array_equal(images[0][beside], images[1][beside])
 
 
+@pytest.mark.parametrize("perspective", [False, True])
+@pytest.mark.parametrize("sampling_rate", [None, 1.0])
+def test_regions_of_a_frame_render_its_pixels(perspective, sampling_rate):
+    # A render border or tiles: each region, a camera of its own, renders the pixels of the whole frame's render.
+    # The same rays on the same intermediate lattice: only the rounding of each region's projection and warp
+    # differs (at most 2.8e-6 measured). Before regions knew their frame, each took its own automatic sampling rate
+    # (in perspective, probed at its own corners) and the tiles differed by up to 0.40 at the props' edges.
+    scene, _ = _small_scene()
+    centre, _ = _box_centre_size(scene.volume)
+    camera = orbit_camera(centre, 500.0, (0.6, -1.0, 0.45), perspective, 90, 260.0)
+    whole = hsw.render(scene, camera, sampling_rate=sampling_rate)
+    assert whole[..., 3].mean() > 0.1
+    tiles = np.zeros_like(whole)
+    for y0, y1 in ((0, 37), (37, 90)):
+        for x0, x1 in ((0, 50), (50, 90)):
+            tiles[y0:y1, x0:x1] = hsw.render(scene, camera.region(x0, y0, x1 - x0, y1 - y0),
+                                             sampling_rate=sampling_rate)
+    np.testing.assert_allclose(tiles, whole, rtol=0, atol=1e-5)
+    # A region of a region is a region of the frame.
+    inner = camera.region(10, 20, 60, 50).region(5, 7, 30, 20)
+    assert inner.frame == (15, 27, 90, 90)
+    np.testing.assert_allclose(hsw.render(scene, inner, sampling_rate=sampling_rate), whole[27:47, 15:45],
+                               rtol=0, atol=1e-5)
+
+
 def test_threads_change_nothing_with_props():
     scene, camera = _small_scene(cutting_planes=[hsw.CuttingPlane((0, 0, 0), (0.3, -1, 0.2), show=True)])
     one = hsw.render(scene, camera, threads=1)

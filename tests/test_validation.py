@@ -72,6 +72,38 @@ def test_bad_camera_matrices():
         hsw.Camera(EYE4, np.full((4, 4), np.inf), 8, 8)
 
 
+@pytest.mark.parametrize(("frame", "message"), [
+    ((0, 0, 31, 32), "must lie inside its frame"),
+    ((-1, 0, 64, 64), "must lie inside its frame"),
+    ((40, 0, 64, 64), "must lie inside its frame"),
+    ((0, 0, 1 << 25, 64), "must lie inside its frame"),
+    ((0, 0, 64), "must be 4 integers"),
+    ((0, 0, 64.0, 64), "must be 4 integers"),
+    ("frame", "must be 4 integers"),
+])
+def test_bad_camera_frames(frame, message):
+    camera = _camera()
+    with pytest.raises(ValueError, match=message):
+        hsw.Camera(camera.world_to_camera, camera.projection, 32, 32, frame=frame)
+
+
+@pytest.mark.parametrize("region", [(0, 0, 33, 8), (-1, 0, 8, 8), (30, 30, 4, 1), (0, 0, 0, 8), (0, 0, 8.5, 8)])
+def test_regions_outside_the_image(region):
+    with pytest.raises(ValueError, match="Camera.region"):
+        _camera().region(*region)
+
+
+def test_the_renderer_checks_frames_itself():
+    # The native module, used directly, refuses a frame its image does not fit in (the Python API checks first).
+    from hybrid_shearwarp import _core
+    from hybrid_shearwarp.core.render import _native_scene, _settings
+
+    data = _native_scene(hsw.Scene(volume=hsw.Volume(np.ones((4, 4, 4), np.uint8), EYE4)), _camera())
+    data.frame_x, data.frame_y, data.frame_width, data.frame_height = 10, 0, 32, 32
+    with pytest.raises(ValueError, match=r"does not lie inside its frame \(32x32\)"):
+        _core.render(data, _settings({}), _core.RenderBuffers())
+
+
 @pytest.mark.parametrize(("options", "message"), [
     ({"near": 5, "far": 5}, "less than far"),
     ({"near": 20, "far": 10}, "less than far"),

@@ -191,6 +191,10 @@ PYBIND11_MODULE(_core, m) {
         .def_readwrite("shading", &SceneData::shading)
         .def_readwrite("width", &SceneData::width)
         .def_readwrite("height", &SceneData::height)
+        .def_readwrite("frame_x", &SceneData::frame_x)
+        .def_readwrite("frame_y", &SceneData::frame_y)
+        .def_readwrite("frame_width", &SceneData::frame_width)
+        .def_readwrite("frame_height", &SceneData::frame_height)
         .def_property(
             "material",
             [](const SceneData& s) {

@@ -50,6 +50,18 @@ CameraView make_camera_view(const SceneData& scene) {
     if (scene.width < 1 || scene.height < 1) throw std::invalid_argument("image size must be at least 1x1");
     CameraView v;
     v.width = scene.width, v.height = scene.height;
+    if (scene.frame_width == 0 && scene.frame_height == 0) {
+        v.frame_width = scene.width, v.frame_height = scene.height;
+    } else if (scene.frame_x < 0 || scene.frame_y < 0 || scene.frame_width < 1 || scene.frame_height < 1 ||
+               scene.frame_x > scene.frame_width - scene.width || scene.frame_y > scene.frame_height - scene.height) {
+        throw std::invalid_argument("the image (" + std::to_string(scene.width) + "x" + std::to_string(scene.height) +
+                                    " at " + std::to_string(scene.frame_x) + ", " + std::to_string(scene.frame_y) +
+                                    ") does not lie inside its frame (" + std::to_string(scene.frame_width) + "x" +
+                                    std::to_string(scene.frame_height) + ")");
+    } else {
+        v.frame_x = scene.frame_x, v.frame_y = scene.frame_y;
+        v.frame_width = scene.frame_width, v.frame_height = scene.frame_height;
+    }
     v.world_to_clip = scene.projection * scene.world_to_camera;
     v.clip_to_world = v.world_to_clip.inverse("the camera's projection * world_to_camera matrix");
     const Mat4& p = scene.projection;
@@ -177,7 +189,7 @@ Factorization factorize(const SceneData& scene, const std::vector<const MeshData
             content.add(c.x - f.dir.x * shift, c.y - f.dir.y * shift);
         }
     }
-    const double W = view.width, H = view.height;
+    const double W = view.width, H = view.height, FW = view.frame_width, FH = view.frame_height;
     const double edge_x[2] = {-0.5, W - 0.5}, edge_y[2] = {-0.5, H - 0.5};
     for (double ey : edge_y)
         for (double ex : edge_x) {
@@ -209,7 +221,9 @@ Factorization factorize(const SceneData& scene, const std::vector<const MeshData
     bool automatic = !(settings.sampling_rate > 0);
     if (automatic) {
         double si = 0, sj = 0, centre_i = 0, centre_j = 0;
-        const double probes[5][2] = {{0.5 * W, 0.5 * H}, {0, 0}, {W - 1, 0}, {0, H - 1}, {W - 1, H - 1}};
+        // Probed over the whole frame (the image's own pixels when it is the frame), in the image's pixels.
+        const double x0 = -view.frame_x, y0 = -view.frame_y, x1 = x0 + FW - 1, y1 = y0 + FH - 1;
+        const double probes[5][2] = {{x0 + 0.5 * FW, y0 + 0.5 * FH}, {x0, y0}, {x1, y0}, {x0, y1}, {x1, y1}};
         for (int n = 0; n < 5; ++n) {
             double px = probes[n][0], py = probes[n][1], b0x, b0y, b1x, b1y, b2x, b2y;
             if (!to_base(px, py, b0x, b0y) || !to_base(px + 1, py, b1x, b1y) || !to_base(px, py + 1, b2x, b2y))
@@ -233,12 +247,13 @@ Factorization factorize(const SceneData& scene, const std::vector<const MeshData
         double x0 = std::floor(f.scale_i * footprint.lo_x) - 2, x1 = std::ceil(f.scale_i * footprint.hi_x) + 2;
         double y0 = std::floor(f.scale_j * footprint.lo_y) - 2, y1 = std::ceil(f.scale_j * footprint.hi_y) + 2;
         double pixels = (x1 - x0 + 1) * (y1 - y0 + 1);
-        // Automatic: as fine as the output wherever it looks, but no more than kMaxOversampling times its pixels
-        // (and never below a small image, which its border alone could exceed). An eye inside the content, looking
-        // obliquely to the principal axis, sees the base plane so foreshortened that matching the output everywhere
-        // took 180 times its pixels (4 s and 1.5 GB for a 512x512 frame).
-        const double limit = automatic ? std::min(kMaxIntermediatePixels, std::max(kMaxOversampling * W * H, 65536.0))
-                                       : kMaxIntermediatePixels;
+        // Automatic: as fine as the output wherever it looks, but no more than kMaxOversampling times the frame's
+        // pixels (and never below a small image, which its border alone could exceed). An eye inside the content,
+        // looking obliquely to the principal axis, sees the base plane so foreshortened that matching the output
+        // everywhere took 180 times its pixels (4 s and 1.5 GB for a 512x512 frame). A part of a frame, whose
+        // intermediate image is part of the whole's, then shrinks only when the whole does.
+        const double oversampled = std::max(kMaxOversampling * FW * FH, 65536.0);
+        const double limit = automatic ? std::min(kMaxIntermediatePixels, oversampled) : kMaxIntermediatePixels;
         if (pixels <= limit && x1 - x0 < 32768 && y1 - y0 < 32768) {
             // Without a volume, half a pixel over: the world origin, on the base plane, then falls between pixel
             // centres. On one, a model's edges through it ran along rows of centres, where a silhouette's front and

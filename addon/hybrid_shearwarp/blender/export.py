@@ -33,7 +33,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..core.linalg import determinant3, inverse_transpose3
-from ..core.scene import Camera, CuttingPlane, Light, Scene, TransferFunction, Volume
+from ..core.scene import Camera, CuttingPlane, Light, Scene, TransferFunction, Volume, crop_projection
 from .errors import SceneError
 from .materials import world_color
 from .meshes import MeshCollector, TriangleMesh, triangulate, with_attributes
@@ -71,16 +71,6 @@ class FrameLayout:
             raise SceneError("the render border is empty: widen it or turn it off")
         return cls(frame_width, frame_height, x0, frame_height - y1, x1 - x0, y1 - y0,
                    render.use_crop_to_border)
-
-    def crop_matrix(self) -> np.ndarray:
-        """Maps the frame's clip space to the region's, so that the region fills the renderer's image."""
-        centre_x = (2 * self.x + self.width) / self.frame_width - 1
-        centre_y = 1 - (2 * self.y + self.height) / self.frame_height
-        half_w, half_h = self.width / self.frame_width, self.height / self.frame_height
-        matrix = np.eye(4)
-        matrix[0, 0], matrix[0, 3] = 1 / half_w, -centre_x / half_w
-        matrix[1, 1], matrix[1, 3] = 1 / half_h, -centre_y / half_h
-        return matrix
 
     def output_image(self, region: np.ndarray) -> np.ndarray:
         """The region as the saved image would be: cropped, or pasted into a transparent full frame."""
@@ -201,7 +191,12 @@ def _export_camera(depsgraph: Any, camera: Any, layout: FrameLayout) -> Camera:
         raise SceneError(f"Camera '{camera.name}': its transform cannot be inverted (a scale of 0 on some axis, "
                          "on the camera or a parent); give it a non-zero scale") from None
     try:
-        return Camera(world_to_camera, layout.crop_matrix() @ np.array(projection), layout.width, layout.height)
+        if (layout.width, layout.height) == (layout.frame_width, layout.frame_height):
+            return Camera(world_to_camera, np.array(projection), layout.width, layout.height)
+        # The border as a region of the frame (the full frame may be larger than the renderer takes).
+        return Camera(world_to_camera, crop_projection(np.array(projection), layout.frame_width, layout.frame_height,
+                                                       layout.x, layout.y, layout.width, layout.height),
+                      layout.width, layout.height, frame=(layout.x, layout.y, layout.frame_width, layout.frame_height))
     except ValueError as exc:  # an image size beyond the renderer's
         raise SceneError(f"Scene '{depsgraph.scene.name}': {exc}; lower the resolution (or its %), or render the "
                          "frame in parts with the render border") from None

@@ -86,6 +86,8 @@ def _native_scene(scene: Scene, camera: Camera) -> _core.SceneData:
     data.world_to_camera = camera.world_to_camera
     data.projection = camera.projection
     data.width, data.height = camera.width, camera.height
+    if camera.frame is not None:
+        data.frame_x, data.frame_y, data.frame_width, data.frame_height = camera.frame
     return data
 
 

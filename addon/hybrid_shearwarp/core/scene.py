@@ -481,10 +481,41 @@ def _image_size(width: object, height: object) -> tuple[int, int]:
     return w, h
 
 
-class Camera:
-    """World-to-camera matrix (camera looks down -Z, +Y up) and an OpenGL clip matrix, as Blender gives them."""
+def _whole_numbers(values: object, count: int, name: str) -> tuple[int, ...]:
+    try:
+        numbers = tuple(values)  # type: ignore[call-overload]
+        if len(numbers) != count or not all(isinstance(n, (int, np.integer)) and not isinstance(n, bool)
+                                            for n in numbers):
+            raise TypeError
+    except TypeError:
+        raise ValueError(f"{name} must be {count} integers, got {values!r}") from None
+    return tuple(int(n) for n in numbers)
 
-    def __init__(self, world_to_camera: object, projection: object, width: int, height: int) -> None:
+
+def crop_projection(projection: np.ndarray, frame_width: int, frame_height: int, x: int, y: int, width: int,
+                    height: int) -> np.ndarray:
+    """The projection of the region of a ``frame_width`` x ``frame_height`` frame whose top-left pixel is
+    (x, y) (rows from the top), ``width`` x ``height`` pixels: its clip space made to fill an image of its own."""
+    centre_x = (2 * x + width) / frame_width - 1
+    centre_y = 1 - (2 * y + height) / frame_height
+    half_w, half_h = width / frame_width, height / frame_height
+    crop = np.eye(4)
+    crop[0, 0], crop[0, 3] = 1 / half_w, -centre_x / half_w
+    crop[1, 1], crop[1, 3] = 1 / half_h, -centre_y / half_h
+    return crop @ np.asarray(projection, np.float64)
+
+
+class Camera:
+    """World-to-camera matrix (camera looks down -Z, +Y up) and an OpenGL clip matrix, as Blender gives them.
+
+    ``frame``: when the image is a region of a larger frame (a render border, a tile), ``(x, y, frame_width,
+    frame_height)``, its top-left pixel's place in that frame (rows from the top) and the frame's size; the
+    projection is then the region's (see ``region`` and ``crop_projection``). The render of a region is then the
+    same pixels as the region of the whole frame's render: the automatic sampling rate is the whole frame's.
+    """
+
+    def __init__(self, world_to_camera: object, projection: object, width: int, height: int, *,
+                 frame: object = None) -> None:
         self.width, self.height = _image_size(width, height)
         self.world_to_camera = _matrix4(world_to_camera, "Camera.world_to_camera")
         self.projection = _matrix4(projection, "Camera.projection")
@@ -492,6 +523,26 @@ class Camera:
             raise ValueError("Camera.world_to_camera is singular")
         if abs(np.linalg.det(self.projection)) < 1e-300:
             raise ValueError("Camera.projection is singular")
+        self.frame: tuple[int, int, int, int] | None = None
+        if frame is not None:
+            x, y, frame_width, frame_height = _whole_numbers(frame, 4, "Camera.frame")
+            if not (0 <= x <= frame_width - self.width and 0 <= y <= frame_height - self.height
+                    and frame_width <= 1 << 24 and frame_height <= 1 << 24):
+                raise ValueError(f"Camera.frame: the {self.width}x{self.height} image at ({x}, {y}) must lie inside "
+                                 f"its frame, got a frame of {frame_width}x{frame_height}")
+            self.frame = (x, y, frame_width, frame_height)
+
+    def region(self, x: int, y: int, width: int, height: int) -> Camera:
+        """Pixels ``x .. x + width - 1`` of rows ``y .. y + height - 1`` (from the top) of this camera's image, as
+        a camera of their own that renders exactly those pixels of this camera's render."""
+        x, y, width, height = _whole_numbers((x, y, width, height), 4, "Camera.region")
+        if not (0 <= x < x + width <= self.width and 0 <= y < y + height <= self.height):
+            raise ValueError(f"Camera.region: {width}x{height} pixels at ({x}, {y}) do not lie inside the "
+                             f"{self.width}x{self.height} image")
+        offset_x, offset_y, frame_width, frame_height = self.frame or (0, 0, self.width, self.height)
+        projection = crop_projection(self.projection, self.width, self.height, x, y, width, height)
+        return Camera(self.world_to_camera, projection, width, height,
+                      frame=(offset_x + x, offset_y + y, frame_width, frame_height))
 
     @property
     def is_perspective(self) -> bool:

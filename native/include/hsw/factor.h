@@ -29,6 +29,9 @@ struct CameraView {
     ClipPlane near_plane;  // removes what is closer than the near clip distance
     ClipPlane far_plane;   // removes what lies beyond the far clip distance (when far is finite)
     int width = 0, height = 0;
+    // The frame the image is part of (see SceneData), in the image's pixels: the automatic sampling rate is the
+    // whole frame's, so that a part renders the pixels the whole would.
+    int frame_x = 0, frame_y = 0, frame_width = 0, frame_height = 0;
 
     bool has_far() const { return std::isfinite(far); }
     // Centre of output pixel (px, py) in normalised device coordinates.

@@ -76,6 +76,9 @@ struct SceneData {
     MaterialData material;
     Mat4 world_to_camera = Mat4::identity(), projection = Mat4::identity();
     int width = 0, height = 0;
+    // The larger frame the image is a part of (a render border, a tile): its top-left pixel at (frame_x, frame_y)
+    // of a frame_width x frame_height frame, rows from the top; 0 x 0: the image is the whole frame.
+    int frame_x = 0, frame_y = 0, frame_width = 0, frame_height = 0;
 };
 
 struct RenderSettings {
