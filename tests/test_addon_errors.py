@@ -71,13 +71,6 @@ def test_volume_filled_with_nan(demo, blender_scene, tmp_path):
     _both_fail(tmp_path, "Volume object 'Blob': grid 'density' contains NaN or infinite values")
 
 
-def test_stereoscopy(demo, tmp_path):
-    demo.scene.render.use_multiview = True  # before: the centre view in the left eye and an empty right one
-    with pytest.raises(RuntimeError, match="stereoscopy and multi-view are not supported"):
-        render_still(demo.scene, tmp_path / "stereo.exr")
-    assert not list(tmp_path.glob("stereo*"))  # no file, for either eye
-
-
 def test_camera_with_zero_scale(demo, tmp_path):
     demo.camera.scale = (1.0, 1.0, 0.0)
     _both_fail(tmp_path, "Camera 'Camera': its transform cannot be inverted")

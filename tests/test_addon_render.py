@@ -281,8 +281,88 @@ def test_a_view_too_wide_from_inside_the_volume_is_reported(demo):
     camera.rotation_euler = Vector((-1.0, -1.0, -1.0)).to_track_quat("-Z", "Y").to_euler()
     camera.data.lens_unit = "FOV"
     camera.data.angle = np.radians(40.0)
-    narrow = render_depsgraph(bpy.context.evaluated_depsgraph_get())
+    [narrow] = render_depsgraph(bpy.context.evaluated_depsgraph_get())
     assert not any("too wide" in warning for warning in narrow.exported.warnings)
     camera.data.angle = np.radians(110.0)
-    wide = render_depsgraph(bpy.context.evaluated_depsgraph_get())
+    [wide] = render_depsgraph(bpy.context.evaluated_depsgraph_get())
     assert any("too wide" in warning for warning in wide.exported.warnings), wide.exported.warnings
+
+
+def _eye_camera(camera, name: str, offset: float, shift: float):
+    """A camera of its own where a stereoscopic view's eye is: ``offset`` along the camera's X axis, its lens shifted
+    by ``shift`` more."""
+    from mathutils import Matrix
+
+    eye = bpy.data.objects.new(name, camera.data.copy())
+    bpy.context.scene.collection.objects.link(eye)
+    eye.matrix_world = camera.matrix_world @ Matrix.Translation((offset, 0.0, 0.0))
+    eye.data.shift_x = camera.data.shift_x + shift
+    return eye
+
+
+def _mono_render(scene, camera, path: Path) -> np.ndarray:
+    scene.render.use_multiview = False
+    scene.camera = camera
+    return file_pixels(render_still(scene, path))
+
+
+def _stereo_render(scene, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The left and right views, each saved as a file of its own."""
+    scene.render.use_multiview = True
+    scene.render.image_settings.views_format = "INDIVIDUAL"
+    render_still(scene, path)
+    return file_pixels(path.with_name(path.stem + "_L.exr")), file_pixels(path.with_name(path.stem + "_R.exr"))
+
+
+@pytest.mark.parametrize("mode, pivot, projection", [("OFFAXIS", "CENTER", "PERSP"), ("PARALLEL", "LEFT", "PERSP"),
+                                                     ("OFFAXIS", "RIGHT", "ORTHO")])
+def test_stereo_3d_renders_each_eye_where_blender_puts_it(demo, tmp_path, mode, pivot, projection):
+    """Each view of a Stereo 3D render equals a plain render through a camera placed as Blender's manual describes
+    the view: moved along the camera's X axis by its share of the interocular distance (none at the pivot) and,
+    converging off-axis, its lens shifted by interocular / sensor width * focal length / convergence distance, half
+    of it either way about a centre pivot. Before, such renders failed with an error."""
+    scene, camera = demo.scene, demo.camera
+    camera.data.type = projection
+    camera.data.ortho_scale = 5.0
+    stereo = camera.data.stereo
+    stereo.convergence_mode, stereo.pivot = mode, pivot
+    stereo.interocular_distance, stereo.convergence_distance = 0.4, 5.0
+    left, right = _stereo_render(scene, tmp_path / "stereo.exr")
+    assert not np.allclose(left, right, atol=0.05)  # the views differ: the eyes are 0.4 apart
+    np.testing.assert_array_equal(image_pixels(), left)  # the add-on's image holds the left eye
+
+    fraction = {"CENTER": (-0.5, 0.5), "LEFT": (0.0, 1.0), "RIGHT": (-1.0, 0.0)}[pivot]
+    shift = 0.4 / camera.data.sensor_width * camera.data.lens / 5.0 if mode == "OFFAXIS" else 0.0
+    for view, share, name in ((left, fraction[0], "left"), (right, fraction[1], "right")):
+        # At the pivot the eye is the camera itself (a copy set by matrix_world would be rounded through its
+        # location and rotation, which moves a few edge pixels of this scene by up to 1.4e-3).
+        eye = _eye_camera(camera, f"{name} eye", share * 0.4, -share * shift) if share else camera
+        # Measured: at most 4.9e-6 apart (the view's shift added to the projection here, set on the lens there).
+        np.testing.assert_allclose(view, _mono_render(scene, eye, tmp_path / f"{name}.exr"), atol=1e-5,
+                                   err_msg=name)
+
+
+def test_multi_view_renders_each_view_through_its_suffixed_camera(demo, tmp_path):
+    """Multi-View looks through the camera whose name carries the view's suffix (Camera_L, Camera_R), as Blender
+    picks it: each view equals a plain render through that camera."""
+    scene, camera = demo.scene, demo.camera
+    camera.name = "Camera_L"
+    right = _eye_camera(camera, "Camera_R", 0.8, 0.05)
+    scene.render.views_format = "MULTIVIEW"
+    left_view, right_view = _stereo_render(scene, tmp_path / "views.exr")
+    np.testing.assert_array_equal(left_view, _mono_render(scene, camera, tmp_path / "left.exr"))
+    np.testing.assert_array_equal(right_view, _mono_render(scene, right, tmp_path / "right.exr"))
+    assert not np.allclose(left_view, right_view, atol=0.05)
+
+
+def test_stereo_3d_toe_in_turns_the_eyes(demo, tmp_path):
+    """Toe-in turns each eye towards the convergence point (Blender's view matrices, used as they are): its views
+    differ from the parallel eyes' at the same places."""
+    stereo = demo.camera.data.stereo
+    stereo.pivot, stereo.interocular_distance, stereo.convergence_distance = "CENTER", 0.4, 5.0
+    stereo.convergence_mode = "PARALLEL"
+    parallel = _stereo_render(demo.scene, tmp_path / "parallel.exr")
+    stereo.convergence_mode = "TOE"
+    toe_in = _stereo_render(demo.scene, tmp_path / "toe.exr")
+    for turned, straight in zip(toe_in, parallel, strict=True):
+        assert np.abs(turned - straight).max() > 0.05

@@ -107,6 +107,16 @@ class ExportedScene:
         return out.reshape(image.shape)
 
 
+class Eye(NamedTuple):
+    """One view of a stereoscopic or multi-view render, as Blender places it (``RenderEngine.camera_model_matrix``
+    and ``camera_shift_x`` for the view): the camera object the view looks through, where that view's eye is,
+    and its horizontal lens shift (the camera's own shift plus the view's convergence shift)."""
+
+    camera_object: Any
+    matrix_world: Any  # mathutils.Matrix, 4x4
+    shift_x: float
+
+
 def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
     """Export what ``depsgraph`` shows through ``camera_object`` (default: the scene camera).
 
@@ -118,7 +128,7 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
     if camera_object is None:
         raise SceneError(f"Scene '{scene.name}' has no camera")
     layout = FrameLayout.from_render_settings(render)
-    camera = _export_camera(depsgraph, camera_object.evaluated_get(depsgraph), layout)
+    camera = export_camera(depsgraph, camera_object, layout)
     hidden = _render_hidden_test(scene) if depsgraph.mode == "VIEWPORT" else (lambda instance: False)
     collector = MeshCollector()
     geometry: dict[int, TriangleMesh] = {}  # per mesh datablock
@@ -178,28 +188,47 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
     )
 
 
-def _export_camera(depsgraph: Any, camera: Any, layout: FrameLayout) -> Camera:
+def export_camera(depsgraph: Any, camera_object: Any, layout: FrameLayout, eye: Eye | None = None) -> Camera:
+    """The renderer's camera for ``camera_object`` (or for one view of a stereoscopic render: ``eye``)."""
+    camera = (eye.camera_object if eye else camera_object).evaluated_get(depsgraph)
     if camera.type == "CAMERA" and camera.data.type == "PANO":
         raise SceneError(f"Camera '{camera.name}': panoramic cameras are not supported")
     render = depsgraph.scene.render
-    projection = camera.calc_matrix_camera(depsgraph, x=layout.frame_width, y=layout.frame_height,
-                                           scale_x=render.pixel_aspect_x, scale_y=render.pixel_aspect_y)
+    projection = np.array(camera.calc_matrix_camera(depsgraph, x=layout.frame_width, y=layout.frame_height,
+                                                    scale_x=render.pixel_aspect_x, scale_y=render.pixel_aspect_y))
+    if eye is not None and camera.type == "CAMERA":
+        _shift_projection(projection, camera.data, eye.shift_x - camera.data.shift_x)
     try:
         # Blender's renderers ignore the camera object's scale (its axes are normalised first).
-        world_to_camera = np.array(camera.matrix_world.normalized().inverted())
+        world_to_camera = np.array((eye.matrix_world if eye else camera.matrix_world).normalized().inverted())
     except ValueError:  # "matrix does not have an inverse"
         raise SceneError(f"Camera '{camera.name}': its transform cannot be inverted (a scale of 0 on some axis, "
                          "on the camera or a parent); give it a non-zero scale") from None
     try:
         if (layout.width, layout.height) == (layout.frame_width, layout.frame_height):
-            return Camera(world_to_camera, np.array(projection), layout.width, layout.height)
+            return Camera(world_to_camera, projection, layout.width, layout.height)
         # The border as a region of the frame (the full frame may be larger than the renderer takes).
-        return Camera(world_to_camera, crop_projection(np.array(projection), layout.frame_width, layout.frame_height,
+        return Camera(world_to_camera, crop_projection(projection, layout.frame_width, layout.frame_height,
                                                        layout.x, layout.y, layout.width, layout.height),
                       layout.width, layout.height, frame=(layout.x, layout.y, layout.frame_width, layout.frame_height))
     except ValueError as exc:  # an image size beyond the renderer's
         raise SceneError(f"Scene '{depsgraph.scene.name}': {exc}; lower the resolution (or its %), or render the "
                          "frame in parts with the render border") from None
+
+
+def _shift_projection(projection: np.ndarray, camera: Any, shift: float) -> None:
+    """Adds ``shift`` to the horizontal lens shift that ``projection`` (from ``calc_matrix_camera``) was made with.
+
+    Blender's view plane spans ``winx`` pixels horizontally, offset by ``shift * viewfac`` pixels, where ``viewfac``
+    is the pixel count of the sensor's fitted side; the projection's first row then holds ``2 * viewfac / winx``
+    times lens / sensor (perspective) or times 1 / ortho_scale (orthographic), and the offset enters it as
+    ``2 * shift * viewfac / winx``: in the third column in perspective, negated in the fourth orthographically.
+    """
+    if camera.type == "ORTHO":
+        projection[0, 3] -= shift * projection[0, 0] * camera.ortho_scale
+    else:
+        sensor = camera.sensor_height if camera.sensor_fit == "VERTICAL" else camera.sensor_width
+        projection[0, 2] += shift * projection[0, 0] * sensor / camera.lens
 
 
 def _render_settings(scene: Any) -> dict[str, Any]:

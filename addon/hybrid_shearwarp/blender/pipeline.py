@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any
 
@@ -12,7 +12,7 @@ import numpy as np
 
 from ..core.render import render
 from .errors import SceneError
-from .export import ExportedScene, export_scene
+from .export import ExportedScene, Eye, export_camera, export_scene
 from .image import write_image
 
 # Seconds spent in each stage of the most recent render, for the status bar and benchmarks.
@@ -40,32 +40,42 @@ def render_depsgraph(
     depsgraph: Any,
     camera_object: Any = None,
     *,
+    eyes: Sequence[Eye | None] = (None,),
     progress: Callable[[float], None] = lambda fraction: None,
     cancelled: Callable[[], bool] = lambda: False,
-) -> RenderedFrame | None:
-    """Export and render; None when cancelled. Raises ``SceneError`` for problems in the scene."""
+) -> list[RenderedFrame] | None:
+    """Export once and render a frame per eye (None: the camera itself; an ``Eye``: one view of a stereoscopic
+    render); None when cancelled. Raises ``SceneError`` for problems in the scene."""
     start = time.perf_counter()
     exported = export_scene(depsgraph, camera_object)
-    exported_at = time.perf_counter()
+    exported_seconds = time.perf_counter() - start
     progress(0.2)
-    if cancelled():
-        return None
-    stats: dict[str, Any] = {}
-    try:
-        image = render(exported.scene, exported.camera, stats=stats, **exported.settings)
-    except ValueError as exc:
-        raise SceneError(f"the renderer rejected the scene: {exc}") from None
-    if stats.get("rays_lost"):
-        exported.warnings.append(
-            "the camera is inside the scene's content with a view too wide for shear-warp: rays more than 90 degrees "
-            "from the volume's principal axis are not rendered, so parts of the image may stay empty (narrow the "
-            "field of view below about 53 degrees, or move the camera out of the volume)")
-    rendered_at = time.perf_counter()
+    frames = []
+    for n, eye in enumerate(eyes):
+        if cancelled():
+            return None
+        started = time.perf_counter()
+        view = exported if eye is None else replace(
+            exported, camera=export_camera(depsgraph, camera_object, exported.layout, eye))
+        stats: dict[str, Any] = {}
+        try:
+            image = render(view.scene, view.camera, stats=stats, **view.settings)
+        except ValueError as exc:
+            raise SceneError(f"the renderer rejected the scene: {exc}") from None
+        if stats.get("rays_lost") and _RAYS_LOST not in exported.warnings:
+            exported.warnings.append(_RAYS_LOST)
+        frames.append(RenderedFrame(view, image, {"export": exported_seconds if n == 0 else 0.0,
+                                                  "render": time.perf_counter() - started}))
+        progress(0.2 + 0.7 * (n + 1) / len(eyes))
     if cancelled():  # the native render itself cannot be interrupted; its result is dropped
         return None
-    progress(0.9)
-    timings = {"export": exported_at - start, "render": rendered_at - exported_at}
-    return RenderedFrame(exported, image, timings)
+    return frames
+
+
+_RAYS_LOST = (
+    "the camera is inside the scene's content with a view too wide for shear-warp: rays more than 90 degrees "
+    "from the volume's principal axis are not rendered, so parts of the image may stay empty (narrow the "
+    "field of view below about 53 degrees, or move the camera out of the volume)")
 
 
 def record_timings(frame: RenderedFrame, write_back_seconds: float) -> str:
@@ -80,8 +90,9 @@ def record_timings(frame: RenderedFrame, write_back_seconds: float) -> str:
 def render_scene_into_image(depsgraph: Any) -> tuple[RenderedFrame, str]:
     """Render the depsgraph's scene into the add-on's image datablock, without Blender's render pipeline.
     Returns the frame and a summary of its timings."""
-    frame = render_depsgraph(depsgraph)
-    assert frame is not None  # nothing cancels an operator's render
+    frames = render_depsgraph(depsgraph)
+    assert frames is not None  # nothing cancels an operator's render
+    frame = frames[0]
     start = time.perf_counter()
     write_image(depsgraph.scene.hybrid_shearwarp.image_name, frame.output_image)
     return frame, record_timings(frame, time.perf_counter() - start)
