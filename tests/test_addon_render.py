@@ -366,3 +366,18 @@ def test_stereo_3d_toe_in_turns_the_eyes(demo, tmp_path):
     toe_in = _stereo_render(demo.scene, tmp_path / "toe.exr")
     for turned, straight in zip(toe_in, parallel, strict=True):
         assert np.abs(turned - straight).max() > 0.05
+
+
+def test_stereo_3d_with_a_render_border_renders_each_eye_s_region(demo, tmp_path):
+    """A cropped border of an off-axis stereo render holds the same pixels of each eye as the whole frame: the eye's
+    lens shift is applied to the frame before the border is cut out of it."""
+    scene = demo.scene
+    stereo = demo.camera.data.stereo
+    stereo.pivot, stereo.interocular_distance, stereo.convergence_distance = "CENTER", 0.4, 5.0
+    whole = _stereo_render(scene, tmp_path / "whole.exr")
+    render = scene.render
+    render.use_border, render.use_crop_to_border = True, True
+    render.border_min_x, render.border_max_x, render.border_min_y, render.border_max_y = 0.25, 0.75, 0.25, 0.75
+    for eye, region in zip(whole, _stereo_render(scene, tmp_path / "border.exr"), strict=True):
+        # Measured: at most 3.8e-6 apart (the region's own projection and warp, rounded).
+        np.testing.assert_allclose(region, eye[12:36, 16:48], atol=1e-5)
