@@ -224,25 +224,30 @@ ProjectedMesh project_vertices(const RasterInput& in, const MeshData& mesh, Work
     out.vertices.allocate(n);
     out.cells.allocate(n);
     workers.parallel_for((n + chunk - 1) / chunk, [&](std::size_t c, int) {
+        // What the loop reads, in locals: its stores of doubles and ints may alias the factorisation's fields for
+        // the compiler, which then reloaded them for every vertex (100k-triangle sphere: 10% of the projection's
+        // instructions, 4% of its scan conversion's, under callgrind).
+        const Factorization factor = f;
+        const double margin = in.guard_margin;
+        const std::vector<ClipPlane>& planes = in.clip_planes;
+        ProjectedVertex* const vertices = &out.vertices[0];
+        PixelCell* const cells = &out.cells[0];
         for (std::size_t v = c * chunk; v < std::min(n, (c + 1) * chunk); ++v) {
-            const Vec3 p = f.world_to_perm.point(mesh.vertex(v));
+            const Vec3 p = factor.world_to_perm.point(mesh.vertex(v));
             bool kept = true;
-            for (const ClipPlane& plane : in.clip_planes) kept = kept && plane.signed_distance(p) <= 0;
-            ProjectedVertex& pv = out.vertices[v];
-            pv = {0, 0, 0, f.key(p.z)};
-            if (!kept) {
-                out.cells[v] = {0, 0, -1};
+            for (const ClipPlane& plane : planes) kept = kept && plane.signed_distance(p) <= 0;
+            const double key = factor.key(p.z);
+            double x = 0, y = 0, w = 0;
+            if (kept) factor.to_intermediate(p, x, y, w);
+            vertices[v] = {x, y, w, key};
+            // Outside the guard band (or removed by a clip plane): its triangles are clipped.
+            if (!kept || !(x >= -margin && x <= factor.width + margin && y >= -margin && y <= factor.height + margin)) {
+                cells[v] = {0, 0, -1};
                 continue;
             }
-            f.to_intermediate(p, pv.x, pv.y, pv.w);
-            const double margin = in.guard_margin;
-            if (!(pv.x >= -margin && pv.x <= f.width + margin && pv.y >= -margin && pv.y <= f.height + margin)) {
-                out.cells[v] = {0, 0, -1};  // outside the guard band: its triangles are clipped to it
-                continue;
-            }
-            out.cells[v] = {clamped_int(std::ceil(pv.x - kColumnMargin), 0, f.width),
-                            clamped_int(std::ceil(pv.x + kColumnMargin), 0, f.width),
-                            clamped_int(std::ceil(pv.y), 0, f.height)};
+            cells[v] = {clamped_int(std::ceil(x - kColumnMargin), 0, factor.width),
+                        clamped_int(std::ceil(x + kColumnMargin), 0, factor.width),
+                        clamped_int(std::ceil(y), 0, factor.height)};
         }
     });
     if (!mesh.solid_orientation.empty()) {
