@@ -23,20 +23,23 @@ import paper_figures  # noqa: E402  (the Fig. 4 scene and brainsmall's orientati
 
 
 def median_ms(scenes: dict[str, hsw.Scene], cameras: list[hsw.Camera], repeats: int, chunk: int,
-              **settings: object) -> tuple[dict[str, float], dict[str, list[float]], dict[str, dict]]:
+              **settings: object) -> tuple[dict[str, float], dict[str, list[float]], dict[str, list[float]],
+                                           dict[str, dict]]:
     """Median ms per scene, and each scene's ratios to the first, one per round: each scene renders a run of
     `chunk` consecutive views in turn (as a turntable or a viewport does, so each scene's data stays in the
     caches it would have), a fraction of a second apart. The reported ratio is the median of the rounds' own
-    ratios, so that a slow spell of a shared machine, which hits the scenes of a round alike, does not move it."""
+    ratios (of the rounds' median views), so that a slow spell of a shared machine, which hits the scenes of a
+    round alike, does not move it; the rounds' ratios of total time (what the run of views costs) come second."""
     times: dict[str, list[float]] = {name: [] for name in scenes}
     round_ratios: dict[str, list[float]] = {name: [] for name in scenes}
+    total_ratios: dict[str, list[float]] = {name: [] for name in scenes}
     stats: dict[str, dict] = {name: {} for name in scenes}
     for scene in scenes.values():
         hsw.render(scene, cameras[0], **settings)  # warm-up: classification and run-length encoding
     for _ in range(repeats):
         for first in range(0, len(cameras), chunk):
             run = cameras[first:first + chunk]
-            medians = {}
+            medians, totals = {}, {}
             for name, scene in scenes.items():
                 hsw.render(scene, run[0], **settings)  # untimed: brings the scene's data back into the caches
                 ms = []
@@ -45,11 +48,12 @@ def median_ms(scenes: dict[str, hsw.Scene], cameras: list[hsw.Camera], repeats: 
                     hsw.render(scene, camera, stats=stats[name], **settings)
                     ms.append((time.perf_counter() - start) * 1000)
                 times[name] += ms
-                medians[name] = float(np.median(ms))
-            reference = next(iter(medians.values()))
+                medians[name], totals[name] = float(np.median(ms)), float(np.sum(ms))
+            reference, reference_total = next(iter(medians.values())), next(iter(totals.values()))
             for name in scenes:
                 round_ratios[name].append(medians[name] / reference)
-    return {name: float(np.median(t)) for name, t in times.items()}, round_ratios, stats
+                total_ratios[name].append(totals[name] / reference_total)
+    return {name: float(np.median(t)) for name, t in times.items()}, round_ratios, total_ratios, stats
 
 
 def main() -> int:
@@ -89,12 +93,14 @@ def main() -> int:
               "100k-triangle translucent sphere": hundred_k}
     rows: dict[str, list[float]] = {name: [] for name in scenes}
     spreads: dict[str, list[str]] = {name: [] for name in scenes}
+    turntables: dict[str, list[float]] = {name: [] for name in scenes}
     nodes = dict.fromkeys(scenes, 0)
     for rate in (1.0, None):
-        ms, ratios, stats = median_ms(scenes, cameras, args.repeats, args.chunk, threads=args.threads,
-                                      sampling_rate=rate, min_voxel_opacity=0.05, max_ray_opacity=0.95)
+        ms, ratios, totals, stats = median_ms(scenes, cameras, args.repeats, args.chunk, threads=args.threads,
+                                              sampling_rate=rate, min_voxel_opacity=0.05, max_ray_opacity=0.95)
         for name in scenes:
             rows[name] += [ms[name], float(np.median(ratios[name]))]
+            turntables[name].append(float(np.median(totals[name])))
             low, high = np.percentile(ratios[name], [25, 75])
             spreads[name].append(f"{low:.2f}-{high:.2f}x")
             nodes[name] = max(nodes[name], int(stats[name].get("zlist_nodes", 0)))
@@ -107,6 +113,9 @@ def main() -> int:
     print(f"the middle half of the rounds' ratios ({rounds} rounds per sampling rate): how far the machine moves them")
     for name in list(scenes)[1:]:
         print(f"  {name:32} sampling_rate=1 {spreads[name][0]}, default {spreads[name][1]}")
+    print(f"the rounds' total time (each round's {args.chunk} views end to end) against the volume alone's, median:")
+    for name in list(scenes)[1:]:
+        print(f"  {name:32} sampling_rate=1 {turntables[name][0]:.2f}x, default {turntables[name][1]:.2f}x")
     print("targets (sampling_rate=1): Fig. 4 props <= 1.25x the volume alone, 100k-triangle prop <= 3x")
     return 0
 

@@ -245,6 +245,28 @@ def test_a_volume_shader_without_a_surface_shader_is_invisible_and_reported(demo
                                  "invisible"]
 
 
+def test_principled_emission_is_reported(demo):
+    """A Principled BSDF's Emission is left out of the render (the renderer lights Base Color): said, not silent.
+    Strength 0 (Blender's default) or a black Emission Color emit nothing and say nothing."""
+    principled = "ShaderNodeBsdfPrincipled"
+    for inputs, reported in (({"Emission Strength": 2.0}, True), ({}, False),
+                             ({"Emission Strength": 2.0, "Emission Color": (0.0, 0.0, 0.0, 1.0)}, False)):
+        material = _material(principled, **inputs)
+        demo.sphere.data.materials[0] = material
+        warnings = _export().warnings
+        expected = [f"Object '{demo.sphere.name}': material '{material.name}': its Principled Emission is not "
+                    "rendered (the renderer lights Base Color; an Emission shader renders unlit)"]
+        assert warnings == (expected if reported else []), inputs
+    # A texture on the strength may emit anywhere: reported (the colour is still black here, so it is the texture
+    # alone that the warning follows once the colour is white).
+    shader = next(node for node in material.node_tree.nodes if node.bl_idname == principled)
+    material.node_tree.links.new(material.node_tree.nodes.new("ShaderNodeTexNoise").outputs["Fac"],
+                                 shader.inputs["Emission Strength"])
+    assert _export().warnings == []
+    shader.inputs["Emission Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    assert len(_export().warnings) == 1
+
+
 def test_faces_pick_their_material_slot_and_no_material_is_grey(demo):
     demo.plane.hide_render = True
     mesh = demo.sphere.data
