@@ -245,26 +245,45 @@ def test_a_volume_shader_without_a_surface_shader_is_invisible_and_reported(demo
                                  "invisible"]
 
 
-def test_principled_emission_is_reported(demo):
-    """A Principled BSDF's Emission is left out of the render (the renderer lights Base Color): said, not silent.
-    Strength 0 (Blender's default) or a black Emission Color emit nothing and say nothing."""
+def test_principled_emission_is_exported_per_triangle(demo):
+    """A Principled BSDF's Emission Color x Strength is the light its triangles give off (none at strength 0,
+    Blender's default); from a texture it is reported as not rendered."""
     principled = "ShaderNodeBsdfPrincipled"
-    for inputs, reported in (({"Emission Strength": 2.0}, True), ({}, False),
-                             ({"Emission Strength": 2.0, "Emission Color": (0.0, 0.0, 0.0, 1.0)}, False)):
-        material = _material(principled, **inputs)
-        demo.sphere.data.materials[0] = material
-        warnings = _export().warnings
-        expected = [f"Object '{demo.sphere.name}': material '{material.name}': its Principled Emission is not "
-                    "rendered (the renderer lights Base Color; an Emission shader renders unlit)"]
-        assert warnings == (expected if reported else []), inputs
-    # A texture on the strength may emit anywhere: reported (the colour is still black here, so it is the texture
-    # alone that the warning follows once the colour is white).
+    demo.plane.hide_render = True
+    mesh = demo.sphere.data
+    mesh.materials[0] = _material(principled, **{"Emission Strength": 2.0, "Emission Color": (1.0, 0.5, 0.0, 1.0)})
+    mesh.materials.append(_material(principled))  # the default: strength 0
+    faces = np.zeros(len(mesh.polygons), np.int32)
+    faces[: len(faces) // 2] = 1
+    mesh.attributes.new("material_index", "INT", "FACE").data.foreach_set("value", faces)
+    exported = _export()
+    (sphere,) = exported.scene.meshes
+    # The triangles of the first slot's faces (half of them) glow, the others give off nothing.
+    glowing = np.all(sphere.emission == (2.0, 1.0, 0.0), axis=1)
+    dark = ~sphere.emission.any(axis=1)
+    assert np.all(glowing | dark) and 0.4 < glowing.mean() < 0.6 and exported.warnings == []
+    # A texture on the strength may emit anywhere: reported, not guessed.
+    material = mesh.materials[0]
     shader = next(node for node in material.node_tree.nodes if node.bl_idname == principled)
     material.node_tree.links.new(material.node_tree.nodes.new("ShaderNodeTexNoise").outputs["Fac"],
                                  shader.inputs["Emission Strength"])
+    exported = _export()
+    assert exported.scene.meshes[0].emission is None
+    assert exported.warnings == [f"Object '{demo.sphere.name}': material '{material.name}': its Principled Emission "
+                                 "comes from nodes the renderer does not read (a texture or another shader node): it "
+                                 "is not rendered"]
+    shader.inputs["Emission Color"].default_value = (0.0, 0.0, 0.0, 1.0)  # black: nothing to emit, nothing said
     assert _export().warnings == []
-    shader.inputs["Emission Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-    assert len(_export().warnings) == 1
+
+
+def test_a_textured_label_keeps_its_emission(demo):
+    demo.sphere.hide_render = demo.plane.hide_render = True
+    label = _labelled_quad(_two_row_image())
+    principled = label.data.materials[0].node_tree.nodes["Principled BSDF"]
+    principled.inputs["Emission Strength"].default_value = 0.5
+    principled.inputs["Emission Color"].default_value = (0.2, 1.0, 0.4, 1.0)
+    (textured,) = _textured(_export())
+    np.testing.assert_allclose(textured.emission, np.broadcast_to((0.1, 0.5, 0.2), (2, 3)), rtol=1e-6)
 
 
 def test_faces_pick_their_material_slot_and_no_material_is_grey(demo):

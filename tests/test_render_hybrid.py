@@ -186,16 +186,63 @@ def test_translucent_polygons_alone_match_sorted_reference(merged, offset):
     scene = hsw.Scene(meshes=[shapes.merge(quads)] if merged else quads)
     for perspective in (False, True):
         camera = orbit_camera(np.asarray(offset, float), 8.0, (0.3, -1.0, 0.4), perspective, 96, 6.0)
-        image, reference = hsw.render(scene, camera), hsw.render_reference(scene, camera)
-        # Away from polygon edges (where the reference's 5x5 neighbourhood is constant: the bilinear warp reaches
-        # about one intermediate pixel) the image is the per-pixel sorted composite, up to float rounding. The
-        # frame's outer two pixels never count: an edge just outside the frame is not in the reference.
-        pad = np.pad(reference, ((2, 2), (2, 2), (0, 0)), constant_values=np.nan)
-        neighbours = np.stack([pad[dy:dy + 96, dx:dx + 96] for dy in range(5) for dx in range(5)])
-        interior = np.all(np.abs(neighbours - reference) < 1e-7, axis=(0, 3))
-        covered = interior & (reference[..., 3] > 0)
-        assert covered.mean() > 0.05 and reference[covered][:, 3].max() > 0.9
-        np.testing.assert_allclose(image[interior], reference[interior], atol=1e-5)
+        reference = _assert_sorted_composite_away_from_edges(scene, camera)
+        assert reference[..., 3].max() > 0.9
+
+
+def _assert_sorted_composite_away_from_edges(scene: hsw.Scene, camera: hsw.Camera) -> np.ndarray:
+    """Away from polygon edges (where the reference's 5x5 neighbourhood is constant: the bilinear warp reaches
+    about one intermediate pixel) the image is the reference's per-pixel sorted composite, up to float rounding.
+    The frame's outer two pixels never count: an edge just outside the frame is not in the reference. Returns
+    the reference."""
+    image, reference = hsw.render(scene, camera), hsw.render_reference(scene, camera)
+    height, width = reference.shape[:2]
+    pad = np.pad(reference, ((2, 2), (2, 2), (0, 0)), constant_values=np.nan)
+    neighbours = np.stack([pad[dy:dy + height, dx:dx + width] for dy in range(5) for dx in range(5)])
+    interior = np.all(np.abs(neighbours - reference) < 1e-7, axis=(0, 3))
+    assert (interior & (reference[..., 3] > 0)).mean() > 0.05
+    np.testing.assert_allclose(image[interior], reference[interior], atol=1e-5)
+    return reference
+
+
+@pytest.mark.parametrize("perspective", [False, True])
+def test_emission_adds_to_the_shaded_colour_in_both_renderers(perspective):
+    """Emission is light a surface gives off: added to its lit (or unlit) colour whatever the lights, scaled by its
+    opacity, per triangle; the reference adds it at each hit the same way."""
+    rng = np.random.default_rng(11)
+    sphere = shapes.uv_sphere((0.3, 0, 0.2), 1.0, (0.2, 0.3, 0.9, 0.5), segments=24, rings=12)
+    glowing_sphere = hsw.Mesh(sphere.vertices, sphere.triangles, sphere.colors, normals=sphere.normals,
+                              emission=(0.6, 0.3, 0.0), name="smooth, lit")
+    box = shapes.box((-1.6, -0.6, -0.8), (-0.4, 0.6, 0.4), (0.8, 0.8, 0.8, 1.0))
+    # One emission per face (its two triangles), given per triangle.
+    glowing_box = hsw.Mesh(box.vertices, box.triangles, box.colors, name="flat, lit",
+                           emission=np.repeat(rng.uniform(0, 0.5, (6, 3)), 2, axis=0))
+    label = shapes.quad((0.8, -0.5, -0.6), (0.9, 0, 0), (0, 0, 0.5), (0.1, 0.9, 0.2, 0.7), lit=False)
+    glowing_label = hsw.Mesh(label.vertices, label.triangles, label.colors, lit=False, emission=(0.0, 0.2, 0.9),
+                             name="unlit")
+    lights = [hsw.Light((0.3, -1.0, 0.5))]
+    camera = orbit_camera(np.zeros(3), 8.0, (0.3, -1.0, 0.4), perspective, 96, 4.5)
+    # Flat and unlit: away from edges, the reference's sorted composite to float rounding (measured 7e-7).
+    _assert_sorted_composite_away_from_edges(hsw.Scene(meshes=[glowing_box, glowing_label], lights=lights), camera)
+    # Smooth and lit, its shading varying from pixel to pixel: inside it (the reference's opacity constant over a
+    # pixel's 3x3 neighbourhood, so no edge within the bilinear warp's reach) each pixel lies within the range of
+    # the reference's values around it, which the intermediate pixels it blends sample (measured: never outside
+    # it; 0.44 outside without the emission).
+    scene = hsw.Scene(meshes=[glowing_sphere], lights=lights)
+    image, reference = hsw.render(scene, camera), hsw.render_reference(scene, camera)
+    pad = np.pad(reference, ((1, 1), (1, 1), (0, 0)), constant_values=np.nan)
+    neighbours = np.stack([pad[dy:dy + 96, dx:dx + 96] for dy in range(3) for dx in range(3)])
+    inside = np.all(np.abs(neighbours[..., 3] - reference[..., 3]) < 1e-7, axis=0) & (reference[..., 3] > 0)
+    low, high = np.nanmin(neighbours, axis=0), np.nanmax(neighbours, axis=0)
+    assert inside.mean() > 0.1
+    assert np.all(image[inside] >= low[inside] - 1e-5) and np.all(image[inside] <= high[inside] + 1e-5)
+    # What the emission adds, in the reference (which the render matches above): on the opaque box each covered
+    # pixel gains its face's emission exactly.
+    plain = hsw.render_reference(hsw.Scene(meshes=[box], lights=lights), camera)
+    glowing = hsw.render_reference(hsw.Scene(meshes=[glowing_box], lights=lights), camera)
+    gains = np.unique(np.round((glowing - plain)[plain[..., 3] == 1.0][:, :3], 5), axis=0)
+    emitted = {tuple(e) for e in np.round(glowing_box.emission, 5)}
+    assert len(gains) >= 3 and {tuple(g) for g in gains} <= emitted
 
 
 @pytest.mark.parametrize("perspective", [False, True])
@@ -388,6 +435,9 @@ def test_bad_meshes_are_rejected_or_handled():
         hsw.Mesh(v, [[0, 1, 2]], np.ones((2, 4)))
     with pytest.raises(ValueError, match="alpha"):
         hsw.Mesh(v, [[0, 1, 2]], [(1, 1, 1, 2)])
+    for emission in ((1, 1), [(1, 1, 1)] * 2, (np.nan, 0, 0), (-0.1, 0, 0)):
+        with pytest.raises(ValueError, match="emission must be finite RGB >= 0"):
+            hsw.Mesh(v, [[0, 1, 2]], [(1, 1, 1, 1)], emission=emission)
     camera = orbit_camera(np.zeros(3), 5.0, (0, 0, 1), True, 32, 2.0)
     degenerate = hsw.Mesh([[0, 0, 0], [1, 1, 1], [2, 2, 2]], [[0, 1, 2], [0, 0, 0]], [(1, 0, 0, 1)] * 2)
     empty = hsw.Mesh(np.zeros((0, 3)), np.zeros((0, 3), int), np.zeros((0, 4)))

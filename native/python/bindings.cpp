@@ -115,7 +115,7 @@ PYBIND11_MODULE(_core, m) {
     py::class_<MeshData, std::shared_ptr<MeshData>>(m, "MeshData")
         .def(py::init([](const py::array& vertices, const py::array& triangles, const py::array& colors,
                          bool per_vertex, const py::object& normals, bool lit, const py::object& uvs,
-                         const py::object& texture, const py::object& points) {
+                         const py::object& texture, const py::object& points, const py::object& emission) {
                  auto mesh = std::make_shared<MeshData>();
                  mesh->vertices = to_vector<float>(vertices, 3, "mesh vertices");
                  mesh->triangles = to_vector<std::int32_t>(triangles, 3, "mesh triangles");
@@ -125,6 +125,7 @@ PYBIND11_MODULE(_core, m) {
                  mesh->lit = lit;
                  if (!uvs.is_none()) mesh->uvs = to_vector<float>(uvs.cast<py::array>(), 2, "mesh texture coordinates");
                  if (!texture.is_none()) mesh->texture = texture.cast<std::shared_ptr<Texture>>();
+                 if (!emission.is_none()) mesh->emission = to_vector<float>(emission.cast<py::array>(), 3, "mesh emission");
                  if (!points.is_none()) {
                      auto a = py::array_t<std::uint32_t, py::array::c_style | py::array::forcecast>::ensure(points);
                      if (!a || a.ndim() != 1) throw std::invalid_argument("mesh points must be a 1-D integer array");
@@ -135,7 +136,7 @@ PYBIND11_MODULE(_core, m) {
              }),
              py::arg("vertices"), py::arg("triangles"), py::arg("colors"), py::arg("per_vertex_colors"),
              py::arg("normals"), py::arg("lit"), py::arg("uvs") = py::none(), py::arg("texture") = py::none(),
-             py::arg("points") = py::none());
+             py::arg("points") = py::none(), py::arg("emission") = py::none());
 
     // An image for textured meshes, converted and validated once (meshes share it).
     py::class_<Texture, std::shared_ptr<Texture>>(m, "Texture")

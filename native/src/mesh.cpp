@@ -165,6 +165,10 @@ void MeshData::validate() {
         if (!std::isfinite(c) || c < 0) throw std::invalid_argument(which + ": colors must be finite and >= 0");
     uniform_color = true;
     for (std::size_t i = 4; i < colors.size() && uniform_color; ++i) uniform_color = colors[i] == colors[i % 4];
+    if (!emission.empty() && emission.size() != 3 * m)
+        throw std::invalid_argument(which + ": emission must have 3 channels per triangle");
+    for (float e : emission)
+        if (!std::isfinite(e) || e < 0) throw std::invalid_argument(which + ": emission must be finite and >= 0");
     if (!normals.empty() && normals.size() != vertices.size())
         throw std::invalid_argument(which + ": normals must be given per vertex");
     for (float v : normals)

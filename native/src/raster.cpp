@@ -403,6 +403,9 @@ struct TriangleShading {
     float colour[4] = {0, 0, 0, 0};
     // In perspective, whether its spans may be set up in single precision (see set_up_lanes).
     bool single_precision = false;
+    // Kinds Highlight and Everything: the triangle's emission, added to each fragment's lit colour (the affine
+    // kinds hold it in their highlight).
+    Float4 emission{0, 0, 0, 0};
 };
 
 // Whether a perspective triangle's spans may be set up in single precision (set_up_lanes). There the direction to the
@@ -484,8 +487,12 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
             const Vec3 n = normalized({ts.normal.v0[0], ts.normal.v0[1], ts.normal.v0[2]});
             in.shader->affine(n, in.view->to_eye({0, 0, 0}), ts.shading.gain, ts.shading.highlight);
         }
+        ts.shading.highlight += mesh.emitted(t);
         ts.kind = one_colour ? Varying::Key : Varying::KeyAndColour;
-    } else if (ts.normal.constant()) {
+        return ts;
+    }
+    ts.emission = mesh.emitted(t);
+    if (ts.normal.constant()) {
         ts.flat = true;
         unit_normal(ts.normal, 0, 0, ts.unit_normal);
         if (one_colour) {
@@ -644,8 +651,8 @@ void light_span(const TriangleFill& t, double ww, const double* interpolants, in
         }
         for (std::size_t i = 0; i < 4; ++i) {
             const Float4 straight = one_colour ? colour : out.straight[first + i];
-            out.lit[first + i] =
-                premultiplied(Float4{straight[0], straight[1], straight[2], 0} * gain[i] + highlight[i], straight[3]);
+            out.lit[first + i] = premultiplied(
+                Float4{straight[0], straight[1], straight[2], 0} * gain[i] + highlight[i] + ts.emission, straight[3]);
         }
     }
 }
@@ -719,7 +726,8 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                 if constexpr (Perspective) normalize3(to_eye);
                 const Float4 gain = Kind == Varying::Highlight ? ts.shading.gain : t.in->shader->diffuse_gain(normal);
                 colour = premultiplied(Float4{straight[0], straight[1], straight[2], 0} * gain +
-                                           t.in->shader->specular_highlight(normal, Perspective ? to_eye : nullptr),
+                                           t.in->shader->specular_highlight(normal, Perspective ? to_eye : nullptr) +
+                                           ts.emission,
                                        straight[3]);
                 return true;
             } else {  // kind KeyAndColour

@@ -20,7 +20,8 @@ struct Hit {
     ZNode fragment;
 };
 
-// A ray-triangle hit, lit by the same model as the rasteriser's fragments: straight colour and alpha.
+// A ray-triangle hit, lit by the same model as the rasteriser's fragments: straight colour and alpha (the
+// triangle's emission is added by the caller).
 Float4 shade_hit(const Shader& shader, bool lit, const float rgba[4], Vec3 normal, Vec3 position,
                  const CameraView& view) {
     float out[3] = {rgba[0], rgba[1], rgba[2]};
@@ -82,7 +83,7 @@ void mesh_hits(const PreparedScene& prep, Vec3 o, Vec3 d, double t_min, double t
                 }
                 n = normalized(s);
             }
-            const Float4 c = shade_hit(prep.mesh_shader, mesh.lit, rgba, n, o + d * t, prep.view);
+            const Float4 c = shade_hit(prep.mesh_shader, mesh.lit, rgba, n, o + d * t, prep.view) + mesh.emitted(tri);
             const Float4 lit = premultiplied(c, c[3]);
             hits.push_back({t, ZNode{float(t), lit[0], lit[1], lit[2], lit[3], kNoNode}});
         }

@@ -1,17 +1,17 @@
 """Flat colours from Blender materials and worlds.
 
-The renderer takes one straight RGBA colour per triangle, lit or unlit. From a material's surface shader: Principled
-BSDF -> Base Color and Alpha (Transmission Weight makes it translucent, keeping ``GLASS_OPACITY`` so glass stays
-visible; its Emission is not rendered, and reported); Diffuse BSDF -> Color; Glass BSDF -> Color at
-``GLASS_OPACITY``; Transparent BSDF -> invisible; Emission -> Color x Strength, unlit. A socket counts when it is
-unlinked or fed by an RGB or Value node; a colour socket fed by a Color Attribute node takes that attribute's colour
-corner by corner (painted or imported vertex colours), and one fed by an Image Texture node's Color takes that image
-(see ``textures``) at the UV map its Vector reads (unlinked or from Texture Coordinate's UV: the mesh's active
-render UV map; from a UV Map node: that map; anything else between, such as a Mapping node, is read as unlinked and
-reported), with the node's extension and interpolation (Cubic and Smart read as Linear); Principled Alpha fed by the
-same node's Alpha takes the image's alpha. A material with a Volume shader and no Surface shader (a smoke or fog
-domain) is invisible, as in Blender, and reported: meshes render as surfaces only. Anything else (procedural
-textures, mixes, groups) falls back to the viewport colour (``diffuse_color``).
+The renderer takes one straight RGBA colour per triangle, lit or unlit, and light it emits. From a material's
+surface shader: Principled BSDF -> Base Color and Alpha (Transmission Weight makes it translucent, keeping
+``GLASS_OPACITY`` so glass stays visible; Emission Color x Strength added, where both are constant); Diffuse BSDF ->
+Color; Glass BSDF -> Color at ``GLASS_OPACITY``; Transparent BSDF -> invisible; Emission -> Color x Strength, unlit.
+A socket counts when it is unlinked or fed by an RGB or Value node; a colour socket fed by a Color Attribute node
+takes that attribute's colour corner by corner (painted or imported vertex colours), and one fed by an Image Texture
+node's Color takes that image (see ``textures``) at the UV map its Vector reads (unlinked or from Texture
+Coordinate's UV: the mesh's active render UV map; from a UV Map node: that map; anything else between, such as a
+Mapping node, is read as unlinked and reported), with the node's extension and interpolation (Cubic and Smart read
+as Linear); Principled Alpha fed by the same node's Alpha takes the image's alpha. A material with a Volume shader
+and no Surface shader (a smoke or fog domain) is invisible, as in Blender, and reported: meshes render as surfaces
+only. Anything else (procedural textures, mixes, groups) falls back to the viewport colour (``diffuse_color``).
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ class SurfaceColor:
     attribute: str | None = None
     texture: ImageTexture | None = None  # an image whose colour multiplies ``rgba``'s
     note: str = ""  # what the renderer leaves out of the material, to report
+    emission: tuple[float, float, float] = (0.0, 0.0, 0.0)  # linear RGB added to the shaded colour
 
 
 def surface_color(material: Any) -> SurfaceColor:
@@ -69,10 +70,9 @@ def surface_color(material: Any) -> SurfaceColor:
         alpha = viewport[3] if alpha is None else alpha[0]
         transmission = (_constant(shader.inputs["Transmission Weight"]) or (0.0,))[0]
         opacity = alpha * (1.0 - transmission * (1.0 - GLASS_OPACITY))
-        note = ("its Principled Emission is not rendered (the renderer lights Base Color; an Emission shader renders "
-                "unlit)" if _emits(shader) else "")
+        emission, note = _principled_emission(shader)
         return SurfaceColor(_rgba(rgb, opacity), attribute=attribute, texture=_texture(image_node, image_alpha),
-                            note=note)
+                            note=note, emission=emission)
     if kind == "ShaderNodeBsdfDiffuse":
         rgb, attribute, image_node = _colour(shader.inputs["Color"], viewport)
         return SurfaceColor(_rgba(rgb, viewport[3]), attribute=attribute, texture=_texture(image_node))
@@ -146,11 +146,17 @@ def _source_node(socket: Any) -> Any:
     return source[0] if source is not None else None
 
 
-def _emits(principled: Any) -> bool:
-    """Whether a Principled BSDF may emit light: its Emission Strength and Color are not both constant and
-    non-zero (a linked socket may be anything)."""
+def _principled_emission(principled: Any) -> tuple[tuple[float, float, float], str]:
+    """A Principled BSDF's Emission Color x Strength where both are constant; else none, and a note when the
+    nodes feeding them may make it emit."""
     strength, colour = _constant(principled.inputs["Emission Strength"]), _constant(principled.inputs["Emission Color"])
-    return (strength is None or strength[0] > 0) and (colour is None or max(colour[:3]) > 0)
+    if strength is not None and colour is not None:
+        r, g, b = (max(0.0, c * strength[0]) for c in colour[:3])
+        return (r, g, b), ""
+    if (strength is not None and not strength[0] > 0) or (colour is not None and not max(colour[:3]) > 0):
+        return (0.0, 0.0, 0.0), ""
+    return (0.0, 0.0, 0.0), ("its Principled Emission comes from nodes the renderer does not read (a texture or "
+                             "another shader node): it is not rendered")
 
 
 def _constant(socket: Any) -> tuple[float, ...] | None:

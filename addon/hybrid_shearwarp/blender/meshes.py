@@ -137,6 +137,7 @@ class _Chunk:
     # Per vertex of a chunk that indexes corners: the point of the mesh it stands for, numbered within the chunk
     # (None: the vertices are the points), so that closed opaque objects stay solids the renderer culls.
     points: np.ndarray | None = None
+    emission: np.ndarray | None = None  # per triangle, linear RGB (None: none)
 
 
 def _attribute_colors(mesh: TriangleMesh, surfaces: list[SurfaceColor],
@@ -232,6 +233,8 @@ class MeshCollector:
                 if surface.note and in_use:
                     self._warn(f"Object '{object_name}': material '{material.name}': {surface.note}")
         colors, lit = palette[slots], lit_palette[slots]
+        emission_palette = np.array([s.emission for s in surfaces], np.float32)
+        emission = emission_palette[slots] if emission_palette.any() else None
         textured = self._add_textured(object_name, mesh, surfaces, slots, world_positions, corner_normals)
         visible = (colors[:, 3] > 0) & ~textured
         if not visible.any():  # all textured or invisible: nothing more to file
@@ -247,23 +250,28 @@ class MeshCollector:
         else:
             vertices, normals, triangles = world_positions[mesh.corner_verts], corner_normals, mesh.triangles
             points = corner_points
+        def emitted(which: np.ndarray) -> np.ndarray | None:
+            return emission[which] if emission is not None else None
+
         for flag in (True, False):
             keep = visible & (lit == flag)
-            if (keep & ~by_attribute).any():
-                self._chunks[flag].append(_Chunk(vertices, normals, triangles[keep & ~by_attribute],
-                                                 colors[keep & ~by_attribute], points=points))
-            if not (keep & by_attribute).any():
+            plain = keep & ~by_attribute
+            if plain.any():
+                self._chunks[flag].append(_Chunk(vertices, normals, triangles[plain], colors[plain], points=points,
+                                                 emission=emitted(plain)))
+            attributed = keep & by_attribute
+            if not attributed.any():
                 continue
             if vertex_normals is not None and per_vertex:  # smooth, one colour per vertex: solids stay solids
                 vertex_rgba = np.zeros((len(world_positions), 4), np.float32)
-                corners = mesh.triangles[keep & by_attribute].ravel()
+                corners = mesh.triangles[attributed].ravel()
                 vertex_rgba[mesh.corner_verts[corners]] = corner_rgba[corners]
-                self._attribute_chunks[flag].append(_Chunk(world_positions, vertex_normals,
-                                                           triangles[keep & by_attribute], vertex_rgba))
+                self._attribute_chunks[flag].append(_Chunk(world_positions, vertex_normals, triangles[attributed],
+                                                           vertex_rgba, emission=emitted(attributed)))
             else:
                 self._attribute_chunks[flag].append(_Chunk(world_positions[mesh.corner_verts], corner_normals,
-                                                           mesh.triangles[keep & by_attribute], corner_rgba,
-                                                           points=corner_points))
+                                                           mesh.triangles[attributed], corner_rgba,
+                                                           points=corner_points, emission=emitted(attributed)))
 
     def _add_textured(self, object_name: str, mesh: TriangleMesh, surfaces: list[SurfaceColor], slots: np.ndarray,
                       world_positions: np.ndarray, corner_normals: np.ndarray) -> np.ndarray:
@@ -288,10 +296,13 @@ class MeshCollector:
                 continue
             corners, renumbered = _compacted(mesh.triangles[triangles], len(mesh.corner_verts))
             points = _dense_points(mesh.corner_verts[corners], len(world_positions))
-            colors = np.broadcast_to(np.asarray(surface.rgba, np.float32), (np.count_nonzero(triangles), 4))
+            count = np.count_nonzero(triangles)
+            colors = np.broadcast_to(np.asarray(surface.rgba, np.float32), (count, 4))
+            emission = np.broadcast_to(np.asarray(surface.emission, np.float32), (count, 3)) if any(
+                surface.emission) else None
             self._textured_chunks.setdefault((texture, surface.lit), []).append(
                 _Chunk(world_positions[mesh.corner_verts[corners]], corner_normals[corners],
-                       renumbered.reshape(-1, 3).astype(np.int32), colors, uvs[corners], points))
+                       renumbered.reshape(-1, 3).astype(np.int32), colors, uvs[corners], points, emission))
         return textured
 
     def _warn(self, message: str) -> None:
@@ -353,8 +364,12 @@ def _merged(chunks: list[_Chunk], per_vertex: bool, lit: bool, name: str, textur
         vertices, normals = np.vstack([vertices, vertices[:1]]), np.vstack([normals, normals[:1]])
         uvs = np.vstack([uvs, uvs[:1]]) if uvs is not None else None
         points = np.append(points, len(points)) if points is not None else None
+    emission = None
+    if any(c.emission is not None for c in chunks):
+        emission = np.concatenate([c.emission if c.emission is not None else np.zeros((len(c.triangles), 3), np.float32)
+                                   for c in chunks])
     return Mesh(vertices, triangles, np.concatenate([c.colors for c in chunks]), normals=normals, lit=lit, name=name,
-                uvs=uvs, texture=texture, points=points)
+                uvs=uvs, texture=texture, points=points, emission=emission)
 
 
 def _normal_matrix(linear: np.ndarray) -> np.ndarray:

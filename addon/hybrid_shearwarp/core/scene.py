@@ -341,6 +341,10 @@ class Mesh:
     ``points`` (``(N,)`` integers in [0, N), optional): the point of the surface each vertex stands for, where
     several vertices sit at one point with different normals, colours or texture coordinates (flat shading, UV
     seams); a closed opaque mesh is then still recognised as a solid, whose triangles facing away are skipped.
+
+    ``emission`` (``(M, 3)`` per triangle or one ``(3,)``, linear RGB >= 0, optional): light the surface gives off,
+    added to its shaded colour whatever the lights (a glowing marker or label); its opacity scales it as it
+    scales the colour.
     """
 
     MAX_TRIANGLES = 50_000_000
@@ -356,6 +360,7 @@ class Mesh:
         uvs: object | None = None,
         texture: object | None = None,
         points: object | None = None,
+        emission: object | None = None,
     ) -> None:
         self.name = str(name)
         # Copies: the mesh keeps read-only arrays of its own, never the caller's.
@@ -401,15 +406,23 @@ class Mesh:
                 raise ValueError(f"Mesh {self.name!r}: points must be (N={len(v)},) integers in [0, N), got "
                                  f"{p.shape} {p.dtype}")
             p = np.array(p, dtype=np.uint32)
-        for array in (v, t, c, n, uv, p):
+        e = None
+        if emission is not None:
+            e = np.array(emission, dtype=np.float32, order="C")
+            if e.shape == (3,):
+                e = np.ascontiguousarray(np.broadcast_to(e, (len(t), 3)))
+            if e.shape != (len(t), 3) or not np.isfinite(e).all() or e.min(initial=0) < 0:
+                raise ValueError(f"Mesh {self.name!r}: emission must be finite RGB >= 0, (M={len(t)}, 3) per triangle "
+                                 f"or (3,), got {e.shape}")
+        for array in (v, t, c, n, uv, p, e):
             if array is not None:
                 array.flags.writeable = False  # the native copy below is what renders see
         self.vertices, self.triangles, self.colors, self.normals = v, t, c, n
-        self.uvs, self.texture, self.points = uv, image, p
+        self.uvs, self.texture, self.points, self.emission = uv, image, p, e
         self.per_vertex_colors = bool(per_vertex)
         self.lit = bool(lit)
         native_texture = image._native if image is not None else None
-        self._native = (_core.MeshData(v, t, c, self.per_vertex_colors, n, self.lit, uv, native_texture, p)
+        self._native = (_core.MeshData(v, t, c, self.per_vertex_colors, n, self.lit, uv, native_texture, p, e)
                         if len(t) else None)
 
     def _texture(self, uvs: object | None, texture: object | None,

@@ -107,6 +107,11 @@ def merge(meshes: Sequence[Mesh], name: str = "merged") -> Mesh:
     if any(m.points is not None for m in meshes):
         points = np.concatenate([(m.points if m.points is not None else np.arange(len(m.vertices))) + o
                                  for m, o in zip(meshes, offsets, strict=True)])
+    emission = None
+    if any(m.emission is not None for m in meshes):
+        emission = np.vstack([m.emission if m.emission is not None else np.zeros((len(m.triangles), 3), np.float32)
+                              for m in meshes])
     return Mesh(np.vstack([m.vertices for m in meshes]),
                 np.vstack([m.triangles + o for m, o in zip(meshes, offsets, strict=True)]),
-                np.vstack(colors), normals=normals, lit=all(m.lit for m in meshes), name=name, points=points)
+                np.vstack(colors), normals=normals, lit=all(m.lit for m in meshes), name=name, points=points,
+                emission=emission)

@@ -20,6 +20,9 @@ struct MeshData {
     bool per_vertex_colors = false;
     std::vector<float> normals;        // N * 3 or empty (flat shading)
     bool lit = true;
+    // M * 3 linear RGB added to each triangle's shaded colour (light it gives off, as Blender's Principled
+    // Emission), before its opacity premultiplies it; empty for none.
+    std::vector<float> emission;
     // An image whose colour multiplies the colours above, at texture coordinates given per vertex (N * 2); both
     // empty for none. Shared: meshes made with one Python Texture hold one copy of its texels.
     std::shared_ptr<const Texture> texture;
@@ -47,6 +50,11 @@ struct MeshData {
     void validate();
     const float* color(std::size_t triangle, std::size_t vertex) const {
         return uniform_color ? colors.data() : per_vertex_colors ? &colors[4 * vertex] : &colors[4 * triangle];
+    }
+    // Triangle t's emission as (r, g, b, 0): zero without any.
+    Float4 emitted(std::size_t t) const {
+        if (emission.empty()) return Float4{0, 0, 0, 0};
+        return Float4{emission[3 * t], emission[3 * t + 1], emission[3 * t + 2], 0};
     }
 };
 
