@@ -243,6 +243,9 @@ def test_emission_adds_to_the_shaded_colour_in_both_renderers(perspective):
     gains = np.unique(np.round((glowing - plain)[plain[..., 3] == 1.0][:, :3], 5), axis=0)
     emitted = {tuple(e) for e in np.round(glowing_box.emission, 5)}
     assert len(gains) >= 3 and {tuple(g) for g in gains} <= emitted
+    # Merging keeps each triangle's emission (none for a mesh without).
+    merged = shapes.merge([glowing_box, label])
+    np.testing.assert_array_equal(merged.emission, np.vstack([glowing_box.emission, np.zeros((2, 3))]))
 
 
 @pytest.mark.parametrize("perspective", [False, True])
