@@ -99,6 +99,43 @@ def test_per_triangle_colours_survive_as_many_vertices_as_triangles(empty_blende
     np.testing.assert_array_equal(mesh.colors[:, :3], [[1, 0, 0], [0, 0, 1], [1, 0, 0], [0, 0, 1]])
 
 
+@pytest.mark.parametrize("shading", ["smooth", "flat"])
+def test_instances_filed_together_equal_instances_filed_one_by_one(demo, shading):
+    """A scatter's instances of one mesh are filed in one call (5,041 instances: export 2.1 -> 0.31 s): the merged
+    renderer meshes hold what filing them one at a time gives, in the same order (normals to a rounding: the
+    normal matrices are computed for all instances at once)."""
+    from hybrid_shearwarp.blender.meshes import MeshCollector, triangulate, with_attributes
+
+    sphere = demo.sphere.data
+    if shading == "flat":
+        sphere.shade_flat()
+    painted = sphere.color_attributes.new("Paint", "FLOAT_COLOR", "CORNER")
+    painted.data.foreach_set("color", np.random.default_rng(5).uniform(0, 1, 4 * len(painted.data)).astype(np.float32))
+    # Every other face takes the second material, which reads the painted colours.
+    faces = (np.arange(len(sphere.polygons)) % 2).astype(np.int32)
+    sphere.attributes.new("material_index", "INT", "FACE").data.foreach_set("value", faces)
+    mesh = with_attributes(sphere, triangulate(sphere), ("Paint",), ())
+    plain, attributed = _material("ShaderNodeBsdfDiffuse", Color=(1, 0, 0, 1)), _colour_attribute_material("Paint")
+    rng = np.random.default_rng(3)
+    matrices = []
+    for n in range(7):
+        matrix = np.eye(4)
+        matrix[:3, :3] = rng.normal(size=(3, 3)) if n != 3 else np.diag([1.0, 0.0, 2.0])  # one scaled to 0 on y
+        matrix[:3, 3] = rng.normal(size=3)
+        matrices.append(matrix)
+    together, one_by_one = MeshCollector(), MeshCollector()
+    together.add("Scatter", mesh, np.stack(matrices), [plain, attributed])
+    for matrix in matrices:
+        one_by_one.add("Scatter", mesh, matrix, [plain, attributed])
+    merged, expected = together.meshes(), one_by_one.meshes()
+    assert len(merged) == len(expected) == 2
+    for got, want in zip(merged, expected, strict=True):
+        for field in ("vertices", "triangles", "colors", "points"):
+            np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
+        np.testing.assert_allclose(got.normals, want.normals, atol=1e-6)
+    np.testing.assert_array_equal(together.bounds_min, one_by_one.bounds_min)
+
+
 def test_modifiers_and_collection_instances_are_exported(demo):
     modifier = demo.sphere.modifiers.new("Subdivision", "SUBSURF")
     modifier.levels = modifier.render_levels = 1

@@ -133,6 +133,8 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
     collector = MeshCollector()
     geometry: dict[int, TriangleMesh] = {}  # per mesh datablock
     triangulated: dict[tuple[int, tuple[str, ...], tuple[str, ...]], TriangleMesh] = {}  # and what is read of it
+    # Per use of a triangulation (by an object, with its materials): the materials and the instances' matrices.
+    uses: dict[tuple[Any, str, tuple[int, ...]], tuple[list[Any], list[np.ndarray]]] = {}
     volume_names: list[str] = []
     planes: dict[tuple[float, ...], CuttingPlane] = {}
     lights: list[_LightSource] = []
@@ -159,10 +161,14 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
                 if key[0] not in geometry:
                     geometry[key[0]] = triangulate(obj.data)
                 triangulated[key] = with_attributes(obj.data, geometry[key[0]], key[1], key[2])
-            collector.add(owner.name, triangulated[key], matrix_world, materials)
+            # Instances of one mesh with one set of materials are filed together, after the walk.
+            use = (key, owner.name, tuple(material.as_pointer() if material else 0 for material in materials))
+            uses.setdefault(use, (materials, []))[1].append(matrix_world)
         elif role == "VOLUME":
             volume_names.append(owner.name)
 
+    for (key, owner_name, _), (materials, matrices) in uses.items():
+        collector.add(owner_name, triangulated[key], np.stack(matrices), materials)
     warnings: list[str] = []
     volume = _export_volume(depsgraph, hidden, volume_names, warnings)
     bounds = _scene_bounds(collector, volume.volume)

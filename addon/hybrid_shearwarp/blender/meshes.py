@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.linalg import inverse_transpose3
+from ..core.linalg import normal_matrices
 from ..core.scene import Mesh, Texture
 from .errors import SceneError
 from .materials import ImageTexture, SurfaceColor, surface_color
@@ -182,18 +182,36 @@ def _dense_points(vertex_ids: np.ndarray, vertex_count: int) -> np.ndarray:
 
 
 def _vertex_normals(corner_verts: np.ndarray, corner_normals: np.ndarray, vertex_count: int) -> np.ndarray | None:
-    """Per-vertex normals where every corner has its vertex's normal, else None."""
-    normals = np.zeros((vertex_count, 3), np.float32)
-    normals[corner_verts] = corner_normals
-    return normals if np.array_equal(normals[corner_verts], corner_normals) else None
+    """Per-vertex normals (K, V, 3) of K instances' corner normals (K, L, 3) where every corner has its vertex's
+    normal, else None."""
+    normals = np.zeros((len(corner_normals), vertex_count, 3), np.float32)
+    normals[:, corner_verts] = corner_normals
+    return normals if np.array_equal(normals[:, corner_verts], corner_normals) else None
 
 
 def _transformed(points: np.ndarray, linear: np.ndarray) -> np.ndarray:
-    """``points @ linear.T`` without BLAS. numpy hands even (n, 3) x (3, 3) products of big meshes to OpenBLAS,
-    whose threads then spin (sched_yield) for a tenth of a second and take the cores from the render that
-    follows: that made the engine's renders 1.5x slower."""
-    p = points.astype(np.float64, copy=False)
-    return p[:, 0:1] * linear[:, 0] + p[:, 1:2] * linear[:, 1] + p[:, 2:3] * linear[:, 2]
+    """``points @ linear[k].T`` for each of a stack of (K, 3, 3) matrices: (K, P, 3), without BLAS. numpy hands even
+    (n, 3) x (3, 3) products of big meshes to OpenBLAS, whose threads then spin (sched_yield) for a tenth of a
+    second and take the cores from the render that follows: that made the engine's renders 1.5x slower."""
+    p = points.astype(np.float64, copy=False)[None]
+    columns = linear[:, None]  # (K, 1, 3, 3)
+    return p[..., 0:1] * columns[..., 0] + p[..., 1:2] * columns[..., 1] + p[..., 2:3] * columns[..., 2]
+
+
+def _instances(per_instance: np.ndarray) -> np.ndarray:
+    """K instances' (K, n, ...) values as one array of K * n."""
+    return per_instance.reshape(-1, *per_instance.shape[2:])
+
+
+def _indices_of_instances(indices: np.ndarray, count: int, stride: int) -> np.ndarray:
+    """Indices into one instance's ``stride`` elements, repeated for ``count`` instances laid end to end."""
+    offsets = (np.arange(count, dtype=np.int64) * stride).reshape((-1,) + (1,) * indices.ndim)
+    return (indices[None] + offsets).reshape(-1, *indices.shape[1:])
+
+
+def _repeated(values: np.ndarray | None, count: int) -> np.ndarray | None:
+    """Per-triangle (or per-vertex) values of one instance, for ``count`` instances laid end to end."""
+    return None if values is None else np.tile(values, (count,) + (1,) * (values.ndim - 1))
 
 
 @dataclass
@@ -209,18 +227,22 @@ class MeshCollector:
     bounds_max: np.ndarray = field(default_factory=lambda: np.full(3, -np.inf))
     warnings: list[str] = field(default_factory=list)
 
-    def add(self, object_name: str, mesh: TriangleMesh, matrix_world: np.ndarray,
-            materials: list[Any]) -> None:
+    def add(self, object_name: str, mesh: TriangleMesh, matrices: np.ndarray, materials: list[Any]) -> None:
+        """Files instances of ``mesh`` with these materials, one per world matrix of ``matrices`` ((4, 4) or
+        (K, 4, 4)): what the instances share (colours, masks, points) is worked out once for all of them (a
+        scatter of 5,041 instances: 2.1 s to export one by one)."""
         if not len(mesh.triangles):
             return
-        linear, offset = matrix_world[:3, :3], matrix_world[:3, 3]
-        world_positions = (_transformed(mesh.positions, linear) + offset).astype(np.float32)
+        matrices = np.asarray(matrices, np.float64).reshape(-1, 4, 4)
+        count, vertex_count = len(matrices), len(mesh.positions)
+        linear, offset = matrices[:, :3, :3], matrices[:, :3, 3]
+        world_positions = (_transformed(mesh.positions, linear) + offset[:, None]).astype(np.float32)
         if not np.isfinite(world_positions).all():
             raise SceneError(f"Object '{object_name}': vertex positions are NaN or infinite in world space")
-        self.bounds_min = np.minimum(self.bounds_min, world_positions.min(axis=0))
-        self.bounds_max = np.maximum(self.bounds_max, world_positions.max(axis=0))
-        corner_normals = _transformed(mesh.corner_normals, _normal_matrix(linear))
-        lengths = np.linalg.norm(corner_normals, axis=1, keepdims=True)
+        self.bounds_min = np.minimum(self.bounds_min, world_positions.min(axis=(0, 1)))
+        self.bounds_max = np.maximum(self.bounds_max, world_positions.max(axis=(0, 1)))
+        corner_normals = _transformed(mesh.corner_normals, normal_matrices(linear))
+        lengths = np.linalg.norm(corner_normals, axis=-1, keepdims=True)
         corner_normals = (corner_normals / np.maximum(lengths, 1e-20)).astype(np.float32)
         surfaces = [self._surface(material) for material in materials] or [self._surface(None)]
         palette = np.array([s.rgba for s in surfaces], np.float32)
@@ -240,44 +262,58 @@ class MeshCollector:
         if not visible.any():  # all textured or invisible: nothing more to file
             return
         corner_rgba, by_attribute, per_vertex = _attribute_colors(mesh, surfaces, slots)
-        vertex_normals = _vertex_normals(mesh.corner_verts, corner_normals, len(world_positions))
+        vertex_normals = _vertex_normals(mesh.corner_verts, corner_normals, vertex_count)
         # The points corners stand for, where the triangles index corners (read at most once per object).
         needs_points = vertex_normals is None or (by_attribute.any() and not per_vertex)
-        corner_points = _dense_points(mesh.corner_verts, len(world_positions)) if needs_points else None
+        corner_points = _dense_points(mesh.corner_verts, vertex_count) if needs_points else None
+        corner_count = len(mesh.corner_verts)
+
+        def by_corner() -> tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]:
+            """The instances' vertices one per corner, their normals, triangles, stride and points."""
+            return (_instances(world_positions[:, mesh.corner_verts]), _instances(corner_normals), mesh.triangles,
+                    corner_count, _indices_of_instances(corner_points, count, corner_count))
+
         if vertex_normals is not None:
-            vertices, normals, triangles = world_positions, vertex_normals, mesh.corner_verts[mesh.triangles]
-            points = None
+            vertices, normals = _instances(world_positions), _instances(vertex_normals)
+            triangles, stride, points = mesh.corner_verts[mesh.triangles], vertex_count, None
         else:
-            vertices, normals, triangles = world_positions[mesh.corner_verts], corner_normals, mesh.triangles
-            points = corner_points
-        def emitted(which: np.ndarray) -> np.ndarray | None:
-            return emission[which] if emission is not None else None
+            vertices, normals, triangles, stride, points = by_corner()
+
+        def chunk(vertices: np.ndarray, normals: np.ndarray, triangles: np.ndarray, stride: int, which: np.ndarray,
+                  colors: np.ndarray, points: np.ndarray | None = None) -> _Chunk:
+            """The instances' triangles ``which`` of one instance's ``triangles`` (into ``stride`` vertices)."""
+            return _Chunk(vertices, normals, _indices_of_instances(triangles[which], count, stride),
+                          colors, points=points, emission=_repeated(emission[which] if emission is not None else None,
+                                                                     count))
 
         for flag in (True, False):
             keep = visible & (lit == flag)
             plain = keep & ~by_attribute
             if plain.any():
-                self._chunks[flag].append(_Chunk(vertices, normals, triangles[plain], colors[plain], points=points,
-                                                 emission=emitted(plain)))
+                self._chunks[flag].append(chunk(vertices, normals, triangles, stride, plain,
+                                                _repeated(colors[plain], count), points))
             attributed = keep & by_attribute
             if not attributed.any():
                 continue
             if vertex_normals is not None and per_vertex:  # smooth, one colour per vertex: solids stay solids
-                vertex_rgba = np.zeros((len(world_positions), 4), np.float32)
+                vertex_rgba = np.zeros((vertex_count, 4), np.float32)
                 corners = mesh.triangles[attributed].ravel()
                 vertex_rgba[mesh.corner_verts[corners]] = corner_rgba[corners]
-                self._attribute_chunks[flag].append(_Chunk(world_positions, vertex_normals, triangles[attributed],
-                                                           vertex_rgba, emission=emitted(attributed)))
+                self._attribute_chunks[flag].append(chunk(vertices, normals, triangles, stride, attributed,
+                                                          _repeated(vertex_rgba, count)))
             else:
-                self._attribute_chunks[flag].append(_Chunk(world_positions[mesh.corner_verts], corner_normals,
-                                                           mesh.triangles[attributed], corner_rgba,
-                                                           points=corner_points, emission=emitted(attributed)))
+                corner_vertices, corner_normal_list, corner_triangles, _, corner_point_list = by_corner()
+                self._attribute_chunks[flag].append(chunk(corner_vertices, corner_normal_list, corner_triangles,
+                                                          corner_count, attributed, _repeated(corner_rgba, count),
+                                                          corner_point_list))
 
     def _add_textured(self, object_name: str, mesh: TriangleMesh, surfaces: list[SurfaceColor], slots: np.ndarray,
                       world_positions: np.ndarray, corner_normals: np.ndarray) -> np.ndarray:
         """Files the triangles whose material takes an image texture under it, indexing the corners they use (which
-        carry the UV coordinates); returns which triangles those are."""
+        carry the UV coordinates), for each instance ((K, V, 3) positions, (K, L, 3) corner normals); returns
+        which triangles those are."""
         textured = np.zeros(len(slots), bool)
+        count, vertex_count = world_positions.shape[:2]
         for index, surface in enumerate(surfaces):
             triangles = slots == index
             texture = surface.texture
@@ -295,14 +331,16 @@ class MeshCollector:
             if not surface.rgba[3] > 0:  # an invisible material draws nothing
                 continue
             corners, renumbered = _compacted(mesh.triangles[triangles], len(mesh.corner_verts))
-            points = _dense_points(mesh.corner_verts[corners], len(world_positions))
-            count = np.count_nonzero(triangles)
-            colors = np.broadcast_to(np.asarray(surface.rgba, np.float32), (count, 4))
-            emission = np.broadcast_to(np.asarray(surface.emission, np.float32), (count, 3)) if any(
+            points = _dense_points(mesh.corner_verts[corners], vertex_count)
+            drawn = count * np.count_nonzero(triangles)
+            colors = np.broadcast_to(np.asarray(surface.rgba, np.float32), (drawn, 4))
+            emission = np.broadcast_to(np.asarray(surface.emission, np.float32), (drawn, 3)) if any(
                 surface.emission) else None
+            vertices = _instances(world_positions[:, mesh.corner_verts[corners]])
             self._textured_chunks.setdefault((texture, surface.lit), []).append(
-                _Chunk(world_positions[mesh.corner_verts[corners]], corner_normals[corners],
-                       renumbered.reshape(-1, 3).astype(np.int32), colors, uvs[corners], points, emission))
+                _Chunk(vertices, _instances(corner_normals[:, corners]),
+                       _indices_of_instances(renumbered.reshape(-1, 3), count, len(corners)), colors,
+                       _repeated(uvs[corners], count), _indices_of_instances(points, count, len(corners)), emission))
         return textured
 
     def _warn(self, message: str) -> None:
@@ -370,11 +408,3 @@ def _merged(chunks: list[_Chunk], per_vertex: bool, lit: bool, name: str, textur
                                    for c in chunks])
     return Mesh(vertices, triangles, np.concatenate([c.colors for c in chunks]), normals=normals, lit=lit, name=name,
                 uvs=uvs, texture=texture, points=points, emission=emission)
-
-
-def _normal_matrix(linear: np.ndarray) -> np.ndarray:
-    """Normals transform by the inverse transpose; a degenerate (zero-scale) matrix keeps its directions."""
-    try:
-        return inverse_transpose3(linear)
-    except ValueError:
-        return linear
