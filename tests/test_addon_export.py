@@ -100,10 +100,11 @@ def test_per_triangle_colours_survive_as_many_vertices_as_triangles(empty_blende
 
 
 @pytest.mark.parametrize("shading", ["smooth", "flat"])
-def test_instances_filed_together_equal_instances_filed_one_by_one(demo, shading):
+def test_instances_filed_together_equal_instances_filed_one_by_one(demo, shading, monkeypatch):
     """A scatter's instances of one mesh are filed in one call (5,041 instances: export 2.1 -> 0.31 s): the merged
     renderer meshes hold what filing them one at a time gives, in the same order (normals to a rounding: the
     normal matrices are computed for all instances at once)."""
+    from hybrid_shearwarp.blender import meshes
     from hybrid_shearwarp.blender.meshes import MeshCollector, triangulate, with_attributes
 
     sphere = demo.sphere.data
@@ -125,11 +126,15 @@ def test_instances_filed_together_equal_instances_filed_one_by_one(demo, shading
         matrices.append(matrix)
     together, one_by_one = MeshCollector(), MeshCollector()
     together.add("Scatter", mesh, np.stack(matrices), [plain, attributed])
+    # and in batches of three instances, as a scatter too large for one batch is filed
+    monkeypatch.setattr(meshes, "_BATCH_VERTICES", 3 * len(mesh.corner_verts))
+    batched = MeshCollector()
+    batched.add("Scatter", mesh, np.stack(matrices), [plain, attributed])
     for matrix in matrices:
         one_by_one.add("Scatter", mesh, matrix, [plain, attributed])
-    merged, expected = together.meshes(), one_by_one.meshes()
-    assert len(merged) == len(expected) == 2
-    for got, want in zip(merged, expected, strict=True):
+    expected = one_by_one.meshes()
+    assert len(expected) == 2
+    for got, want in [*zip(together.meshes(), expected, strict=True), *zip(batched.meshes(), expected, strict=True)]:
         for field in ("vertices", "triangles", "colors", "points"):
             np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
         np.testing.assert_allclose(got.normals, want.normals, atol=1e-6)

@@ -214,6 +214,10 @@ def _repeated(values: np.ndarray | None, count: int) -> np.ndarray | None:
     return None if values is None else np.tile(values, (count,) + (1,) * (values.ndim - 1))
 
 
+# Vertices (or corners) of the instances transformed at once (float64 positions and normals: about 100 MB).
+_BATCH_VERTICES = 1 << 22
+
+
 @dataclass
 class MeshCollector:
     """Accumulates object instances in world space; ``meshes()`` merges them for the renderer."""
@@ -235,6 +239,11 @@ class MeshCollector:
             return
         matrices = np.asarray(matrices, np.float64).reshape(-1, 4, 4)
         count, vertex_count = len(matrices), len(mesh.positions)
+        batch = max(1, _BATCH_VERTICES // max(1, vertex_count, len(mesh.corner_verts)))
+        if count > batch:  # in batches, so that the instances' working arrays stay a few hundred MB at most
+            for first in range(0, count, batch):
+                self.add(object_name, mesh, matrices[first:first + batch], materials)
+            return
         linear, offset = matrices[:, :3, :3], matrices[:, :3, 3]
         world_positions = (_transformed(mesh.positions, linear) + offset[:, None]).astype(np.float32)
         if not np.isfinite(world_positions).all():
