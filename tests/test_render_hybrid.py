@@ -186,23 +186,24 @@ def test_translucent_polygons_alone_match_sorted_reference(merged, offset):
     scene = hsw.Scene(meshes=[shapes.merge(quads)] if merged else quads)
     for perspective in (False, True):
         camera = orbit_camera(np.asarray(offset, float), 8.0, (0.3, -1.0, 0.4), perspective, 96, 6.0)
-        reference = _assert_sorted_composite_away_from_edges(scene, camera)
-        assert reference[..., 3].max() > 0.9
+        reference, covered = _assert_sorted_composite_away_from_edges(scene, camera)
+        assert reference[covered][:, 3].max() > 0.9
 
 
-def _assert_sorted_composite_away_from_edges(scene: hsw.Scene, camera: hsw.Camera) -> np.ndarray:
+def _assert_sorted_composite_away_from_edges(scene: hsw.Scene, camera: hsw.Camera) -> tuple[np.ndarray, np.ndarray]:
     """Away from polygon edges (where the reference's 5x5 neighbourhood is constant: the bilinear warp reaches
     about one intermediate pixel) the image is the reference's per-pixel sorted composite, up to float rounding.
     The frame's outer two pixels never count: an edge just outside the frame is not in the reference. Returns
-    the reference."""
+    the reference and the covered pixels compared."""
     image, reference = hsw.render(scene, camera), hsw.render_reference(scene, camera)
     height, width = reference.shape[:2]
     pad = np.pad(reference, ((2, 2), (2, 2), (0, 0)), constant_values=np.nan)
     neighbours = np.stack([pad[dy:dy + height, dx:dx + width] for dy in range(5) for dx in range(5)])
     interior = np.all(np.abs(neighbours - reference) < 1e-7, axis=(0, 3))
-    assert (interior & (reference[..., 3] > 0)).mean() > 0.05
+    covered = interior & (reference[..., 3] > 0)
+    assert covered.mean() > 0.05
     np.testing.assert_allclose(image[interior], reference[interior], atol=1e-5)
-    return reference
+    return reference, covered
 
 
 @pytest.mark.parametrize("perspective", [False, True])

@@ -195,8 +195,9 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
 
 
 def export_camera(depsgraph: Any, camera_object: Any, layout: FrameLayout, eye: Eye | None = None) -> Camera:
-    """The renderer's camera for ``camera_object`` (or for one view of a stereoscopic render: ``eye``)."""
-    camera = (eye.camera_object if eye else camera_object).evaluated_get(depsgraph)
+    """The renderer's camera for ``camera_object`` (for one view of a stereoscopic render, ``eye.camera_object``,
+    placed and shifted as ``eye`` says)."""
+    camera = camera_object.evaluated_get(depsgraph)
     if camera.type == "CAMERA" and camera.data.type == "PANO":
         raise SceneError(f"Camera '{camera.name}': panoramic cameras are not supported")
     render = depsgraph.scene.render

@@ -276,31 +276,32 @@ class MeshCollector:
         needs_points = vertex_normals is None or (by_attribute.any() and not per_vertex)
         corner_points = _dense_points(mesh.corner_verts, vertex_count) if needs_points else None
         corner_count = len(mesh.corner_verts)
+        by_corner = None  # the instances' vertices one per corner, their normals and points (made once, if needed)
 
-        def by_corner() -> tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]:
-            """The instances' vertices one per corner, their normals, triangles, stride and points."""
-            return (_instances(world_positions[:, mesh.corner_verts]), _instances(corner_normals), mesh.triangles,
-                    corner_count, _indices_of_instances(corner_points, count, corner_count))
+        def corner_layout() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            nonlocal by_corner
+            if by_corner is None:
+                by_corner = (_instances(world_positions[:, mesh.corner_verts]), _instances(corner_normals),
+                             _indices_of_instances(corner_points, count, corner_count))
+            return by_corner
+
+        def chunk(layout: tuple[np.ndarray, np.ndarray, np.ndarray | None], triangles: np.ndarray, stride: int,
+                  which: np.ndarray, colors: np.ndarray) -> _Chunk:
+            """The instances' triangles ``which`` of one instance's ``triangles`` (into ``stride`` vertices)."""
+            vertices, normals, points = layout
+            return _Chunk(vertices, normals, _indices_of_instances(triangles[which], count, stride), colors,
+                          points=points, emission=_repeated(emission[which] if emission is not None else None, count))
 
         if vertex_normals is not None:
-            vertices, normals = _instances(world_positions), _instances(vertex_normals)
-            triangles, stride, points = mesh.corner_verts[mesh.triangles], vertex_count, None
+            layout = (_instances(world_positions), _instances(vertex_normals), None)
+            triangles, stride = mesh.corner_verts[mesh.triangles], vertex_count
         else:
-            vertices, normals, triangles, stride, points = by_corner()
-
-        def chunk(vertices: np.ndarray, normals: np.ndarray, triangles: np.ndarray, stride: int, which: np.ndarray,
-                  colors: np.ndarray, points: np.ndarray | None = None) -> _Chunk:
-            """The instances' triangles ``which`` of one instance's ``triangles`` (into ``stride`` vertices)."""
-            return _Chunk(vertices, normals, _indices_of_instances(triangles[which], count, stride),
-                          colors, points=points, emission=_repeated(emission[which] if emission is not None else None,
-                                                                     count))
-
+            layout, triangles, stride = corner_layout(), mesh.triangles, corner_count
         for flag in (True, False):
             keep = visible & (lit == flag)
             plain = keep & ~by_attribute
             if plain.any():
-                self._chunks[flag].append(chunk(vertices, normals, triangles, stride, plain,
-                                                _repeated(colors[plain], count), points))
+                self._chunks[flag].append(chunk(layout, triangles, stride, plain, _repeated(colors[plain], count)))
             attributed = keep & by_attribute
             if not attributed.any():
                 continue
@@ -308,13 +309,11 @@ class MeshCollector:
                 vertex_rgba = np.zeros((vertex_count, 4), np.float32)
                 corners = mesh.triangles[attributed].ravel()
                 vertex_rgba[mesh.corner_verts[corners]] = corner_rgba[corners]
-                self._attribute_chunks[flag].append(chunk(vertices, normals, triangles, stride, attributed,
+                self._attribute_chunks[flag].append(chunk(layout, triangles, stride, attributed,
                                                           _repeated(vertex_rgba, count)))
             else:
-                corner_vertices, corner_normal_list, corner_triangles, _, corner_point_list = by_corner()
-                self._attribute_chunks[flag].append(chunk(corner_vertices, corner_normal_list, corner_triangles,
-                                                          corner_count, attributed, _repeated(corner_rgba, count),
-                                                          corner_point_list))
+                self._attribute_chunks[flag].append(chunk(corner_layout(), mesh.triangles, corner_count, attributed,
+                                                          _repeated(corner_rgba, count)))
 
     def _add_textured(self, object_name: str, mesh: TriangleMesh, surfaces: list[SurfaceColor], slots: np.ndarray,
                       world_positions: np.ndarray, corner_normals: np.ndarray) -> np.ndarray:

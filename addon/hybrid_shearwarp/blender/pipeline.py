@@ -56,7 +56,7 @@ def render_depsgraph(
             return None
         started = time.perf_counter()
         view = exported if eye is None else replace(
-            exported, camera=export_camera(depsgraph, camera_object, exported.layout, eye))
+            exported, camera=export_camera(depsgraph, eye.camera_object, exported.layout, eye))
         stats: dict[str, Any] = {}
         try:
             image = render(view.scene, view.camera, stats=stats, **view.settings)
