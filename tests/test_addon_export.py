@@ -1021,10 +1021,12 @@ def test_transfer_settings(demo):
 
 def test_render_settings_reach_the_renderer(demo):
     settings = demo.scene.hybrid_shearwarp
+    assert _export().settings["antialiasing"] == 2  # anti-aliased by default, as Cycles' and EEVEE's renders are
     settings.max_ray_opacity, settings.zlist_opacity_threshold, settings.threads = 0.9, 0.8, 1
-    settings.auto_sampling_rate, settings.sampling_rate = False, 1.0
+    settings.auto_sampling_rate, settings.sampling_rate, settings.antialiasing = False, 1.0, 3
     assert _export().settings == pytest.approx(
-        {"threads": 1, "max_ray_opacity": 0.9, "zlist_opacity_threshold": 0.8, "sampling_rate": 1.0})
+        {"threads": 1, "max_ray_opacity": 0.9, "zlist_opacity_threshold": 0.8, "sampling_rate": 1.0,
+         "antialiasing": 3})
     settings.threads = 0
     demo.scene.render.threads_mode, demo.scene.render.threads = "FIXED", 3
     assert _export().settings["threads"] == 3

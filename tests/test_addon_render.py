@@ -322,6 +322,9 @@ def test_stereo_3d_renders_each_eye_where_blender_puts_it(demo, tmp_path, mode, 
     converging off-axis, its lens shifted by interocular / sensor width * focal length / convergence distance, half
     of it either way about a centre pivot. Before, such renders failed with an error."""
     scene, camera = demo.scene, demo.camera
+    # One sample per pixel: the eye and the camera placed here differ by rounding, which can move a sample lying on
+    # an edge across it (with 2 x 2 samples one did, by 1.1e-3).
+    scene.hybrid_shearwarp.antialiasing = 1
     camera.data.type = projection
     camera.data.ortho_scale = 5.0
     stereo = camera.data.stereo

@@ -246,6 +246,7 @@ def _render_settings(scene: Any) -> dict[str, Any]:
         "max_ray_opacity": settings.max_ray_opacity,
         "zlist_opacity_threshold": settings.zlist_opacity_threshold,
         "sampling_rate": None if settings.auto_sampling_rate else settings.sampling_rate,
+        "antialiasing": settings.antialiasing,
     }
 
 

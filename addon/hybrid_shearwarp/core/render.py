@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from .. import _core
-from .scene import Camera, Scene, TransferFunction
+from .scene import MAX_IMAGE_SIDE, Camera, Scene, TransferFunction
 
 DEFAULT_SETTINGS: dict[str, Any] = {
     "threads": 0,
@@ -98,16 +99,36 @@ _KEEP_BUFFERS_UP_TO_PIXELS = 4 * 1024 * 1024
 _per_thread = threading.local()
 
 
-def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None, **settings: Any) -> np.ndarray:
+def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None, antialiasing: int = 1,
+           **settings: Any) -> np.ndarray:
     """Render with hybrid shear-warp. Returns ``(height, width, 4)`` float32 premultiplied linear RGBA, row 0 top.
 
     Settings: ``threads`` (0 = all cores), ``max_ray_opacity``, ``zlist_opacity_threshold``, ``sampling_rate``
     (None = match the output resolution, 1.0 = classic shear-warp), ``depth_samples`` (samples per slice spacing
     along the ray; None = automatic: 1 for cubic voxels, more for thick slices; 1 with an explicit sampling_rate),
-    ``min_voxel_opacity`` (voxels at or below it are skipped as transparent). Pass a dict as ``stats`` to
-    receive timings and zlist node counts.
+    ``min_voxel_opacity`` (voxels at or below it are skipped as transparent). ``antialiasing=n`` averages n x n
+    samples on a regular grid in each pixel (a box filter), so that the edges of meshes and cutting planes are
+    smooth; it costs about n x n renders (1, the default: one sample at each pixel's centre). Pass a dict as
+    ``stats`` to receive timings and zlist node counts.
     """
     native_settings = _settings(settings)
+    samples = _antialiasing(antialiasing)
+    if samples == 1:
+        return _render_native(scene, camera, native_settings, stats)
+    tile_stats: list[dict[str, Any]] = []
+
+    def render_tile(tile: Camera) -> np.ndarray:
+        tile_stats.append({})
+        return _render_native(scene, tile, native_settings, tile_stats[-1])
+
+    image = _supersampled(camera, samples, render_tile)
+    if stats is not None:
+        stats.update(_merged_stats(tile_stats), antialiasing=float(samples), tiles=float(len(tile_stats)))
+    return image
+
+
+def _render_native(scene: Scene, camera: Camera, native_settings: _core.RenderSettings,
+                   stats: dict[str, Any] | None) -> np.ndarray:
     buffers = getattr(_per_thread, "buffers", None) or _core.RenderBuffers()
     image, info = _core.render(_native_scene(scene, camera), native_settings, buffers)
     large = info.get("intermediate_width", 0) * info.get("intermediate_height", 0) > _KEEP_BUFFERS_UP_TO_PIXELS
@@ -117,19 +138,74 @@ def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None,
     return image
 
 
+def _antialiasing(value: object) -> int:
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool) and 1 <= value <= MAX_ANTIALIASING:
+        return int(value)
+    raise ValueError(f"antialiasing must be an integer in 1..{MAX_ANTIALIASING} (samples per pixel along each axis;"
+                     f" 1 = none), got {value!r}")
+
+
+MAX_ANTIALIASING = 8
+# An anti-aliased image is rendered in tiles of at most this many samples, each a region of the supersampled frame
+# (which renders the same samples as the whole of it), so that its memory stays that of an ordinary render.
+_SAMPLES_PER_TILE = 4 * 1024 * 1024
+
+
+def _supersampled(camera: Camera, samples: int, render_tile: Callable[[Camera], np.ndarray]) -> np.ndarray:
+    """The image of ``camera`` whose pixels each average ``samples`` x ``samples`` samples of its supersampled
+    frame (``Camera.supersampled``), rendered tile by tile by ``render_tile``."""
+    image = np.empty((camera.height, camera.width, 4), np.float32)
+    tile_width = min(camera.width, MAX_IMAGE_SIDE // samples)
+    tile_height = max(1, min(camera.height, MAX_IMAGE_SIDE // samples,
+                             _SAMPLES_PER_TILE // (tile_width * samples * samples)))
+    for y in range(0, camera.height, tile_height):
+        for x in range(0, camera.width, tile_width):
+            width, height = min(tile_width, camera.width - x), min(tile_height, camera.height - y)
+            tile = render_tile(camera.region(x, y, width, height).supersampled(samples))
+            image[y:y + height, x:x + width] = tile.reshape(height, samples, width, samples, 4).mean(
+                axis=(1, 3), dtype=np.float64)
+    return image
+
+
+# Stats of an anti-aliased render's tiles: these add up (timings, and counts of what each tile drew, so that a
+# triangle drawn in two tiles counts twice); the others (sizes, peaks, flags) are the largest of any tile.
+_SUMMED_STATS = ("triangles_drawn", "triangles_culled", "zlist_inserted", "zlist_rejected", "zlist_freed",
+                 "zlist_covered_pixels")
+
+
+def _merged_stats(tiles: list[dict[str, Any]]) -> dict[str, Any]:
+    merged: dict[str, Any] = {}
+    for info in tiles:
+        for key, value in info.items():
+            if key not in merged:
+                merged[key] = value
+            elif key.endswith("_seconds") or key in _SUMMED_STATS:
+                merged[key] += value
+            else:
+                merged[key] = max(merged[key], value)
+    return merged
+
+
 def release_render_buffers() -> None:
     """Free the working memory and worker threads this thread keeps between renders (the next render makes
     them again). The add-on calls it when it is unregistered."""
     _per_thread.buffers = None
 
 
-def render_reference(scene: Scene, camera: Camera, step: float | None = None, **settings: Any) -> np.ndarray:
+def render_reference(scene: Scene, camera: Camera, step: float | None = None, *, antialiasing: int = 1,
+                     **settings: Any) -> np.ndarray:
     """Brute-force ray casting of the same model: trilinear samples every ``step`` world units (default a quarter
-    of the smallest voxel spacing) and exact ray-triangle intersections. Slow; the truth for tests."""
+    of the smallest voxel spacing) and exact ray-triangle intersections, ``antialiasing`` x ``antialiasing`` rays
+    per pixel as in ``render``. Slow; the truth for tests."""
     settings.setdefault("max_ray_opacity", 1.0)
     native_settings = _settings(settings)
+    samples = _antialiasing(antialiasing)
     if step is not None:
         step = float(step)
         if not math.isfinite(step) or step <= 0:
             raise ValueError(f"step must be a positive length, got {step!r}")
-    return _core.render_reference(_native_scene(scene, camera), native_settings, step or 0.0)
+
+    def render_tile(tile: Camera) -> np.ndarray:
+        return _core.render_reference(_native_scene(scene, tile), native_settings, step or 0.0)
+
+    return render_tile(camera) if samples == 1 else _supersampled(camera, samples, render_tile)

@@ -557,6 +557,15 @@ class Camera:
         return Camera(self.world_to_camera, projection, width, height,
                       frame=(offset_x + x, offset_y + y, frame_width, frame_height))
 
+    def supersampled(self, factor: int) -> Camera:
+        """The same view with ``factor`` x ``factor`` pixels for each of this camera's (its frame scaled alike,
+        so that a region's samples are those of the whole frame's): the samples an anti-aliased render averages."""
+        if not isinstance(factor, (int, np.integer)) or isinstance(factor, bool) or factor < 1:
+            raise ValueError(f"Camera.supersampled: the factor must be a positive integer, got {factor!r}")
+        n = int(factor)
+        frame = None if self.frame is None else tuple(n * value for value in self.frame)
+        return Camera(self.world_to_camera, self.projection, n * self.width, n * self.height, frame=frame)
+
     @property
     def is_perspective(self) -> bool:
         return abs(self.projection[3, 3]) < 1e-12

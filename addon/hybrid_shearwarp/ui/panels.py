@@ -36,6 +36,7 @@ class RENDER_PT_hybrid_shearwarp(_EnginePanel, bpy.types.Panel):
         row = layout.row()
         row.active = not settings.auto_sampling_rate
         row.prop(settings, "sampling_rate")
+        layout.prop(settings, "antialiasing")
         layout.prop(settings, "threads")
         layout.prop(settings, "image_name")
         layout.operator("hybrid_shearwarp.render_image", icon="RENDER_STILL")

@@ -15,7 +15,7 @@ from bpy.props import (
     StringProperty,
 )
 
-from ..core.render import DEFAULT_SETTINGS
+from ..core.render import DEFAULT_SETTINGS, MAX_ANTIALIASING
 
 DEFAULT_IMAGE_NAME = "Hybrid Shear-Warp"
 DEFAULT_GRID_NAME = "density"
@@ -92,6 +92,11 @@ class HybridShearWarpObjectSettings(bpy.types.PropertyGroup):
     )
 
 
+# Renders from Blender are anti-aliased by default, as Cycles' and EEVEE's are (2 x 2 samples: about four
+# times the work of one).
+DEFAULT_ANTIALIASING = 2
+
+
 class HybridShearWarpSceneSettings(bpy.types.PropertyGroup):
     image_name: StringProperty(
         name="Image", default=DEFAULT_IMAGE_NAME,
@@ -112,6 +117,12 @@ class HybridShearWarpSceneSettings(bpy.types.PropertyGroup):
     sampling_rate: FloatProperty(
         name="Sampling Rate", min=0.05, max=64.0, default=1.0,
         description="Intermediate-image pixels per voxel (1 = classic shear-warp)",
+    )
+    antialiasing: IntProperty(
+        name="Anti-Aliasing", min=1, max=MAX_ANTIALIASING, default=DEFAULT_ANTIALIASING,
+        description="Samples per pixel along each axis: each pixel averages N x N of them, so that the edges of "
+                    "meshes and cutting planes are smooth. A render costs about N x N times as much; 1 = one sample "
+                    "per pixel",
     )
     threads: IntProperty(
         name="Threads", min=0, max=1024, default=0,
