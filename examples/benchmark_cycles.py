@@ -1,12 +1,13 @@
 """The demo scene (VDB blob, translucent plane, opaque sphere, sun) through the Hybrid Shear-Warp engine and
 through Cycles (32 samples, CPU), end to end through ``bpy.ops.render.render(write_still=True)``.
 
-    python examples/benchmark_cycles.py [--sizes 256 512] [--repeats 5] [--cycles-repeats 1]
+    python examples/benchmark_cycles.py [--sizes 256 512] [--repeats 5] [--cycles-repeats 1] [--antialiasing 2]
 
 For our engine the time is split into export (depsgraph -> arrays), render (the native renderer) and
 write-back (render result + image datablock); the rest of the end-to-end time is Blender's render pipeline
 (render depsgraph evaluation, which loads the VDB, colour management and saving the PNG). Each engine renders
-once to warm up (first-use costs: kernel loading, the grid cache) before timing; times are medians.
+once to warm up (first-use costs: kernel loading, the grid cache) before timing; times are medians. Ours
+anti-aliases with the add-on's default 2 x 2 samples a pixel unless ``--antialiasing`` says otherwise.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="hybrid_
 import bpy  # noqa: E402  (after BLENDER_USER_RESOURCES: never touch a real Blender profile)
 
 import hybrid_shearwarp  # noqa: E402
+from hybrid_shearwarp.ui.properties import DEFAULT_ANTIALIASING  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import blender_scene  # noqa: E402
@@ -40,11 +42,12 @@ def _render_seconds(repeats: int) -> list[float]:
     return times
 
 
-def benchmark(size: int, repeats: int, cycles_repeats: int, folder: str) -> dict[str, float]:
+def benchmark(size: int, repeats: int, cycles_repeats: int, antialiasing: int, folder: str) -> dict[str, float]:
     from hybrid_shearwarp.blender.pipeline import last_timings
 
     demo = blender_scene.build_demo_scene(folder, width=size, height=size)
     scene = demo.scene
+    scene.hybrid_shearwarp.antialiasing = antialiasing
     scene.render.filepath = os.path.join(folder, f"hybrid_{size}.png")
     _render_seconds(1)
     stages: dict[str, list[float]] = {"export": [], "render": [], "write_back": []}
@@ -74,14 +77,17 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
     parser.add_argument("--repeats", type=int, default=5, help="timed renders with our engine per size")
     parser.add_argument("--cycles-repeats", type=int, default=1, help="timed Cycles renders per size")
+    parser.add_argument("--antialiasing", type=int, default=DEFAULT_ANTIALIASING,
+                        help=f"our samples per pixel along each axis (default {DEFAULT_ANTIALIASING}, the add-on's)")
     args = parser.parse_args()
     hybrid_shearwarp.register()
-    print(f"Cycles: {CYCLES_SAMPLES} samples, CPU, {os.cpu_count()} logical cores; times in ms (medians)")
+    print(f"Cycles: {CYCLES_SAMPLES} samples, CPU, {os.cpu_count()} logical cores; ours: {args.antialiasing} x "
+          f"{args.antialiasing} samples a pixel; times in ms (medians)")
     print(f"{'size':>9} {'cycles':>9} {'ours':>8} {'speed-up':>8} | {'export':>7} {'render':>7} "
           f"{'write':>6} {'blender':>8}")
     with tempfile.TemporaryDirectory(prefix="hybrid_shearwarp_benchmark_") as folder:
         for size in args.sizes:
-            r = benchmark(size, args.repeats, args.cycles_repeats, folder)
+            r = benchmark(size, args.repeats, args.cycles_repeats, args.antialiasing, folder)
             print(f"{size:>4}x{size:<4} {r['cycles'] * 1e3:>9.0f} {r['ours'] * 1e3:>8.1f} "
                   f"{r['cycles'] / r['ours']:>7.0f}x | {r['export'] * 1e3:>7.1f} {r['render'] * 1e3:>7.1f} "
                   f"{r['write_back'] * 1e3:>6.1f} {r['blender_pipeline'] * 1e3:>8.1f}"

@@ -175,7 +175,8 @@ PYBIND11_MODULE(_core, m) {
         .def_readwrite("zlist_opacity_threshold", &RenderSettings::zlist_opacity_threshold)
         .def_readwrite("sampling_rate", &RenderSettings::sampling_rate)
         .def_readwrite("min_voxel_opacity", &RenderSettings::min_voxel_opacity)
-        .def_readwrite("depth_samples", &RenderSettings::depth_samples);
+        .def_readwrite("depth_samples", &RenderSettings::depth_samples)
+        .def_readwrite("antialiasing", &RenderSettings::antialiasing);
 
     py::class_<SceneData>(m, "SceneData")
         .def(py::init<>())

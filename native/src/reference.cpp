@@ -145,6 +145,9 @@ DenseVolume dense_volume(const VolumeGrid& grid, const PreparedScene& prep, Work
 
 Image render_reference(const SceneData& scene, const RenderSettings& settings, double step) {
     PreparedScene prep = prepare(scene, settings);
+    if (settings.antialiasing != 1)  // kept out of the truth: the tests average its renders of supersampled cameras
+        throw std::invalid_argument("render_reference casts one ray per pixel (antialiasing 1): render a supersampled "
+                                    "camera and average its pixels");
     Workers workers(resolve_threads(settings.threads));
     const CameraView& view = prep.view;
     DenseVolume dense;

@@ -26,6 +26,14 @@ void check_unit_interval(double v, const char* name, bool allow_zero) {
         throw std::invalid_argument(std::string(name) + " must be in " + (allow_zero ? "[0, 1]" : "(0, 1]"));
 }
 
+// The scene of a frame n times as fine (its frame too, so that a region's samples are the whole frame's).
+SceneData supersampled(const SceneData& scene, int n) {
+    SceneData fine = scene;
+    fine.width *= n, fine.height *= n;
+    fine.frame_x *= n, fine.frame_y *= n, fine.frame_width *= n, fine.frame_height *= n;
+    return fine;
+}
+
 }  // namespace
 
 void validate(const SceneData& scene, const RenderSettings& settings) {
@@ -37,10 +45,16 @@ void validate(const SceneData& scene, const RenderSettings& settings) {
     if (settings.depth_samples < 0 || settings.depth_samples > 16)
         throw std::invalid_argument("depth_samples must be in 1..16 (0: automatic)");
     if (settings.threads < 0 || settings.threads > 1024) throw std::invalid_argument("threads must be in 0..1024");
-    if (scene.width < 1 || scene.height < 1 || double(scene.width) * scene.height > 64.0 * 1024 * 1024 ||
-        scene.width > 16384 || scene.height > 16384)
+    if (settings.antialiasing < 1 || settings.antialiasing > 8)
+        throw std::invalid_argument("antialiasing must be in 1..8 (samples per pixel along each axis)");
+    const double n = settings.antialiasing;  // the frame sampled is n times as fine as the image
+    if (scene.width < 1 || scene.height < 1 || n * scene.width * n * scene.height > 64.0 * 1024 * 1024 ||
+        n * scene.width > 16384 || n * scene.height > 16384)
         throw std::invalid_argument("image size " + std::to_string(scene.width) + "x" + std::to_string(scene.height) +
-                                    " is out of range (at most 16384 per side and 64 Mpixels)");
+                                    (n > 1 ? " with " + std::to_string(settings.antialiasing) + " x " +
+                                                 std::to_string(settings.antialiasing) + " samples a pixel"
+                                           : std::string()) +
+                                    " is out of range (at most 16384 samples per side and 64M samples)");
     for (const auto& p : scene.cutting_planes)
         if (!std::isfinite(length(p.point) + length(p.normal)) || !(length(p.normal) > 0))
             throw std::invalid_argument("cutting plane point and normal must be finite, normal non-zero");
@@ -69,9 +83,17 @@ PreparedScene prepare(const SceneData& scene, const RenderSettings& settings) {
     return p;
 }
 
-Image render(const SceneData& scene, const RenderSettings& settings, RenderStats& stats, RenderBuffers* buffers) {
+Image render(const SceneData& image_scene, const RenderSettings& settings, RenderStats& stats,
+             RenderBuffers* buffers) {
     const auto start = Clock::now();
-    PreparedScene prep = prepare(scene, settings);  // validates, the thread count too
+    validate(image_scene, settings);
+    // Anti-aliased, everything up to the warp renders the frame whose pixels are the samples.
+    const int antialiasing = settings.antialiasing;
+    SceneData fine;
+    RenderSettings frame_settings = settings;
+    if (antialiasing > 1) fine = supersampled(image_scene, antialiasing), frame_settings.antialiasing = 1;
+    const SceneData& scene = antialiasing > 1 ? fine : image_scene;
+    PreparedScene prep = prepare(scene, frame_settings);
     const int threads = resolve_threads(settings.threads);
     RenderBuffers local;  // used when the caller keeps none
     RenderBuffers& kept = buffers ? *buffers : local;
@@ -161,7 +183,7 @@ Image render(const SceneData& scene, const RenderSettings& settings, RenderStats
     const std::vector<Float4>& intermediate = composite(in, workers, kept.composite);
     stats["composite_seconds"] = seconds_since(t);
     t = Clock::now();
-    Image image = warp(f, intermediate, scene.width, scene.height, workers);
+    Image image = warp(f, intermediate, image_scene.width, image_scene.height, antialiasing, workers);
     stats["warp_seconds"] = seconds_since(t);
     stats["total_seconds"] = seconds_since(start);
     return image;

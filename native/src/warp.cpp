@@ -200,7 +200,8 @@ HSW_CPU_CLONES void warp_row(const WarpRows& rows, std::size_t row_index, float*
 
 }  // namespace
 
-Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int width, int height, Workers& workers) {
+Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int width, int height, int samples,
+           Workers& workers) {
     Image out(width, height);
     auto clear = [&] { std::memset(out.rgba.get(), 0, sizeof(float) * 4 * static_cast<std::size_t>(width) * height); };
     if (f.width == 0 || f.height == 0) {
@@ -237,10 +238,34 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
     }
     // Bilinear lookups reach one pixel beyond: the open box (lo - 1, hi + 1) in intermediate coordinates.
     const float lo_x = float(bx0 - 1), hi_x = float(bx1 + 1), lo_y = float(by0 - 1), hi_y = float(by1 + 1);
-    const WarpRows rows{&f, image, lo_x, hi_x, lo_y, hi_y, width};
-    workers.parallel_for(
-        static_cast<std::size_t>(height),
-        [&](std::size_t row_index, int) { warp_row(rows, row_index, out.row(static_cast<int>(row_index))); }, 8);
+    const WarpRows rows{&f, image, lo_x, hi_x, lo_y, hi_y, width * samples};
+    if (samples == 1) {
+        workers.parallel_for(
+            static_cast<std::size_t>(height),
+            [&](std::size_t row_index, int) { warp_row(rows, row_index, out.row(static_cast<int>(row_index))); }, 8);
+        return out;
+    }
+    // Anti-aliased: each output row sums the `samples` rows of the fine frame it covers, resampled one at a time
+    // into a worker's row of its own, and the blocks of `samples` pixels of each (the fine frame is never whole).
+    const std::size_t fine_width = static_cast<std::size_t>(width) * samples;
+    std::vector<std::vector<Float4>> fine_rows(static_cast<std::size_t>(workers.size()), std::vector<Float4>(fine_width));
+    std::vector<std::vector<Float4>> sums(static_cast<std::size_t>(workers.size()), std::vector<Float4>(width));
+    const Float4 mean = splat(1.0f / static_cast<float>(samples * samples));
+    workers.parallel_for(static_cast<std::size_t>(height), [&](std::size_t y, int worker) {
+        Float4* const fine = fine_rows[static_cast<std::size_t>(worker)].data();
+        Float4* const sum = sums[static_cast<std::size_t>(worker)].data();
+        std::fill_n(sum, width, Float4{0, 0, 0, 0});
+        for (int j = 0; j < samples; ++j) {
+            warp_row(rows, y * samples + static_cast<std::size_t>(j), reinterpret_cast<float*>(fine));
+            for (int x = 0; x < width; ++x)
+                for (int i = 0; i < samples; ++i) sum[x] += fine[static_cast<std::size_t>(x) * samples + i];
+        }
+        float* const row = out.row(static_cast<int>(y));
+        for (int x = 0; x < width; ++x) {
+            const Float4 v = sum[x] * mean;
+            std::memcpy(row + 4 * x, &v, sizeof v);
+        }
+    }, 8);
     return out;
 }
 

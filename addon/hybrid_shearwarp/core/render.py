@@ -115,13 +115,15 @@ def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None,
     samples = _antialiasing(antialiasing)
     if samples == 1:
         return _render_native(scene, camera, native_settings, stats)
+    # The native renderer averages each pixel's samples as it warps: the fine frame is never held whole.
+    native_settings.antialiasing = samples
     tile_stats: list[dict[str, Any]] = []
 
     def render_tile(tile: Camera) -> np.ndarray:
         tile_stats.append({})
         return _render_native(scene, tile, native_settings, tile_stats[-1])
 
-    image = _supersampled(camera, samples, render_tile)
+    image = _tiled(camera, samples, render_tile)
     if stats is not None:
         stats.update(_merged_stats(tile_stats), antialiasing=float(samples), tiles=float(len(tile_stats)))
     return image
@@ -151,9 +153,10 @@ MAX_ANTIALIASING = 8
 _SAMPLES_PER_TILE = 4 * 1024 * 1024
 
 
-def _supersampled(camera: Camera, samples: int, render_tile: Callable[[Camera], np.ndarray]) -> np.ndarray:
-    """The image of ``camera`` whose pixels each average ``samples`` x ``samples`` samples of its supersampled
-    frame (``Camera.supersampled``), rendered tile by tile by ``render_tile``."""
+def _tiled(camera: Camera, samples: int, render_tile: Callable[[Camera], np.ndarray]) -> np.ndarray:
+    """The image of ``camera`` with ``samples`` x ``samples`` samples a pixel, put together from ``render_tile``'s
+    images of regions of it (``Camera.region``) of at most _SAMPLES_PER_TILE samples and the renderer's largest
+    side."""
     image = np.empty((camera.height, camera.width, 4), np.float32)
     tile_width = min(camera.width, MAX_IMAGE_SIDE // samples)
     tile_height = max(1, min(camera.height, MAX_IMAGE_SIDE // samples,
@@ -161,10 +164,19 @@ def _supersampled(camera: Camera, samples: int, render_tile: Callable[[Camera], 
     for y in range(0, camera.height, tile_height):
         for x in range(0, camera.width, tile_width):
             width, height = min(tile_width, camera.width - x), min(tile_height, camera.height - y)
-            tile = render_tile(camera.region(x, y, width, height).supersampled(samples))
-            image[y:y + height, x:x + width] = tile.reshape(height, samples, width, samples, 4).mean(
-                axis=(1, 3), dtype=np.float64)
+            image[y:y + height, x:x + width] = render_tile(camera.region(x, y, width, height))
     return image
+
+
+def box_filtered(image: np.ndarray, samples: int) -> np.ndarray:
+    """Each ``samples`` x ``samples`` block of pixels of ``image`` averaged: an image of the camera
+    ``supersampled(samples)`` made into that camera's anti-aliased image."""
+    height, width = image.shape[0] // samples, image.shape[1] // samples
+    total = np.zeros((height, width, image.shape[2]), np.float64)
+    for j in range(samples):
+        for i in range(samples):
+            total += image[j::samples, i::samples]
+    return (total / (samples * samples)).astype(np.float32)
 
 
 # Stats of an anti-aliased render's tiles: these add up (timings, and counts of what each tile drew, so that a
@@ -205,7 +217,9 @@ def render_reference(scene: Scene, camera: Camera, step: float | None = None, *,
         if not math.isfinite(step) or step <= 0:
             raise ValueError(f"step must be a positive length, got {step!r}")
 
-    def render_tile(tile: Camera) -> np.ndarray:
-        return _core.render_reference(_native_scene(scene, tile), native_settings, step or 0.0)
+    def render_camera(camera: Camera) -> np.ndarray:
+        return _core.render_reference(_native_scene(scene, camera), native_settings, step or 0.0)
 
-    return render_tile(camera) if samples == 1 else _supersampled(camera, samples, render_tile)
+    if samples == 1:
+        return render_camera(camera)
+    return _tiled(camera, samples, lambda tile: box_filtered(render_camera(tile.supersampled(samples)), samples))

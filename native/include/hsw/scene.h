@@ -99,6 +99,9 @@ struct RenderSettings {
     // more for slices thicker than their in-plane spacing, up to 8; 1, classic shear-warp, with an explicit
     // sampling_rate).
     int depth_samples = 0;
+    // Samples per output pixel along each axis: the image of a frame n times as fine, each n x n block of it
+    // averaged (a box filter); 1: one sample at each pixel's centre.
+    int antialiasing = 1;
 };
 
 // Numbers a render reports back (timings in seconds, counts).
