@@ -318,6 +318,33 @@ def test_principled_emission_is_exported_per_triangle(demo):
     assert _export().warnings == []
 
 
+def test_principled_roughness_and_specular_level_set_the_highlight(demo):
+    """Roughness r gives the shininess 1.25 / r^4 (the renderer's 20 at Blender's default 0.5, at most 256) and
+    Specular IOR Level s the specular coefficient 0.5 s; objects lit alike share a mesh, and a shinier one renders
+    a brighter highlight."""
+    demo.plane.hide_render = True
+    (sphere,) = _export().scene.meshes
+    assert sphere.material is None  # Blender's defaults: the scene's material, the renderer's default
+    dull = _export()
+    principled = demo.sphere.data.materials[0].node_tree.nodes["Principled BSDF"]
+    for roughness, level, expected in ((0.25, 1.0, hsw.Material(specular=0.5, shininess=256)),
+                                       (0.7, 0.5, hsw.Material(specular=0.25, shininess=5)),
+                                       (0.5, 0.0, hsw.Material(specular=0.0, shininess=20))):
+        principled.inputs["Roughness"].default_value = roughness
+        principled.inputs["Specular IOR Level"].default_value = level
+        (sphere,) = _export().scene.meshes
+        assert sphere.material == expected, (roughness, level)
+    principled.inputs["Roughness"].default_value = 0.5
+    principled.inputs["Specular IOR Level"].default_value = 1.0  # twice the default highlight, as wide
+    shiny = _export()
+    brighter = hsw.render(shiny.scene, shiny.camera, **shiny.settings) - hsw.render(dull.scene, dull.camera,
+                                                                                     **dull.settings)
+    assert brighter[..., :3].min() >= 0 and brighter[..., :3].max() > 0.1, brighter[..., :3].max()  # measured 0.40
+    # A second sphere of the default material joins the plane's default mesh, not the shiny one's.
+    demo.plane.hide_render = False
+    assert sorted(m.material is None for m in _export().scene.meshes) == [False, True]
+
+
 def test_a_textured_label_keeps_its_emission(demo):
     demo.sphere.hide_render = demo.plane.hide_render = True
     label = _labelled_quad(_two_row_image())
@@ -335,11 +362,16 @@ def test_faces_pick_their_material_slot_and_no_material_is_grey(demo):
     faces = np.zeros(len(mesh.polygons), np.int32)
     faces[: len(faces) // 2] = 1
     mesh.attributes.new("material_index", "INT", "FACE").data.foreach_set("value", faces)
-    colors = _export().scene.meshes[0].colors
-    distinct = {tuple(round(float(x), 3) for x in c) for c in colors}
+    meshes = {mesh.name: mesh for mesh in _export().scene.meshes}
+    distinct = {tuple(round(float(x), 3) for x in c) for c in np.vstack([m.colors for m in meshes.values()])}
     assert distinct == {(1.0, 0.05, 0.02, 1.0), (0.0, 0.0, 1.0, 0.7)}
+    assert meshes[DIFFUSE_MESH].material == hsw.Material(specular=0.0)  # a Diffuse BSDF has no highlight
     mesh.materials.clear()
     np.testing.assert_allclose(_export().scene.meshes[0].colors[:, :3], 0.8)
+
+
+# The export's mesh of the triangles with Diffuse BSDF materials (lit, without a highlight).
+DIFFUSE_MESH = "lit surfaces (specular 0, shininess 20)"
 
 
 def _colour_attribute_material(layer_name: str = "", alpha: float = 1.0):
@@ -376,7 +408,7 @@ def test_colour_attributes_colour_each_corner(demo, domain, data_type):
     obj.data.materials.append(_material("ShaderNodeBsdfDiffuse", Color=(0.5, 0.5, 0.5, 1.0)))
     obj.data.polygons[1].material_index = 1
     meshes = {mesh.name: mesh for mesh in _export().scene.meshes}
-    assert len(meshes["lit surfaces"].triangles) == 1  # the grey face keeps its flat colour
+    assert len(meshes[DIFFUSE_MESH].triangles) == 1  # the grey face keeps its flat colour
     painted = meshes["lit surfaces, colour attributes"]
     assert painted.per_vertex_colors and len(painted.triangles) == 2
     used = np.unique(painted.triangles)
@@ -420,7 +452,7 @@ def test_objects_sharing_a_mesh_read_what_their_own_materials_need(demo, monkeyp
     colours = meshes["lit surfaces, colour attributes"]
     used = np.unique(colours.triangles)
     assert {tuple(c) for c in colours.colors[used]} == {(1.0, 0.0, 0.0, 1.0), (0.0, 0.0, 1.0, 1.0)}
-    assert len(meshes["lit surfaces"].triangles) == 3  # the plain object, flat grey
+    assert len(meshes[DIFFUSE_MESH].triangles) == 3  # the plain object, flat grey
     assert triangulated == ["Painted"]  # once for both objects
 
 

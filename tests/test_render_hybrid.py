@@ -206,6 +206,51 @@ def _assert_sorted_composite_away_from_edges(scene: hsw.Scene, camera: hsw.Camer
     return reference, covered
 
 
+def _assert_within_the_reference_around(scene: hsw.Scene, camera: hsw.Camera) -> None:
+    """For smooth lit meshes, whose shading varies from pixel to pixel: inside them (the reference's opacity
+    constant over a pixel's 3x3 neighbourhood, so no edge within the bilinear warp's reach) each pixel lies within
+    the range of the reference's values around it, which the intermediate pixels it blends sample."""
+    image, reference = hsw.render(scene, camera), hsw.render_reference(scene, camera)
+    h, w = reference.shape[:2]
+    pad = np.pad(reference, ((1, 1), (1, 1), (0, 0)), constant_values=np.nan)
+    neighbours = np.stack([pad[dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3)])
+    inside = np.all(np.abs(neighbours[..., 3] - reference[..., 3]) < 1e-7, axis=0) & (reference[..., 3] > 0)
+    low, high = np.nanmin(neighbours, axis=0), np.nanmax(neighbours, axis=0)
+    assert inside.mean() > 0.1
+    assert np.all(image[inside] >= low[inside] - 1e-5) and np.all(image[inside] <= high[inside] + 1e-5)
+
+
+@pytest.mark.parametrize("perspective", [False, True])
+def test_meshes_of_their_own_material_are_lit_with_it_in_both_renderers(perspective):
+    """A mesh's Material replaces the scene's for it (a shiny instrument beside a matte implant): each lights as
+    the scene's material would light it alone, bit for bit, and the renderer agrees with the reference."""
+    shiny, matte = hsw.Material(specular=0.9, shininess=80), hsw.Material(ambient=0.1, diffuse=0.9, specular=0.0)
+    lights = [hsw.Light((0.3, -1.0, 0.5))]
+    camera = orbit_camera(np.zeros(3), 8.0, (0.3, -1.0, 0.4), perspective, 96, 4.5)
+    sphere = shapes.uv_sphere((0.9, 0, 0.2), 0.8, (0.2, 0.3, 0.9, 1.0), segments=24, rings=12)
+    box = shapes.box((-1.6, -0.6, -0.8), (-0.4, 0.6, 0.4), (0.8, 0.8, 0.8, 1.0))
+
+    def made(mesh: hsw.Mesh, material: hsw.Material | None) -> hsw.Mesh:
+        return hsw.Mesh(mesh.vertices, mesh.triangles, mesh.colors, normals=mesh.normals, material=material,
+                        name=mesh.name)
+
+    for material in (shiny, matte):
+        for mesh in (sphere, box):
+            alone = hsw.render(hsw.Scene(meshes=[made(mesh, None)], lights=lights, material=material), camera)
+            own = hsw.render(hsw.Scene(meshes=[made(mesh, material)], lights=lights), camera)
+            np.testing.assert_array_equal(own, alone)
+    scene = hsw.Scene(meshes=[made(sphere, shiny), made(box, matte)], lights=lights)
+    _assert_within_the_reference_around(scene, camera)  # measured: never outside it
+    default = hsw.render(hsw.Scene(meshes=[sphere], lights=lights), camera)
+    mixed = hsw.render(scene, camera)
+    assert mixed[..., :3].max() > default[..., :3].max() + 0.2  # the shiny sphere's highlight
+    with pytest.raises(ValueError, match="cannot merge meshes with different materials"):
+        shapes.merge([made(sphere, shiny), made(box, matte)])
+    assert shapes.merge([made(sphere, shiny), made(box, shiny)]).material == shiny
+    with pytest.raises(ValueError, match="material must be a hybrid_shearwarp.Material"):
+        made(sphere, (0.2, 0.7, 0.5, 10))  # type: ignore[arg-type]
+
+
 @pytest.mark.parametrize("perspective", [False, True])
 def test_emission_adds_to_the_shaded_colour_in_both_renderers(perspective):
     """Emission is light a surface gives off: added to its lit (or unlit) colour whatever the lights, scaled by its
@@ -225,18 +270,8 @@ def test_emission_adds_to_the_shaded_colour_in_both_renderers(perspective):
     camera = orbit_camera(np.zeros(3), 8.0, (0.3, -1.0, 0.4), perspective, 96, 4.5)
     # Flat and unlit: away from edges, the reference's sorted composite to float rounding (measured 7e-7).
     _assert_sorted_composite_away_from_edges(hsw.Scene(meshes=[glowing_box, glowing_label], lights=lights), camera)
-    # Smooth and lit, its shading varying from pixel to pixel: inside it (the reference's opacity constant over a
-    # pixel's 3x3 neighbourhood, so no edge within the bilinear warp's reach) each pixel lies within the range of
-    # the reference's values around it, which the intermediate pixels it blends sample (measured: never outside
-    # it; 0.44 outside without the emission).
-    scene = hsw.Scene(meshes=[glowing_sphere], lights=lights)
-    image, reference = hsw.render(scene, camera), hsw.render_reference(scene, camera)
-    pad = np.pad(reference, ((1, 1), (1, 1), (0, 0)), constant_values=np.nan)
-    neighbours = np.stack([pad[dy:dy + 96, dx:dx + 96] for dy in range(3) for dx in range(3)])
-    inside = np.all(np.abs(neighbours[..., 3] - reference[..., 3]) < 1e-7, axis=0) & (reference[..., 3] > 0)
-    low, high = np.nanmin(neighbours, axis=0), np.nanmax(neighbours, axis=0)
-    assert inside.mean() > 0.1
-    assert np.all(image[inside] >= low[inside] - 1e-5) and np.all(image[inside] <= high[inside] + 1e-5)
+    # Smooth and lit (measured: never outside the reference's neighbourhood; 0.44 outside without the emission).
+    _assert_within_the_reference_around(hsw.Scene(meshes=[glowing_sphere], lights=lights), camera)
     # What the emission adds, in the reference (which the render matches above): on the opaque box each covered
     # pixel gains its face's emission exactly.
     plain = hsw.render_reference(hsw.Scene(meshes=[box], lights=lights), camera)

@@ -115,7 +115,8 @@ PYBIND11_MODULE(_core, m) {
     py::class_<MeshData, std::shared_ptr<MeshData>>(m, "MeshData")
         .def(py::init([](const py::array& vertices, const py::array& triangles, const py::array& colors,
                          bool per_vertex, const py::object& normals, bool lit, const py::object& uvs,
-                         const py::object& texture, const py::object& points, const py::object& emission) {
+                         const py::object& texture, const py::object& points, const py::object& emission,
+                         const py::object& material) {
                  auto mesh = std::make_shared<MeshData>();
                  mesh->vertices = to_vector<float>(vertices, 3, "mesh vertices");
                  mesh->triangles = to_vector<std::int32_t>(triangles, 3, "mesh triangles");
@@ -126,6 +127,13 @@ PYBIND11_MODULE(_core, m) {
                  if (!uvs.is_none()) mesh->uvs = to_vector<float>(uvs.cast<py::array>(), 2, "mesh texture coordinates");
                  if (!texture.is_none()) mesh->texture = texture.cast<std::shared_ptr<Texture>>();
                  if (!emission.is_none()) mesh->emission = to_vector<float>(emission.cast<py::array>(), 3, "mesh emission");
+                 if (!material.is_none()) {
+                     const auto v = material.cast<py::sequence>();
+                     if (py::len(v) != 4)
+                         throw std::invalid_argument("mesh material must be (ambient, diffuse, specular, shininess)");
+                     mesh->has_material = true;
+                     mesh->material = {v[0].cast<double>(), v[1].cast<double>(), v[2].cast<double>(), v[3].cast<double>()};
+                 }
                  if (!points.is_none()) {
                      auto a = py::array_t<std::uint32_t, py::array::c_style | py::array::forcecast>::ensure(points);
                      if (!a || a.ndim() != 1) throw std::invalid_argument("mesh points must be a 1-D integer array");
@@ -136,7 +144,7 @@ PYBIND11_MODULE(_core, m) {
              }),
              py::arg("vertices"), py::arg("triangles"), py::arg("colors"), py::arg("per_vertex_colors"),
              py::arg("normals"), py::arg("lit"), py::arg("uvs") = py::none(), py::arg("texture") = py::none(),
-             py::arg("points") = py::none(), py::arg("emission") = py::none());
+             py::arg("points") = py::none(), py::arg("emission") = py::none(), py::arg("material") = py::none());
 
     // An image for textured meshes, converted and validated once (meshes share it).
     py::class_<Texture, std::shared_ptr<Texture>>(m, "Texture")

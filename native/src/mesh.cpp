@@ -169,6 +169,9 @@ void MeshData::validate() {
         throw std::invalid_argument(which + ": emission must have 3 channels per triangle");
     for (float e : emission)
         if (!std::isfinite(e) || e < 0) throw std::invalid_argument(which + ": emission must be finite and >= 0");
+    for (double c : {material.ambient, material.diffuse, material.specular, material.shininess})
+        if (has_material && !(std::isfinite(c) && c >= 0))
+            throw std::invalid_argument(which + ": material coefficients must be finite and >= 0");
     if (!normals.empty() && normals.size() != vertices.size())
         throw std::invalid_argument(which + ": normals must be given per vertex");
     for (float v : normals)

@@ -406,6 +406,7 @@ struct TriangleShading {
     // Kinds Highlight and Everything: the triangle's emission, added to each fragment's lit colour (the affine
     // kinds hold it in their highlight).
     Float4 emission{0, 0, 0, 0};
+    const Shader* shader = nullptr;  // its mesh's
 };
 
 // Whether a perspective triangle's spans may be set up in single precision (set_up_lanes). There the direction to the
@@ -446,9 +447,10 @@ void unit_normal(const Blend<3>& normal, double b1, double b2, float out[3]) {
 }
 
 // Triangle t of the mesh, from its corners (as its polygon was set up).
-TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, std::size_t t,
+TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, const Shader& shader, std::size_t t,
                                  const std::array<std::int32_t, 3>& idx) {
     TriangleShading ts;
+    ts.shader = &shader;
     const bool perspective = in.view->perspective;
     double rgba[3][4], normal[3][3], position[3][3];
     for (int c = 0; c < 3; ++c) {
@@ -485,7 +487,7 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
     if (!mesh.lit || (!perspective && ts.normal.constant())) {
         if (mesh.lit) {
             const Vec3 n = normalized({ts.normal.v0[0], ts.normal.v0[1], ts.normal.v0[2]});
-            in.shader->affine(n, in.view->to_eye({0, 0, 0}), ts.shading.gain, ts.shading.highlight);
+            shader.affine(n, in.view->to_eye({0, 0, 0}), ts.shading.gain, ts.shading.highlight);
         }
         ts.shading.highlight += mesh.emitted(t);
         ts.kind = one_colour ? Varying::Key : Varying::KeyAndColour;
@@ -497,7 +499,7 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, st
         unit_normal(ts.normal, 0, 0, ts.unit_normal);
         if (one_colour) {
             ts.kind = Varying::Highlight;  // only in perspective: orthographic flat triangles are kind Key
-            ts.shading.gain = in.shader->diffuse_gain(ts.unit_normal);
+            ts.shading.gain = shader.diffuse_gain(ts.unit_normal);
         }
     }
     return ts;
@@ -603,7 +605,7 @@ void set_up_lanes(const TriangleFill& t, double ww, const double val[kAttrs], st
 template <bool Perspective, Varying Kind>
 void light_span(const TriangleFill& t, double ww, const double* interpolants, int count, SpanLighting& out) {
     const TriangleShading& ts = *t.shading;
-    const Shader& shader = *t.in->shader;
+    const Shader& shader = *ts.shader;
     const std::size_t padded = (static_cast<std::size_t>(count) + 3) & ~std::size_t{3};
     out.resize(padded);
     double val[kAttrs];
@@ -724,9 +726,9 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                 if (!surface_at<Perspective, Kind>(ts, *t.in->view, b1, b2, straight, normal, to_eye)) return false;
                 if (!has_flat_normal<Kind>(ts)) normalize3(normal);
                 if constexpr (Perspective) normalize3(to_eye);
-                const Float4 gain = Kind == Varying::Highlight ? ts.shading.gain : t.in->shader->diffuse_gain(normal);
+                const Float4 gain = Kind == Varying::Highlight ? ts.shading.gain : ts.shader->diffuse_gain(normal);
                 colour = premultiplied(Float4{straight[0], straight[1], straight[2], 0} * gain +
-                                           t.in->shader->specular_highlight(normal, Perspective ? to_eye : nullptr) +
+                                           ts.shader->specular_highlight(normal, Perspective ? to_eye : nullptr) +
                                            ts.emission,
                                        straight[3]);
                 return true;
@@ -863,7 +865,7 @@ RasterCounts rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& work
             const MeshData& mesh = *meshes[d.mesh];
             const std::array<std::int32_t, 3> idx = corners(in, mesh, d.triangle);
             if (!setup_polygon(in, mesh, projected[d.mesh], idx, setup)) continue;
-            const TriangleShading ts = triangle_shading(in, mesh, d.triangle, idx);
+            const TriangleShading ts = triangle_shading(in, mesh, (*in.shaders)[d.mesh], d.triangle, idx);
             for (std::size_t v = 1; v + 1 < poly.size(); ++v)
                 rasterize_triangle(in, ts, poly[0], poly[v], poly[v + 1], row_begin, row_end, zlists, f.width,
                                    setup.span);

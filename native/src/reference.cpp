@@ -47,7 +47,8 @@ bool intersect(Vec3 o, Vec3 d, Vec3 a, Vec3 b, Vec3 c, double& t, double& u, dou
 
 void mesh_hits(const PreparedScene& prep, Vec3 o, Vec3 d, double t_min, double t_max, std::vector<Hit>& hits) {
     hits.clear();
-    for (const MeshData* m : prep.meshes) {
+    for (std::size_t index = 0; index < prep.meshes.size(); ++index) {
+        const MeshData* m = prep.meshes[index];
         const MeshData& mesh = *m;
         for (std::size_t tri = 0; tri < mesh.triangle_count(); ++tri) {
             const std::int32_t* idx = &mesh.triangles[3 * tri];
@@ -83,7 +84,7 @@ void mesh_hits(const PreparedScene& prep, Vec3 o, Vec3 d, double t_min, double t
                 }
                 n = normalized(s);
             }
-            const Float4 c = shade_hit(prep.mesh_shader, mesh.lit, rgba, n, o + d * t, prep.view) + mesh.emitted(tri);
+            const Float4 c = shade_hit(prep.mesh_shaders[index], mesh.lit, rgba, n, o + d * t, prep.view) + mesh.emitted(tri);
             const Float4 lit = premultiplied(c, c[3]);
             hits.push_back({t, ZNode{float(t), lit[0], lit[1], lit[2], lit[3], kNoNode}});
         }

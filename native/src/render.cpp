@@ -72,8 +72,10 @@ PreparedScene prepare(const SceneData& scene, const RenderSettings& settings) {
     p.plane_meshes = cutting_plane_polygons(scene, p.view);
     for (const auto& m : scene.meshes) p.meshes.push_back(m.get());
     for (const MeshData& m : p.plane_meshes) p.meshes.push_back(&m);
-    p.volume_shader = make_shader(scene, scene.shading, p.view.forward);
-    p.mesh_shader = make_shader(scene, true, p.view.forward);
+    p.volume_shader = make_shader(scene, scene.material, scene.shading, p.view.forward);
+    for (const MeshData* mesh : p.meshes)
+        p.mesh_shaders.push_back(make_shader(scene, mesh->has_material ? mesh->material : scene.material, true,
+                                             p.view.forward));
     p.transfer = scene.transfer;
     p.transfer.min_voxel_opacity = settings.min_voxel_opacity;
     if (scene.volume) {
@@ -151,7 +153,7 @@ Image render(const SceneData& image_scene, const RenderSettings& settings, Rende
                                                static_cast<float>(settings.zlist_opacity_threshold),
                                                kept.zlists);
         // A guard band far enough out that it cuts next to nothing of an ordinary scene.
-        RasterInput in{&prep.meshes, &f, &prep.view, &prep.mesh_shader, {}, 1e5};
+        RasterInput in{&prep.meshes, &f, &prep.view, &prep.mesh_shaders, {}, 1e5};
         in.clip_planes.push_back(to_permuted(prep.view.near_plane, f));
         if (prep.view.has_far()) in.clip_planes.push_back(to_permuted(prep.view.far_plane, f));
         if (f.perspective) in.clip_planes.push_back({{0, 0, -f.sign}, -f.sign * f.eye.z - 1e-6});

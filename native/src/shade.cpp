@@ -8,7 +8,7 @@
 
 namespace hsw {
 
-Shader make_shader(const SceneData& scene, bool enabled, Vec3 camera_forward) {
+Shader make_shader(const SceneData& scene, const MaterialData& m, bool enabled, Vec3 camera_forward) {
     Shader s;
     s.enabled = enabled;
     std::vector<LightData> lights = scene.lights;
@@ -21,7 +21,6 @@ Shader make_shader(const SceneData& scene, bool enabled, Vec3 camera_forward) {
         };
         s.light_terms.push_back({lanes(light.to_light), lanes(light.color), lanes(half)});
     }
-    const MaterialData& m = scene.material;
     s.ambient = static_cast<float>(m.ambient), s.diffuse = static_cast<float>(m.diffuse);
     s.specular = static_cast<float>(m.specular), s.shininess = static_cast<float>(m.shininess);
     if (m.shininess >= 0 && m.shininess <= 256 && m.shininess == std::floor(m.shininess))

@@ -12,12 +12,20 @@ Mapping node, is read as unlinked and reported), with the node's extension and i
 as Linear); Principled Alpha fed by the same node's Alpha takes the image's alpha. A material with a Volume shader
 and no Surface shader (a smoke or fog domain) is invisible, as in Blender, and reported: meshes render as surfaces
 only. Anything else (procedural textures, mixes, groups) falls back to the viewport colour (``diffuse_color``).
+
+The highlight follows the shader too (``finish``): Principled Roughness r sets the Blinn-Phong shininess 1.25 / r^4
+(20 at Blender's default 0.5, the renderer's default; clamped to 1..256) and Specular IOR Level s the specular
+coefficient 0.5 s (0.25 at the default 0.5, the renderer's); Glass BSDF its Roughness the same way; a Diffuse BSDF
+has none. Metallic, like the other lobes, is not rendered.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
+
+from ..core.scene import Material
 
 DEFAULT_SURFACE = (0.8, 0.8, 0.8, 1.0)  # what Blender renders for a face without a material
 GLASS_OPACITY = 0.1
@@ -50,6 +58,7 @@ class SurfaceColor:
     texture: ImageTexture | None = None  # an image whose colour multiplies ``rgba``'s
     note: str = ""  # what the renderer leaves out of the material, to report
     emission: tuple[float, float, float] = (0.0, 0.0, 0.0)  # linear RGB added to the shaded colour
+    finish: Material | None = None  # its lighting coefficients (the highlight), else the scene's material
 
 
 def surface_color(material: Any) -> SurfaceColor:
@@ -72,13 +81,16 @@ def surface_color(material: Any) -> SurfaceColor:
         opacity = alpha * (1.0 - transmission * (1.0 - GLASS_OPACITY))
         emission, note = _principled_emission(shader)
         return SurfaceColor(_rgba(rgb, opacity), attribute=attribute, texture=_texture(image_node, image_alpha),
-                            note=note, emission=emission)
+                            note=note, emission=emission,
+                            finish=_finish(shader.inputs["Roughness"], shader.inputs["Specular IOR Level"]))
     if kind == "ShaderNodeBsdfDiffuse":
         rgb, attribute, image_node = _colour(shader.inputs["Color"], viewport)
-        return SurfaceColor(_rgba(rgb, viewport[3]), attribute=attribute, texture=_texture(image_node))
+        return SurfaceColor(_rgba(rgb, viewport[3]), attribute=attribute, texture=_texture(image_node),
+                            finish=Material(specular=0.0))
     if kind == "ShaderNodeBsdfGlass":
         rgb, attribute, image_node = _colour(shader.inputs["Color"], viewport)
-        return SurfaceColor(_rgba(rgb, GLASS_OPACITY), attribute=attribute, texture=_texture(image_node))
+        return SurfaceColor(_rgba(rgb, GLASS_OPACITY), attribute=attribute, texture=_texture(image_node),
+                            finish=_finish(shader.inputs["Roughness"], None))
     if kind == "ShaderNodeBsdfTransparent":
         return SurfaceColor(_rgba(viewport, 0.0))
     if kind == "ShaderNodeEmission":
@@ -87,6 +99,28 @@ def surface_color(material: Any) -> SurfaceColor:
         return SurfaceColor(_rgba([max(0.0, c * strength) for c in rgb[:3]], 1.0), lit=False, attribute=attribute,
                             texture=_texture(image_node))
     return SurfaceColor(_rgba(viewport, viewport[3]))
+
+
+# Blender's Principled defaults (Roughness 0.5, Specular IOR Level 0.5) give the renderer's default highlight.
+_DEFAULT_ROUGHNESS, _DEFAULT_SPECULAR_LEVEL = 0.5, 0.5
+_MAX_SHININESS = 256.0
+
+
+def _finish(roughness_socket: Any, level_socket: Any | None) -> Material | None:
+    """The lighting coefficients for a shader's Roughness and Specular IOR Level (linked or absent: the defaults);
+    None where they are the renderer's default material."""
+    roughness = (_constant(roughness_socket) or (_DEFAULT_ROUGHNESS,))[0]
+    level = (_constant(level_socket) or (_DEFAULT_SPECULAR_LEVEL,))[0] if level_socket is not None else \
+        _DEFAULT_SPECULAR_LEVEL
+    if roughness == _DEFAULT_ROUGHNESS and level == _DEFAULT_SPECULAR_LEVEL:
+        return None
+    default = Material()
+    rough = min(max(roughness, 0.0), 1.0)
+    shininess = _MAX_SHININESS if rough == 0 else min(_MAX_SHININESS, max(1.0, default.shininess * (
+        _DEFAULT_ROUGHNESS / rough) ** 4))
+    specular = default.specular * max(level, 0.0) / _DEFAULT_SPECULAR_LEVEL
+    # Whole shininess values are raised by squaring (the renderer's fast path) and group equal materials together.
+    return Material(specular=specular, shininess=float(math.floor(shininess + 0.5)))
 
 
 def world_color(world: Any) -> tuple[float, float, float]:

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..core.linalg import normal_matrices
-from ..core.scene import Mesh, Texture
+from ..core.scene import Material, Mesh, Texture
 from .errors import SceneError
 from .materials import ImageTexture, SurfaceColor, surface_color
 from .textures import make_texture
@@ -222,10 +222,11 @@ _BATCH_VERTICES = 1 << 22
 class MeshCollector:
     """Accumulates object instances in world space; ``meshes()`` merges them for the renderer."""
 
-    _chunks: dict[bool, list[_Chunk]] = field(default_factory=lambda: {True: [], False: []})
-    _attribute_chunks: dict[bool, list[_Chunk]] = field(default_factory=lambda: {True: [], False: []})
-    # Per image texture (its image and node settings) and lit or not.
-    _textured_chunks: dict[tuple[ImageTexture, bool], list[_Chunk]] = field(default_factory=dict)
+    # Per finish (lit or not, and the material lighting it: see ``_Finish``).
+    _chunks: dict[_Finish, list[_Chunk]] = field(default_factory=dict)
+    _attribute_chunks: dict[_Finish, list[_Chunk]] = field(default_factory=dict)
+    # Per image texture (its image and node settings) and finish.
+    _textured_chunks: dict[tuple[ImageTexture, _Finish], list[_Chunk]] = field(default_factory=dict)
     _colors: dict[int, SurfaceColor] = field(default_factory=dict)
     bounds_min: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
     bounds_max: np.ndarray = field(default_factory=lambda: np.full(3, -np.inf))
@@ -255,7 +256,8 @@ class MeshCollector:
         corner_normals = (corner_normals / np.maximum(lengths, 1e-20)).astype(np.float32)
         surfaces = [self._surface(material) for material in materials] or [self._surface(None)]
         palette = np.array([s.rgba for s in surfaces], np.float32)
-        lit_palette = np.array([s.lit for s in surfaces])
+        finishes = list(dict.fromkeys(map(_finish, surfaces)))  # each once, in slot order
+        finish_palette = np.array([finishes.index(_finish(s)) for s in surfaces])
         # Blender clamps out-of-range material indices to the last slot.
         slots = np.clip(mesh.material_indices, 0, len(surfaces) - 1)
         if any(surface.note for surface in surfaces):
@@ -263,7 +265,7 @@ class MeshCollector:
             for material, surface, in_use in zip(materials, surfaces, used, strict=False):
                 if surface.note and in_use:
                     self._warn(f"Object '{object_name}': material '{material.name}': {surface.note}")
-        colors, lit = palette[slots], lit_palette[slots]
+        colors, finish_of = palette[slots], finish_palette[slots]
         emission_palette = np.array([s.emission for s in surfaces], np.float32)
         emission = emission_palette[slots] if emission_palette.any() else None
         textured = self._add_textured(object_name, mesh, surfaces, slots, world_positions, corner_normals)
@@ -297,11 +299,12 @@ class MeshCollector:
             triangles, stride = mesh.corner_verts[mesh.triangles], vertex_count
         else:
             layout, triangles, stride = corner_layout(), mesh.triangles, corner_count
-        for flag in (True, False):
-            keep = visible & (lit == flag)
+        for index, finish in enumerate(finishes):
+            keep = visible & (finish_of == index)
             plain = keep & ~by_attribute
             if plain.any():
-                self._chunks[flag].append(chunk(layout, triangles, stride, plain, _repeated(colors[plain], count)))
+                self._chunks.setdefault(finish, []).append(chunk(layout, triangles, stride, plain,
+                                                                 _repeated(colors[plain], count)))
             attributed = keep & by_attribute
             if not attributed.any():
                 continue
@@ -309,11 +312,11 @@ class MeshCollector:
                 vertex_rgba = np.zeros((vertex_count, 4), np.float32)
                 corners = mesh.triangles[attributed].ravel()
                 vertex_rgba[mesh.corner_verts[corners]] = corner_rgba[corners]
-                self._attribute_chunks[flag].append(chunk(layout, triangles, stride, attributed,
-                                                          _repeated(vertex_rgba, count)))
+                self._attribute_chunks.setdefault(finish, []).append(chunk(layout, triangles, stride, attributed,
+                                                                           _repeated(vertex_rgba, count)))
             else:
-                self._attribute_chunks[flag].append(chunk(corner_layout(), mesh.triangles, corner_count, attributed,
-                                                          _repeated(corner_rgba, count)))
+                self._attribute_chunks.setdefault(finish, []).append(
+                    chunk(corner_layout(), mesh.triangles, corner_count, attributed, _repeated(corner_rgba, count)))
 
     def _add_textured(self, object_name: str, mesh: TriangleMesh, surfaces: list[SurfaceColor], slots: np.ndarray,
                       world_positions: np.ndarray, corner_normals: np.ndarray) -> np.ndarray:
@@ -345,7 +348,7 @@ class MeshCollector:
             emission = np.broadcast_to(np.asarray(surface.emission, np.float32), (drawn, 3)) if any(
                 surface.emission) else None
             vertices = _instances(world_positions[:, mesh.corner_verts[corners]])
-            self._textured_chunks.setdefault((texture, surface.lit), []).append(
+            self._textured_chunks.setdefault((texture, _finish(surface)), []).append(
                 _Chunk(vertices, _instances(corner_normals[:, corners]),
                        _indices_of_instances(renumbered.reshape(-1, 3), count, len(corners)), colors,
                        _repeated(uvs[corners], count), _indices_of_instances(points, count, len(corners)), emission))
@@ -374,17 +377,16 @@ class MeshCollector:
     def meshes(self) -> list[Mesh]:
         result = []
         for per_vertex, groups in ((False, self._chunks), (True, self._attribute_chunks)):
-            for lit, chunks in groups.items():
-                if chunks:
-                    name = ("lit surfaces" if lit else "emitting surfaces") + (", colour attributes" * per_vertex)
-                    result.append(_merged(chunks, per_vertex, lit, name))
+            for finish, chunks in groups.items():
+                name = _finish_name(finish) + (", colour attributes" * per_vertex)
+                result.append(_merged(chunks, per_vertex, finish, name))
         textures = {}  # one renderer texture per image and node settings, shared by its lit and unlit meshes
         decoded: dict[int, tuple[np.ndarray, bool]] = {}  # each image's texels, whatever the nodes' settings
-        for (source, lit), chunks in self._textured_chunks.items():
+        for (source, finish), chunks in self._textured_chunks.items():
             if source not in textures:
                 textures[source] = make_texture(source, self.warnings, decoded)
-            name = f"{'lit' if lit else 'emitting'} surfaces textured with '{source.image.name}'"
-            result.append(_merged(chunks, False, lit, name, textures[source]))
+            name = f"{_finish_name(finish)} textured with '{source.image.name}'"
+            result.append(_merged(chunks, False, finish, name, textures[source]))
         return result
 
     @property
@@ -393,7 +395,24 @@ class MeshCollector:
             self._textured_chunks.values())
 
 
-def _merged(chunks: list[_Chunk], per_vertex: bool, lit: bool, name: str, texture: Texture | None = None) -> Mesh:
+# How a group of triangles is lit: lit or not (emitting only), and by its own material (None: the scene's).
+_Finish = tuple[bool, Material | None]
+
+
+def _finish(surface: SurfaceColor) -> _Finish:
+    return (surface.lit, surface.finish if surface.lit else None)
+
+
+def _finish_name(finish: _Finish) -> str:
+    lit, material = finish
+    if not lit:
+        return "emitting surfaces"
+    if material is None:
+        return "lit surfaces"
+    return f"lit surfaces (specular {material.specular:g}, shininess {material.shininess:g})"
+
+
+def _merged(chunks: list[_Chunk], per_vertex: bool, finish: _Finish, name: str, texture: Texture | None = None) -> Mesh:
     """One renderer mesh of chunks alike."""
     starts = np.cumsum([0] + [len(c.vertices) for c in chunks[:-1]])
     vertices = np.concatenate([c.vertices for c in chunks])
@@ -414,5 +433,6 @@ def _merged(chunks: list[_Chunk], per_vertex: bool, lit: bool, name: str, textur
     if any(c.emission is not None for c in chunks):
         emission = np.concatenate([c.emission if c.emission is not None else np.zeros((len(c.triangles), 3), np.float32)
                                    for c in chunks])
+    lit, material = finish
     return Mesh(vertices, triangles, np.concatenate([c.colors for c in chunks]), normals=normals, lit=lit, name=name,
-                uvs=uvs, texture=texture, points=points, emission=emission)
+                uvs=uvs, texture=texture, points=points, emission=emission, material=material)

@@ -345,6 +345,9 @@ class Mesh:
     ``emission`` (``(M, 3)`` per triangle or one ``(3,)``, linear RGB >= 0, optional): light the surface gives off,
     added to its shaded colour whatever the lights (a glowing marker or label); its opacity scales it as it
     scales the colour.
+
+    ``material`` (a ``Material``, optional): the lighting coefficients of this mesh (a shiny instrument, a matte
+    implant), in place of the scene's ``material``.
     """
 
     MAX_TRIANGLES = 50_000_000
@@ -361,8 +364,13 @@ class Mesh:
         texture: object | None = None,
         points: object | None = None,
         emission: object | None = None,
+        material: Material | None = None,
     ) -> None:
         self.name = str(name)
+        if material is not None and not isinstance(material, Material):
+            raise ValueError(f"Mesh {self.name!r}: material must be a hybrid_shearwarp.Material or None, got "
+                             f"{type(material).__name__}")
+        self.material = material
         # Copies: the mesh keeps read-only arrays of its own, never the caller's.
         v = np.array(vertices, dtype=np.float32, order="C")
         if v.ndim != 2 or v.shape[1] != 3:
@@ -422,8 +430,10 @@ class Mesh:
         self.per_vertex_colors = bool(per_vertex)
         self.lit = bool(lit)
         native_texture = image._native if image is not None else None
-        self._native = (_core.MeshData(v, t, c, self.per_vertex_colors, n, self.lit, uv, native_texture, p, e)
-                        if len(t) else None)
+        coefficients = None if material is None else (material.ambient, material.diffuse, material.specular,
+                                                      material.shininess)
+        self._native = (_core.MeshData(v, t, c, self.per_vertex_colors, n, self.lit, uv, native_texture, p, e,
+                                       coefficients) if len(t) else None)
 
     def _texture(self, uvs: object | None, texture: object | None,
                  vertex_count: int) -> tuple[np.ndarray | None, Texture | None]:

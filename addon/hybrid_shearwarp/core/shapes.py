@@ -94,10 +94,15 @@ def cylinder(
 
 def merge(meshes: Sequence[Mesh], name: str = "merged") -> Mesh:
     """One mesh of several (per-triangle colours; normals dropped unless every part has them). Textured meshes
-    keep their own images: render them as meshes of their own."""
+    keep their own images, and meshes with different materials their own lighting: render them as meshes of their
+    own."""
     textured = [m.name for m in meshes if m.texture is not None]
     if textured:
         raise ValueError(f"cannot merge textured meshes {textured}: pass them to the Scene as meshes of their own")
+    materials = {m.material for m in meshes}
+    if len(materials) > 1:
+        raise ValueError(f"cannot merge meshes with different materials {[m.name for m in meshes]}: pass them to the "
+                         "Scene as meshes of their own")
     offsets = np.cumsum([0] + [len(m.vertices) for m in meshes])[:-1]
     colors = [m.colors if not m.per_vertex_colors else m.colors[m.triangles].mean(axis=1) for m in meshes]
     normals = None
@@ -114,4 +119,4 @@ def merge(meshes: Sequence[Mesh], name: str = "merged") -> Mesh:
     return Mesh(np.vstack([m.vertices for m in meshes]),
                 np.vstack([m.triangles + o for m, o in zip(meshes, offsets, strict=True)]),
                 np.vstack(colors), normals=normals, lit=all(m.lit for m in meshes), name=name, points=points,
-                emission=emission)
+                emission=emission, material=meshes[0].material if meshes else None)

@@ -19,7 +19,7 @@ struct RasterInput {
     const std::vector<const MeshData*>* meshes;
     const Factorization* factor;
     const CameraView* view;
-    const Shader* shader;                 // lights lit meshes
+    const std::vector<Shader>* shaders;   // per mesh: lights it (if lit)
     std::vector<ClipPlane> clip_planes;   // in permuted space
     // Polygons are also clipped to the guard band this many pixels around the intermediate image (guard_band),
     // so that none of their vertices lies far outside it; a vertex inside the band needs no clipping (tested on

@@ -16,7 +16,8 @@ struct PreparedScene {
     CameraView view;
     std::vector<MeshData> plane_meshes;     // visible cutting-plane polygons
     std::vector<const MeshData*> meshes;    // the scene's meshes, then the plane polygons
-    Shader volume_shader, mesh_shader;
+    Shader volume_shader;
+    std::vector<Shader> mesh_shaders;  // per mesh of `meshes`: its material's, else the scene's
     TransferFunction transfer;
     double unit_length = 1;
     std::vector<ClipPlane> volume_clip;  // world space

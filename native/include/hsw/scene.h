@@ -13,6 +13,11 @@
 
 namespace hsw {
 
+// Blinn-Phong coefficients of lit surfaces (and of the volume's gradient shading).
+struct MaterialData {
+    double ambient = 0.25, diffuse = 0.7, specular = 0.25, shininess = 20.0;
+};
+
 struct MeshData {
     std::vector<float> vertices;       // N * 3, world space
     std::vector<std::int32_t> triangles;  // M * 3
@@ -23,6 +28,9 @@ struct MeshData {
     // M * 3 linear RGB added to each triangle's shaded colour (light it gives off, as Blender's Principled
     // Emission), before its opacity premultiplies it; empty for none.
     std::vector<float> emission;
+    // Its own lighting coefficients (a shiny instrument, a matte implant), else the scene's material.
+    bool has_material = false;
+    MaterialData material;
     // An image whose colour multiplies the colours above, at texture coordinates given per vertex (N * 2); both
     // empty for none. Shared: meshes made with one Python Texture hold one copy of its texels.
     std::shared_ptr<const Texture> texture;
@@ -67,10 +75,6 @@ struct CuttingPlaneData {
     Vec3 point, normal;  // removes the volume where dot(x - point, normal) > 0
     bool show = false;
     std::array<float, 4> outer_color{}, inner_color{};
-};
-
-struct MaterialData {
-    double ambient = 0.25, diffuse = 0.7, specular = 0.25, shininess = 20.0;
 };
 
 struct SceneData {

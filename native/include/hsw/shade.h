@@ -113,8 +113,8 @@ private:
     }
 };
 
-// The scene's lights, or a white headlight from the camera when shading is on and it has none.
-Shader make_shader(const SceneData& scene, bool enabled, Vec3 camera_forward);
+// The scene's lights, or a white headlight from the camera when shading is on and it has none, on `material`.
+Shader make_shader(const SceneData& scene, const MaterialData& material, bool enabled, Vec3 camera_forward);
 
 }  // namespace hsw
 
