@@ -99,6 +99,12 @@ _KEEP_BUFFERS_UP_TO_PIXELS = 4 * 1024 * 1024
 _per_thread = threading.local()
 
 
+MAX_ANTIALIASING = 8
+# An anti-aliased image is rendered in tiles of at most this many samples, each a region of the supersampled frame
+# (which renders the same samples as the whole of it), so that its memory stays that of an ordinary render.
+_SAMPLES_PER_TILE = 4 * 1024 * 1024
+
+
 def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None, antialiasing: int = 1,
            **settings: Any) -> np.ndarray:
     """Render with hybrid shear-warp. Returns ``(height, width, 4)`` float32 premultiplied linear RGBA, row 0 top.
@@ -147,12 +153,6 @@ def _antialiasing(value: object) -> int:
                      f" 1 = none), got {value!r}")
 
 
-MAX_ANTIALIASING = 8
-# An anti-aliased image is rendered in tiles of at most this many samples, each a region of the supersampled frame
-# (which renders the same samples as the whole of it), so that its memory stays that of an ordinary render.
-_SAMPLES_PER_TILE = 4 * 1024 * 1024
-
-
 def _tiled(camera: Camera, samples: int, render_tile: Callable[[Camera], np.ndarray]) -> np.ndarray:
     """The image of ``camera`` with ``samples`` x ``samples`` samples a pixel, put together from ``render_tile``'s
     images of regions of it (``Camera.region``) of at most _SAMPLES_PER_TILE samples and the renderer's largest
@@ -168,7 +168,7 @@ def _tiled(camera: Camera, samples: int, render_tile: Callable[[Camera], np.ndar
     return image
 
 
-def box_filtered(image: np.ndarray, samples: int) -> np.ndarray:
+def _box_filtered(image: np.ndarray, samples: int) -> np.ndarray:
     """Each ``samples`` x ``samples`` block of pixels of ``image`` averaged: an image of the camera
     ``supersampled(samples)`` made into that camera's anti-aliased image."""
     height, width = image.shape[0] // samples, image.shape[1] // samples
@@ -222,4 +222,4 @@ def render_reference(scene: Scene, camera: Camera, step: float | None = None, *,
 
     if samples == 1:
         return render_camera(camera)
-    return _tiled(camera, samples, lambda tile: box_filtered(render_camera(tile.supersampled(samples)), samples))
+    return _tiled(camera, samples, lambda tile: _box_filtered(render_camera(tile.supersampled(samples)), samples))
