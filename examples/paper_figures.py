@@ -1,12 +1,13 @@
 """The hybrid shear-warp paper's three scenes (Zakaria & Selvanathan, Figs. 4-6), rendered through the Python API.
 
-    python examples/paper_figures.py --output-dir examples/images [--size 384]
+    python examples/paper_figures.py --output-dir examples/images [--size 384] [--antialiasing 1]
 
 On the paper's own MRI head (../shared/data/brainsmall.den, 128x128x84) when it is there, else on the
 procedural phantom. Fig. 4: two perpendicular translucent planes and a polygonal sphere in the head. Fig. 5: a
 two-sided visible cutting plane, and the head cropped by it. Fig. 6: the head resampled to 256x256x168, rotated
 60 degrees about Y and -15 degrees about Z, with a hat and a pair of sunglasses. Prints each render time next
-to the paper's (0.6 s for Fig. 4 and about 2 s for Fig. 6 on a Pentium 133).
+to the paper's (0.6 s for Fig. 4 and about 2 s for Fig. 6 on a Pentium 133), at one sample a pixel as the paper
+rendered unless ``--antialiasing`` asks for n x n (the README's images: ``--size 320 --antialiasing 2``).
 """
 
 from __future__ import annotations
@@ -125,12 +126,12 @@ def figure6(data: np.ndarray, upright: np.ndarray, transfer: hsw.TransferFunctio
                      lights=[hsw.Light((0.3, -1.0, 0.6)), hsw.Light((-1, -0.2, 0.3), intensity=0.4)])
 
 
-def timed_render(scene: hsw.Scene, cam: hsw.Camera) -> tuple[np.ndarray, float, float]:
+def timed_render(scene: hsw.Scene, cam: hsw.Camera, antialiasing: int = 1) -> tuple[np.ndarray, float, float]:
     start = time.perf_counter()
-    hsw.render(scene, cam)  # first render: classification and run-length encoding
+    hsw.render(scene, cam, antialiasing=antialiasing)  # first render: classification and run-length encoding
     first = time.perf_counter() - start
     start = time.perf_counter()
-    image = hsw.render(scene, cam)
+    image = hsw.render(scene, cam, antialiasing=antialiasing)
     return image, first, time.perf_counter() - start
 
 
@@ -138,6 +139,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--output-dir", type=Path, default=Path("examples/images"))
     parser.add_argument("--size", type=int, default=384)
+    parser.add_argument("--antialiasing", type=int, default=1, help="samples per pixel along each axis")
     args = parser.parse_args()
     data, upright, transfer, source = head_data()
     print(f"head: {source} {data.shape[::-1]}")
@@ -150,7 +152,7 @@ def main() -> None:
     ]
     print(f"{'image':14} {'first render':>13} {'next render':>12}   paper (Pentium 133)")
     for name, scene, cam, paper in jobs:
-        image, first, again = timed_render(scene, cam)
+        image, first, again = timed_render(scene, cam, args.antialiasing)
         save_image(args.output_dir / name, image, background=BACKGROUND)
         print(f"{name:14} {first * 1000:10.0f} ms {again * 1000:9.0f} ms   {paper}")
 
