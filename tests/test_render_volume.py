@@ -213,14 +213,14 @@ def test_render_buffers_serve_one_render_at_a_time():
     camera = orbit_camera(_centre(volume), 400.0, (0.4, -1.0, 0.5), True, 512, 220.0)
     native, settings = _native_scene(scene, camera), _settings({"threads": 1})
     shared = _core.RenderBuffers()
-    expected, _ = _core.render(native, settings, shared)  # classification done: what follows only renders
+    expected, _, _ = _core.render(native, settings, shared)  # classification done: what follows only renders
     # Renders on three threads with the same buffers, started together: each takes tens of milliseconds, so
     # they overlap. Those that find the buffers busy are refused with a clear message; none runs on top of
     # another (which would corrupt both images).
 
     def attempt(_: int) -> str:
         try:
-            image, _ = _core.render(native, settings, shared)
+            image, _, _ = _core.render(native, settings, shared)
         except ValueError as exc:
             assert "in use by a render running on another thread" in str(exc)
             return "refused"

@@ -184,7 +184,8 @@ PYBIND11_MODULE(_core, m) {
         .def_readwrite("sampling_rate", &RenderSettings::sampling_rate)
         .def_readwrite("min_voxel_opacity", &RenderSettings::min_voxel_opacity)
         .def_readwrite("depth_samples", &RenderSettings::depth_samples)
-        .def_readwrite("antialiasing", &RenderSettings::antialiasing);
+        .def_readwrite("antialiasing", &RenderSettings::antialiasing)
+        .def_readwrite("depth", &RenderSettings::depth);
 
     py::class_<SceneData>(m, "SceneData")
         .def(py::init<>())
@@ -254,7 +255,10 @@ PYBIND11_MODULE(_core, m) {
             }
             py::dict info;
             for (const auto& [key, value] : stats) info[py::str(key)] = value;
-            return py::make_tuple(to_numpy(std::move(image)), info);
+            py::object depth = py::none();
+            if (settings.depth)
+                depth = py::array_t<float>({image.height, image.width}, image.depth.data());  // a copy
+            return py::make_tuple(to_numpy(std::move(image)), info, depth);
         },
         py::arg("scene"), py::arg("settings"), py::arg("buffers") = nullptr);
 

@@ -395,8 +395,21 @@ private:
                     scanline<false>(line);
                 else
                     scanline<Split>(line);
+                if (!st_.half_key.empty()) record_depth(y, s.merged, key);
             }
         }
+    }
+
+    // The pixels of scanline y that the slice at `key` has just made at least kDepthOpacity opaque: their depth
+    // is taken there (the samples of the slice reach half a slice spacing either side of it). Pixels a fragment
+    // made so have its key already (split_sample).
+    void record_depth(int y, const std::vector<Interval>& reached, float key) {
+        const std::size_t row_start = static_cast<std::size_t>(y) * f_.width;
+        const Float4* const image_row = &st_.image[row_start];
+        float* const half_key = &st_.half_key[row_start];
+        for (const Interval& iv : reached)
+            for (int x = iv.lo; x <= iv.hi; ++x)
+                if (image_row[x][3] >= kDepthOpacity && !(half_key[x] < kInf)) half_key[x] = key;
     }
 
     // Composites one scanline of one slice, splitting samples at fragments and clipping bounds (Split) or not.
@@ -570,6 +583,7 @@ private:
                 start = node.key;
             }
             fragment_over(acc, node);
+            if (!st_.half_key.empty() && acc[3] >= kDepthOpacity && !(st_.half_key[p] < kInf)) st_.half_key[p] = node.key;
             line.cursor[x] = node.next;
             line.next_key[x] = node.next != kNoNode ? in_.zlists->node(node.next).key : kInf;
             if (acc[3] >= max_opacity) return;
@@ -588,11 +602,15 @@ private:
             const NodeIndex* const cursor = in_.zlists->consumed_heads(y);
             Float4* const image_row = &st_.image[row_start];
             const auto [x_begin, x_end] = in_.zlists->row_pixels(y);
+            float* const half_key = st_.half_key.empty() ? nullptr : &st_.half_key[row_start];
             for (int x = x_begin; x < x_end; ++x) {
                 NodeIndex n = cursor[x];
                 if (n == kNoNode) continue;
                 Float4 acc = image_row[x];  // in a register while the list is walked
-                for (; n != kNoNode && acc[3] < max_opacity; n = arena.at(n).next) fragment_over(acc, arena.at(n));
+                for (; n != kNoNode && acc[3] < max_opacity; n = arena.at(n).next) {
+                    fragment_over(acc, arena.at(n));
+                    if (half_key && acc[3] >= kDepthOpacity && !(half_key[x] < kInf)) half_key[x] = arena.at(n).key;
+                }
                 image_row[x] = acc;
             }
         }
@@ -614,7 +632,7 @@ const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers,
     const std::size_t pixels = static_cast<std::size_t>(f.width) * f.height;
     hold_at_least(st.image, pixels);  // both are set up row by row below
     // Buffers may come from an earlier render: what this one does not use must be empty (paths test for it).
-    st.exponent.clear(), st.last_sample.clear(), st.last_slice.clear();
+    st.exponent.clear(), st.last_sample.clear(), st.last_slice.clear(), st.half_key.clear();
     if (pixels == 0) return st.image;
     if (in.rle) hold_at_least(st.skip, static_cast<std::size_t>(f.width + 1) * f.height);
     // Per-pixel state, row by row in parallel: a hybrid frame's intermediate image is the output's size.
@@ -638,6 +656,7 @@ const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers,
                 st.exponent[y * f.width + x] = static_cast<float>(length(start + step * double(x)) * per_sample);
         });
     }
+    if (in.depth) st.half_key.assign(pixels, kInf);
     if (in.rle && in.depth_samples > 1) {
         st.last_sample.resize(pixels);
         st.last_slice.assign(pixels, static_cast<std::size_t>(-1));

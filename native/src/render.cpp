@@ -182,10 +182,13 @@ Image render(const SceneData& image_scene, const RenderSettings& settings, Rende
     in.max_ray_opacity = static_cast<float>(settings.max_ray_opacity);
     in.depth_samples = samples;
     in.unit_length = prep.unit_length;
+    in.depth = settings.depth;
     const std::vector<Float4>& intermediate = composite(in, workers, kept.composite);
     stats["composite_seconds"] = seconds_since(t);
     t = Clock::now();
     Image image = warp(f, intermediate, image_scene.width, image_scene.height, antialiasing, workers);
+    if (settings.depth)
+        image.depth = warp_depth(f, prep.view, kept.composite.half_key, image.width, image.height, antialiasing, workers);
     stats["warp_seconds"] = seconds_since(t);
     stats["total_seconds"] = seconds_since(start);
     return image;

@@ -269,4 +269,43 @@ Image warp(const Factorization& f, const std::vector<Float4>& intermediate, int 
     return out;
 }
 
+std::vector<float> warp_depth(const Factorization& f, const CameraView& view, const std::vector<float>& half_key,
+                              int width, int height, int samples, Workers& workers) {
+    std::vector<float> depth(static_cast<std::size_t>(width) * height, kNoDepth);
+    if (f.width == 0 || f.height == 0) return depth;
+    workers.parallel_for(static_cast<std::size_t>(height), [&](std::size_t y, int) {
+        for (int x = 0; x < width; ++x) {
+            double nearest = std::numeric_limits<double>::infinity();
+            for (int j = 0; j < samples; ++j)
+                for (int i = 0; i < samples; ++i) {
+                    // The sample's intermediate point, as warp_row finds it (perspective: in front of the eye).
+                    const double px = double(x) * samples + i, py = double(y) * samples + j;
+                    const double w = f.warp_w(px, py);
+                    if (f.perspective && (!(f.warp_valid(px, py) > 0) || !(std::fabs(w) >= 1e-300))) continue;
+                    const double ux = f.scale_i * f.warp_i(px, py) / w - f.origin_x;
+                    const double uy = f.scale_j * f.warp_j(px, py) / w - f.origin_y;
+                    if (!(ux > -1 && uy > -1 && ux < f.width && uy < f.height)) continue;
+                    // The keys of the four pixels the colour's bilinear lookup blends, blended alike over those that
+                    // have one (where the lookup is half opaque, one of them has), and the point at that key on the
+                    // sample's own ray.
+                    const double x0 = std::floor(ux), y0 = std::floor(uy), fx = ux - x0, fy = uy - y0;
+                    double weights = 0, keys = 0;
+                    for (int c = 0; c < 4; ++c) {
+                        const double cx = x0 + (c & 1), cy = y0 + (c >> 1);
+                        const double weight = ((c & 1) ? fx : 1 - fx) * ((c >> 1) ? fy : 1 - fy);
+                        if (!(cx >= 0 && cy >= 0 && cx < f.width && cy < f.height && weight > 0)) continue;
+                        const float k = half_key[static_cast<std::size_t>(cy) * f.width + static_cast<std::size_t>(cx)];
+                        if (k < std::numeric_limits<float>::infinity()) weights += weight, keys += weight * k;
+                    }
+                    if (!(weights > 0)) continue;
+                    const Vec3 world = f.perm_to_world.point(f.ray_point(ux, uy, f.sign * keys / weights));  // key = sign * k
+                    nearest = std::min(nearest, dot(world - view.eye, view.forward));
+                }
+            if (nearest < std::numeric_limits<double>::infinity())
+                depth[y * static_cast<std::size_t>(width) + x] = static_cast<float>(nearest);
+        }
+    }, 8);
+    return depth;
+}
+
 }  // namespace hsw

@@ -117,7 +117,28 @@ def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None,
     smooth; it costs about n x n renders (1, the default: one sample at each pixel's centre). Pass a dict as
     ``stats`` to receive timings and zlist node counts.
     """
+    image, _ = _render(scene, camera, stats, antialiasing, settings, depth=False)
+    return image
+
+
+def render_with_depth(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None, antialiasing: int = 1,
+                      **settings: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``render``'s image and its depth, as Blender's Z pass has it: ``(height, width)`` float32, per pixel the
+    distance along the camera's view direction to where its accumulated opacity first reaches one half (inside the
+    volume to within a slice spacing, at a polygon exactly), the nearest of its samples when anti-aliased;
+    ``DEPTH_NONE`` (1e10, Blender's background) where it never does."""
+    image, depth = _render(scene, camera, stats, antialiasing, settings, depth=True)
+    assert depth is not None
+    return image, depth
+
+
+DEPTH_NONE = 1e10
+
+
+def _render(scene: Scene, camera: Camera, stats: dict[str, Any] | None, antialiasing: int, settings: dict[str, Any],
+            depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
     native_settings = _settings(settings)
+    native_settings.depth = depth
     samples = _antialiasing(antialiasing)
     if samples == 1:
         return _render_native(scene, camera, native_settings, stats)
@@ -127,23 +148,24 @@ def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None,
 
     def render_tile(tile: Camera) -> np.ndarray:
         tile_stats.append({})
-        return _render_native(scene, tile, native_settings, tile_stats[-1])
+        image, tile_depth = _render_native(scene, tile, native_settings, tile_stats[-1])
+        return image if tile_depth is None else np.concatenate([image, tile_depth[..., None]], axis=2)
 
-    image = _tiled(camera, samples, render_tile)
+    tiled = _tiled(camera, samples, render_tile, channels=5 if depth else 4)
     if stats is not None:
         stats.update(_merged_stats(tile_stats), antialiasing=float(samples), tiles=float(len(tile_stats)))
-    return image
+    return (tiled[..., :4], np.ascontiguousarray(tiled[..., 4])) if depth else (tiled, None)
 
 
 def _render_native(scene: Scene, camera: Camera, native_settings: _core.RenderSettings,
-                   stats: dict[str, Any] | None) -> np.ndarray:
+                   stats: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray | None]:
     buffers = getattr(_per_thread, "buffers", None) or _core.RenderBuffers()
-    image, info = _core.render(_native_scene(scene, camera), native_settings, buffers)
+    image, info, depth = _core.render(_native_scene(scene, camera), native_settings, buffers)
     large = info.get("intermediate_width", 0) * info.get("intermediate_height", 0) > _KEEP_BUFFERS_UP_TO_PIXELS
     _per_thread.buffers = None if large else buffers
     if stats is not None:
         stats.update(info)
-    return image
+    return image, depth
 
 
 def _antialiasing(value: object) -> int:
@@ -153,11 +175,11 @@ def _antialiasing(value: object) -> int:
                      f" 1 = none), got {value!r}")
 
 
-def _tiled(camera: Camera, samples: int, render_tile: Callable[[Camera], np.ndarray]) -> np.ndarray:
+def _tiled(camera: Camera, samples: int, render_tile: Callable[[Camera], np.ndarray], channels: int = 4) -> np.ndarray:
     """The image of ``camera`` with ``samples`` x ``samples`` samples a pixel, put together from ``render_tile``'s
-    images of regions of it (``Camera.region``) of at most _SAMPLES_PER_TILE samples and the renderer's largest
-    side."""
-    image = np.empty((camera.height, camera.width, 4), np.float32)
+    images (of ``channels`` channels) of regions of it (``Camera.region``) of at most _SAMPLES_PER_TILE samples and
+    the renderer's largest side."""
+    image = np.empty((camera.height, camera.width, channels), np.float32)
     tile_width = min(camera.width, MAX_IMAGE_SIDE // samples)
     tile_height = max(1, min(camera.height, MAX_IMAGE_SIDE // samples,
                              _SAMPLES_PER_TILE // (tile_width * samples * samples)))

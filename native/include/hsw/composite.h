@@ -26,7 +26,11 @@ struct CompositeInput {
     // linearly interpolated along the ray.
     int depth_samples = 1;
     double unit_length = 1;  // world length the voxel opacities refer to
+    bool depth = false;      // record where each pixel's opacity first reaches kDepthOpacity (half_key)
 };
+
+// The opacity at which a pixel's depth is taken: where its accumulated opacity first reaches it (half covered).
+constexpr float kDepthOpacity = 0.5f;
 
 // Per-pixel working memory of the compositor. A caller that renders repeatedly keeps one, so that frames reuse
 // its pages instead of faulting fresh ones in.
@@ -36,6 +40,9 @@ struct CompositeBuffers {
     std::vector<float> exponent;       // perspective: unit lengths one sample stands for, per pixel
     std::vector<Float4> last_sample;   // depth samples: the pixel's sample of the slice last composited...
     std::vector<std::size_t> last_slice;  // ...and that slice's position in compositing order
+    // With CompositeInput::depth, per pixel: the key where its opacity first reached kDepthOpacity (+inf: never),
+    // to within the slice spacing inside the volume and exactly at fragments behind it.
+    std::vector<float> half_key;
     int width = 0;
 
     // Row `row` of the skip lists: s[x] == x where pixel x may still take samples, else a later pixel to try.

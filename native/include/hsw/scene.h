@@ -103,10 +103,15 @@ struct RenderSettings {
     // more for slices thicker than their in-plane spacing, up to 8; 1, classic shear-warp, with an explicit
     // sampling_rate).
     int depth_samples = 0;
+    // Also make the image's depth (Image::depth).
+    bool depth = false;
     // Samples per output pixel along each axis: the image of a frame n times as fine, each n x n block of it
     // averaged (a box filter); 1: one sample at each pixel's centre.
     int antialiasing = 1;
 };
+
+// The depth of pixels that never become half opaque: Blender's background depth.
+constexpr float kNoDepth = 1e10f;
 
 // Numbers a render reports back (timings in seconds, counts).
 using RenderStats = std::map<std::string, double>;
@@ -114,6 +119,9 @@ using RenderStats = std::map<std::string, double>;
 struct Image {
     int width = 0, height = 0;
     std::unique_ptr<float[]> rgba;  // width * height * 4, row 0 = top, premultiplied; every pixel is written
+    // With RenderSettings::depth, width * height: per pixel the distance along the camera's view direction to where
+    // its opacity first reaches one half (the nearest of its samples), kNoDepth where it never does.
+    std::vector<float> depth;
 
     Image() = default;
     Image(int w, int h) : width(w), height(h), rgba(new float[static_cast<std::size_t>(w) * h * 4]) {}
