@@ -6,6 +6,7 @@ from pathlib import Path
 
 import bpy
 import numpy as np
+import OpenImageIO as oiio
 import pytest
 
 import hybrid_shearwarp as hsw
@@ -48,6 +49,39 @@ def test_image_datablock_equals_native_render_of_exported_scene(demo):
     np.testing.assert_array_equal(image_pixels(), expected)
     image = bpy.data.images["Hybrid Shear-Warp"]
     assert image.alpha_mode == "PREMUL" and image.use_fake_user and image.is_float
+
+
+def _exr_layers(path: Path) -> dict[str, np.ndarray]:
+    """A multilayer EXR's parts by their channels' names (``ViewLayer.Depth.Z``...), row 0 = top."""
+    source = oiio.ImageInput.open(str(path))
+    layers, index = {}, 0
+    while source.seek_subimage(index, 0):
+        layers[", ".join(source.spec().channelnames)] = source.read_image(oiio.FLOAT)
+        index += 1
+    source.close()
+    return layers
+
+
+def test_the_z_pass_holds_the_depth_where_the_view_layer_asks_for_it(demo, tmp_path):
+    """View Layer > Passes > Z gives the render a Depth pass: render_with_depth's depth of the exported scene
+    (distance along the view axis to where the pixel is half opaque; 1e10 where it never is), saved in a multilayer
+    EXR as Blender's renderers save theirs. Without it there is no such pass."""
+    scene = demo.scene
+    scene.render.image_settings.media_type = "MULTI_LAYER_IMAGE"
+    render_still(scene, tmp_path / "plain.exr", "OPEN_EXR_MULTILAYER")
+    assert not any("Depth" in name for name in _exr_layers(tmp_path / "plain.exr"))
+    scene.view_layers[0].use_pass_z = True
+    render_still(scene, tmp_path / "depth.exr", "OPEN_EXR_MULTILAYER")
+    layers = _exr_layers(tmp_path / "depth.exr")
+    exported = export_scene(bpy.context.evaluated_depsgraph_get())
+    image, depth = hsw.render_with_depth(exported.scene, exported.camera, **exported.settings)
+    np.testing.assert_array_equal(layers["ViewLayer.Depth.Z"][..., 0], depth)
+    np.testing.assert_allclose(layers["ViewLayer.Combined.R, ViewLayer.Combined.G, ViewLayer.Combined.B, "
+                                      "ViewLayer.Combined.A"], exported.composite(image), atol=1e-6)
+    covered = image[..., 3] >= 0.5
+    assert 0.05 < covered.mean() < 0.95 and np.all(depth[~covered & (image[..., 3] == 0)] == hsw.DEPTH_NONE)
+    # The demo's camera is about 10 m from its props: depths are its distances to them.
+    assert 3.0 < depth[covered].min() < depth[covered].max() < 20.0
 
 
 def test_render_image_operator_matches_engine_without_render_pipeline(demo):

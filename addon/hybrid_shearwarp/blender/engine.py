@@ -32,6 +32,12 @@ class HybridShearWarpRenderEngine(bpy.types.RenderEngine):
     bl_use_shading_nodes_custom = False
     bl_use_eevee_viewport = True
 
+    def update_render_passes(self, scene: Any = None, renderlayer: Any = None) -> None:
+        """The passes a view layer gets: Combined, and Depth (Blender's Z pass) where the layer asks for it."""
+        self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", "COLOR")
+        if renderlayer.use_pass_z:
+            self.register_pass(scene, renderlayer, "Depth", 1, "Z", "VALUE")
+
     def render(self, depsgraph: Any) -> None:
         try:
             layout = FrameLayout.from_render_settings(depsgraph.scene.render)
@@ -59,7 +65,7 @@ class HybridShearWarpRenderEngine(bpy.types.RenderEngine):
         # Without a camera there is no eye: the export says so.
         eyes = [self._eye(depsgraph.scene, camera_object, view) if view and camera_object else None for view in views]
         frames = render_depsgraph(depsgraph, self.camera_override, eyes=eyes, progress=self.update_progress,
-                                  cancelled=self.test_break)
+                                  cancelled=self.test_break, depth=depsgraph.view_layer.use_pass_z)
         if frames is None:
             return
         for warning in frames[0].exported.warnings:
@@ -67,6 +73,8 @@ class HybridShearWarpRenderEngine(bpy.types.RenderEngine):
         start = time.perf_counter()
         for result, view, frame in zip(results, views, frames, strict=True):
             self._fill_combined(result, view, frame)
+            if frame.depth is not None:
+                self._fill_depth(result, view, frame.depth)
         if _shown_in_saved_image(depsgraph):  # a stereoscopic render's image holds its first view (the left eye)
             write_image_from_any_thread(depsgraph.scene.hybrid_shearwarp.image_name, frames[0].output_image)
         frames[0].timings["render"] = sum(frame.timings["render"] for frame in frames)
@@ -92,6 +100,14 @@ class HybridShearWarpRenderEngine(bpy.types.RenderEngine):
             raise RuntimeError(f"the render result holds {len(rect)} pixels, the render {width}x{height}")
         # The result is stored bottom row first.
         rect.foreach_set(np.ascontiguousarray(frame.region[::-1]).ravel())
+
+
+    @staticmethod
+    def _fill_depth(result: Any, view: str, depth: np.ndarray) -> None:
+        rect = result.layers[0].passes.find_by_name("Depth", view).rect
+        if len(rect) != depth.size:
+            raise RuntimeError(f"the render result's Depth pass holds {len(rect)} pixels, the render {depth.size}")
+        rect.foreach_set(np.ascontiguousarray(depth[::-1]).ravel())  # stored bottom row first
 
 
 def _view_names(scene: Any) -> list[str]:

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.render import render
+from ..core.render import render, render_with_depth
 from .errors import SceneError
 from .export import ExportedScene, Eye, export_camera, export_scene
 from .image import write_image
@@ -24,6 +24,7 @@ class RenderedFrame:
     exported: ExportedScene
     image: np.ndarray  # the renderer's image of the rendered region: premultiplied RGBA, row 0 = top
     timings: dict[str, float] = field(default_factory=dict)
+    depth: np.ndarray | None = None  # with it: the region's depth (render_with_depth), row 0 = top
 
     @cached_property
     def region(self) -> np.ndarray:
@@ -43,9 +44,10 @@ def render_depsgraph(
     eyes: Sequence[Eye | None] = (None,),
     progress: Callable[[float], None] = lambda fraction: None,
     cancelled: Callable[[], bool] = lambda: False,
+    depth: bool = False,
 ) -> list[RenderedFrame] | None:
     """Export once and render a frame per eye (None: the camera itself; an ``Eye``: one view of a stereoscopic
-    render); None when cancelled. Raises ``SceneError`` for problems in the scene."""
+    render), with its depth if asked; None when cancelled. Raises ``SceneError`` for problems in the scene."""
     start = time.perf_counter()
     exported = export_scene(depsgraph, camera_object)
     exported_seconds = time.perf_counter() - start
@@ -58,14 +60,18 @@ def render_depsgraph(
         view = exported if eye is None else replace(
             exported, camera=export_camera(depsgraph, eye.camera_object, exported.layout, eye))
         stats: dict[str, Any] = {}
+        frame_depth = None
         try:
-            image = render(view.scene, view.camera, stats=stats, **view.settings)
+            if depth:
+                image, frame_depth = render_with_depth(view.scene, view.camera, stats=stats, **view.settings)
+            else:
+                image = render(view.scene, view.camera, stats=stats, **view.settings)
         except ValueError as exc:
             raise SceneError(f"the renderer rejected the scene: {exc}") from None
         if stats.get("rays_lost") and _RAYS_LOST not in exported.warnings:
             exported.warnings.append(_RAYS_LOST)
         frames.append(RenderedFrame(view, image, {"export": exported_seconds if n == 0 else 0.0,
-                                                  "render": time.perf_counter() - started}))
+                                                  "render": time.perf_counter() - started}, frame_depth))
         progress(0.2 + 0.7 * (n + 1) / len(eyes))
     if cancelled():  # the native render itself cannot be interrupted; its result is dropped
         return None
