@@ -591,7 +591,16 @@ private:
         volume_piece(acc, sample, start, s1, lo, hi, step, e);
     }
 
-    // Fragments behind the last volume sample of their pixel (or in pixels the volume never reached).
+    // Fragments behind the last volume sample of their pixel (or in pixels the volume never reached); with depth,
+    // their keys where they make a pixel half opaque (a loop of its own: the pass runs for every prop).
+    void remaining_fragments(int y_begin, int y_end) {
+        if (st_.half_key.empty())
+            remaining_fragments<false>(y_begin, y_end);
+        else
+            remaining_fragments<true>(y_begin, y_end);
+    }
+
+    template <bool Depth>
     void remaining_fragments(int y_begin, int y_end) {
         const float max_opacity = max_opacity_;
         const int width = f_.width;
@@ -602,14 +611,14 @@ private:
             const NodeIndex* const cursor = in_.zlists->consumed_heads(y);
             Float4* const image_row = &st_.image[row_start];
             const auto [x_begin, x_end] = in_.zlists->row_pixels(y);
-            float* const half_key = st_.half_key.empty() ? nullptr : &st_.half_key[row_start];
+            float* const half_key = Depth ? &st_.half_key[row_start] : nullptr;
             for (int x = x_begin; x < x_end; ++x) {
                 NodeIndex n = cursor[x];
                 if (n == kNoNode) continue;
                 Float4 acc = image_row[x];  // in a register while the list is walked
                 for (; n != kNoNode && acc[3] < max_opacity; n = arena.at(n).next) {
                     fragment_over(acc, arena.at(n));
-                    if (half_key && acc[3] >= kDepthOpacity && !(half_key[x] < kInf)) half_key[x] = arena.at(n).key;
+                    if (Depth && acc[3] >= kDepthOpacity && !(half_key[x] < kInf)) half_key[x] = arena.at(n).key;
                 }
                 image_row[x] = acc;
             }
