@@ -1,7 +1,7 @@
 """The README demo: a procedural CT head phantom with props inside, built as a Blender scene in code and rendered
 through the Hybrid Shear-Warp render engine.
 
-    python examples/demo.py --output demo.png [--size 640 480] [--orthographic] [--blend demo.blend]
+    python examples/demo.py --output demo.png [--size 640 480] [--orthographic] [--blend demo.blend] [--antialiasing N]
     blender -b --python-exit-code 1 -P examples/demo.py -- --output demo.png [...]
 
 The first runs on the ``bpy`` module (``pip install ".[blender]"``), the second in Blender with the extension
@@ -260,12 +260,15 @@ def main() -> None:
     parser.add_argument("--size", type=int, nargs=2, default=(640, 480), metavar=("WIDTH", "HEIGHT"))
     parser.add_argument("--orthographic", action="store_true")
     parser.add_argument("--blend", type=Path, help="also save the scene as this .blend file (the VDB beside it)")
+    parser.add_argument("--antialiasing", type=int, help="samples per pixel along each axis (default: the add-on's)")
     args = parser.parse_args(script_arguments())
     width, height = args.size
     with tempfile.TemporaryDirectory(prefix="hybrid_shearwarp_demo_") as scratch:
         directory = new_file(args.blend, scratch)
         scene = new_scene("Demo", demo_camera(width, height, args.orthographic), BACKGROUND, bpy.context.scene)
         add_api_scene(scene, demo_scene(), "phantom", directory)
+        if args.antialiasing is not None:
+            scene.hybrid_shearwarp.antialiasing = args.antialiasing
         (first, first_native), (again, again_native) = (render_still(scene, args.output) for _ in range(2))
         if args.blend:
             save_file(args.blend)

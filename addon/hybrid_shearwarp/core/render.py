@@ -180,14 +180,33 @@ def _tiled(camera: Camera, samples: int, render_tile: Callable[[Camera], np.ndar
     images (of ``channels`` channels) of regions of it (``Camera.region``) of at most _SAMPLES_PER_TILE samples and
     the renderer's largest side."""
     image = np.empty((camera.height, camera.width, channels), np.float32)
-    tile_width = min(camera.width, MAX_IMAGE_SIDE // samples)
-    tile_height = max(1, min(camera.height, MAX_IMAGE_SIDE // samples,
-                             _SAMPLES_PER_TILE // (tile_width * samples * samples)))
+    tile_width, tile_height = _tile_size(camera.width, camera.height, samples)
     for y in range(0, camera.height, tile_height):
         for x in range(0, camera.width, tile_width):
             width, height = min(tile_width, camera.width - x), min(tile_height, camera.height - y)
             image[y:y + height, x:x + width] = render_tile(camera.region(x, y, width, height))
     return image
+
+
+def _tile_size(width: int, height: int, samples: int) -> tuple[int, int]:
+    """Tiles (in pixels) for an image of ``samples`` x ``samples`` samples a pixel: as few as hold at most
+    _SAMPLES_PER_TILE samples and the renderer's largest side each, and of those the squarest. A tile renders the
+    intermediate image that its view of the content needs, whose bounding box a long strip seen obliquely makes
+    larger than the strip's share (the README demo at 1920x1080 with 2 x 2 samples: 19.3M intermediate pixels a
+    tile and 10.1-10.7 s in two strips, 15.1M and 7.9-8.7 s in two halves side by side)."""
+    pixels_per_tile = max(1, _SAMPLES_PER_TILE // (samples * samples))
+    longest = MAX_IMAGE_SIDE // samples
+    best: tuple[int, float, int, int] | None = None
+    for columns in range(1, min(width, 256) + 1):
+        tile_width = -(-width // columns)
+        if tile_width > longest:
+            continue
+        rows = -(-height // max(1, min(longest, pixels_per_tile // tile_width)))
+        tile_height = -(-height // rows)
+        choice = (columns * rows, max(tile_width / tile_height, tile_height / tile_width), tile_width, tile_height)
+        best = choice if best is None or choice[:2] < best[:2] else best
+    assert best is not None  # one column of the widest tile the renderer takes always fits
+    return best[2], best[3]
 
 
 def _box_filtered(image: np.ndarray, samples: int) -> np.ndarray:

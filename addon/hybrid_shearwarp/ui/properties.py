@@ -121,8 +121,8 @@ class HybridShearWarpSceneSettings(bpy.types.PropertyGroup):
     antialiasing: IntProperty(
         name="Anti-Aliasing", min=1, max=MAX_ANTIALIASING, default=DEFAULT_ANTIALIASING,
         description="Samples per pixel along each axis: each pixel averages N x N of them, so that the edges of "
-                    "meshes and cutting planes are smooth. A render costs about N x N times as much; 1 = one sample "
-                    "per pixel",
+                    "meshes and cutting planes are smooth. A render costs about N x N times as much (2 x 2: 4-6 "
+                    "times); 1 = one sample per pixel",
     )
     threads: IntProperty(
         name="Threads", min=0, max=1024, default=0,
