@@ -100,3 +100,18 @@ def test_bad_antialiasing_is_refused(bad):
     for renderer in (hsw.render, hsw.render_reference):
         with pytest.raises(ValueError, match="antialiasing must be an integer in 1..8"):
             renderer(scene, camera, antialiasing=bad)
+
+
+@pytest.mark.parametrize("width, height, n", [(1920, 1080, 2), (1920, 1080, 4), (16384, 100, 8), (7, 5000, 8),
+                                              (640, 480, 2), (1, 1, 8), (3000, 17, 3)])
+def test_tiles_are_few_within_the_limits_and_squarish(width, height, n):
+    """Tiles hold at most _SAMPLES_PER_TILE samples and 16384 per side, as few as can, and as square as that allows
+    (a long strip's oblique view needs a far larger intermediate image than its share)."""
+    tile_width, tile_height = render_module._tile_size(width, height, n)
+    assert tile_width * tile_height * n * n <= render_module._SAMPLES_PER_TILE
+    assert max(tile_width, tile_height) * n <= 16384
+    count = -(-width // tile_width) * -(-height // tile_height)
+    least = -(-width * height * n * n // render_module._SAMPLES_PER_TILE)
+    assert count <= 2 * least + 1
+    if (width, height, n) == (1920, 1080, 2):
+        assert (tile_width, tile_height) == (960, 1080)  # two halves side by side, not two strips
