@@ -125,7 +125,7 @@ def test_anti_aliased_depth_is_the_nearest_of_each_pixel_s_samples(monkeypatch):
     monkeypatch.setattr(render_module, "_SAMPLES_PER_TILE", 400)
     stats: dict = {}
     tiled_image, tiled_depth = hsw.render_with_depth(scene, camera, antialiasing=2, stats=stats)
-    assert stats["tiles"] > 4
+    assert stats["tiles"] > 4 and tiled_image.flags.c_contiguous and tiled_depth.flags.c_contiguous
     np.testing.assert_allclose(tiled_image, image, atol=1e-5)
     same = depth == tiled_depth  # tiles may move a sample's nearest intermediate pixel by rounding
     assert same.mean() > 0.99

@@ -154,7 +154,7 @@ def _render(scene: Scene, camera: Camera, stats: dict[str, Any] | None, antialia
     tiled = _tiled(camera, samples, render_tile, channels=5 if depth else 4)
     if stats is not None:
         stats.update(_merged_stats(tile_stats), antialiasing=float(samples), tiles=float(len(tile_stats)))
-    return (tiled[..., :4], np.ascontiguousarray(tiled[..., 4])) if depth else (tiled, None)
+    return (np.ascontiguousarray(tiled[..., :4]), np.ascontiguousarray(tiled[..., 4])) if depth else (tiled, None)
 
 
 def _render_native(scene: Scene, camera: Camera, native_settings: _core.RenderSettings,
