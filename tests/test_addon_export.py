@@ -340,6 +340,12 @@ def test_principled_roughness_and_specular_level_set_the_highlight(demo):
     brighter = hsw.render(shiny.scene, shiny.camera, **shiny.settings) - hsw.render(dull.scene, dull.camera,
                                                                                      **dull.settings)
     assert brighter[..., :3].min() >= 0 and brighter[..., :3].max() > 0.1, brighter[..., :3].max()  # measured 0.40
+    # Roughness from a texture is not read: Blender's default, and a warning.
+    tree = demo.sphere.data.materials[0].node_tree
+    tree.links.new(tree.nodes.new("ShaderNodeTexNoise").outputs["Fac"], principled.inputs["Roughness"])
+    exported = _export()
+    assert exported.scene.meshes[0].material == hsw.Material(specular=0.5, shininess=20)
+    assert any("its Roughness comes from nodes the renderer does not read" in w for w in exported.warnings)
     # A second sphere of the default material joins the plane's default mesh, not the shiny one's.
     demo.plane.hide_render = False
     assert sorted(m.material is None for m in _export().scene.meshes) == [False, True]

@@ -79,18 +79,20 @@ def surface_color(material: Any) -> SurfaceColor:
         alpha = viewport[3] if alpha is None else alpha[0]
         transmission = (_constant(shader.inputs["Transmission Weight"]) or (0.0,))[0]
         opacity = alpha * (1.0 - transmission * (1.0 - GLASS_OPACITY))
-        emission, note = _principled_emission(shader)
+        emission, emission_note = _principled_emission(shader)
+        finish, finish_note = _finish(shader.inputs["Roughness"], shader.inputs["Specular IOR Level"])
         return SurfaceColor(_rgba(rgb, opacity), attribute=attribute, texture=_texture(image_node, image_alpha),
-                            note=note, emission=emission,
-                            finish=_finish(shader.inputs["Roughness"], shader.inputs["Specular IOR Level"]))
+                            note="; ".join(n for n in (emission_note, finish_note) if n), emission=emission,
+                            finish=finish)
     if kind == "ShaderNodeBsdfDiffuse":
         rgb, attribute, image_node = _colour(shader.inputs["Color"], viewport)
         return SurfaceColor(_rgba(rgb, viewport[3]), attribute=attribute, texture=_texture(image_node),
                             finish=Material(specular=0.0))
     if kind == "ShaderNodeBsdfGlass":
         rgb, attribute, image_node = _colour(shader.inputs["Color"], viewport)
+        finish, note = _finish(shader.inputs["Roughness"], None)
         return SurfaceColor(_rgba(rgb, GLASS_OPACITY), attribute=attribute, texture=_texture(image_node),
-                            finish=_finish(shader.inputs["Roughness"], None))
+                            finish=finish, note=note)
     if kind == "ShaderNodeBsdfTransparent":
         return SurfaceColor(_rgba(viewport, 0.0))
     if kind == "ShaderNodeEmission":
@@ -106,21 +108,26 @@ _DEFAULT_ROUGHNESS, _DEFAULT_SPECULAR_LEVEL = 0.5, 0.5
 _MAX_SHININESS = 256.0
 
 
-def _finish(roughness_socket: Any, level_socket: Any | None) -> Material | None:
-    """The lighting coefficients for a shader's Roughness and Specular IOR Level (linked or absent: the defaults);
-    None where they are the renderer's default material."""
+def _finish(roughness_socket: Any, level_socket: Any | None) -> tuple[Material | None, str]:
+    """The lighting coefficients for a shader's Roughness and Specular IOR Level (absent, or fed by nodes the
+    renderer does not read: Blender's defaults, and a note saying so); None where they are the renderer's default
+    material."""
+    unread = [socket.name for socket in (roughness_socket, level_socket)
+              if socket is not None and _constant(socket) is None]
+    note = (f"its {' and '.join(unread)} {'come' if len(unread) > 1 else 'comes'} from nodes the renderer does not "
+            "read (a texture or another shader node): Blender's default is used") if unread else ""
     roughness = (_constant(roughness_socket) or (_DEFAULT_ROUGHNESS,))[0]
     level = (_constant(level_socket) or (_DEFAULT_SPECULAR_LEVEL,))[0] if level_socket is not None else \
         _DEFAULT_SPECULAR_LEVEL
     if roughness == _DEFAULT_ROUGHNESS and level == _DEFAULT_SPECULAR_LEVEL:
-        return None
+        return None, note
     default = Material()
     rough = min(max(roughness, 0.0), 1.0)
     shininess = _MAX_SHININESS if rough == 0 else min(_MAX_SHININESS, max(1.0, default.shininess * (
         _DEFAULT_ROUGHNESS / rough) ** 4))
     specular = default.specular * max(level, 0.0) / _DEFAULT_SPECULAR_LEVEL
     # Whole shininess values are raised by squaring (the renderer's fast path) and group equal materials together.
-    return Material(specular=specular, shininess=float(math.floor(shininess + 0.5)))
+    return Material(specular=specular, shininess=float(math.floor(shininess + 0.5))), note
 
 
 def world_color(world: Any) -> tuple[float, float, float]:
