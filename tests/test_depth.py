@@ -90,10 +90,10 @@ def _box_depth(camera: hsw.Camera, half: float) -> np.ndarray:
 
 @pytest.mark.parametrize("perspective", [False, True])
 def test_a_volume_s_depth_lies_where_its_surface_turns_opaque(perspective):
-    """Inside the volume the depth is taken at the slice where the opacity reaches one half: on the cube, between
-    the ray's entry into the trilinear ramp of its faces (the outer voxel centres at +-33, where the density starts
-    to rise) and its entry past it (+-31, where it is whole) plus one slice spacing along the ray, away from the
-    silhouette."""
+    """Inside the volume the depth is where the opacity reaches one half, the slice's samples absorbing evenly
+    across the keys they stand for: on the cube, between the ray's entry into the trilinear ramp of its faces (the
+    outer voxel centres at +-33, where the density starts to rise) and its entry past it (+-31, where it is whole)
+    plus one slice spacing along the ray, away from the silhouette; face on, where the continuous model puts it."""
     scene, spacing = _cube_scene()
     for eye, extent in (((0, 0, 200), 120), ((120, -90, 140), 150), ((-60, -170, 40), 140)):
         camera = hsw.Camera.look_at(eye, (0, 0, 0), width=60, height=60, ortho_scale=None if perspective else extent,
@@ -108,7 +108,12 @@ def test_a_volume_s_depth_lies_where_its_surface_turns_opaque(perspective):
         # A slice spacing along these rays is at most sqrt(3) spacings long.
         early = ramp_starts[interior] - depth[interior]
         late = depth[interior] - (ramp_ends[interior] + np.sqrt(3) * spacing)
-        # Measured: at least 1.77 beyond the ramp's start and 2.2 short of the bound, both projections.
+        if eye == (0, 0, 200):
+            # Face on, exactly: the density rises linearly over the 2 units of the ramp, the opacity per spacing to
+            # 0.9, so the transmittance halves where 1.151 s^2 / 4 = ln 2, 1.55 units into it.
+            # Measured: within 0.052 of it in both projections (the slices sample the ramp at its ends).
+            assert np.abs(depth[interior] - (ramp_starts[interior] + 1.55)).max() < 0.1
+        # Measured: at least 1.59 beyond the ramp's start and 2.98 short of the bound, both projections.
         assert early.max() <= 1e-3 and late.max() <= 1e-3, (eye, early.max(), late.max())
         assert np.all(depth[image[..., 3] == 0] == hsw.DEPTH_NONE)
 

@@ -400,16 +400,27 @@ private:
         }
     }
 
-    // The pixels of scanline y that the slice at `key` has just made at least kDepthOpacity opaque: their depth
-    // is taken there (the samples of the slice reach half a slice spacing either side of it). Pixels a fragment
-    // made so have its key already (split_sample).
+    // The pixels of scanline y that the slice at `key` has just made at least kDepthOpacity opaque: their depth is
+    // placed where, absorbing evenly over the keys the slice's samples stand for (half a spacing either side of
+    // it; with depth samples, from the previous slice on), the opacity reached it. Pixels a fragment made so have
+    // its key already (split_sample).
     void record_depth(int y, const std::vector<Interval>& reached, float key) {
         const std::size_t row_start = static_cast<std::size_t>(y) * f_.width;
         const Float4* const image_row = &st_.image[row_start];
         float* const half_key = &st_.half_key[row_start];
+        float* const before = &st_.depth_opacity[row_start];
+        const float first = samples_ > 1 ? key - 1.0f + 0.5f * step_ : key - 0.5f;  // the keys sampled: [first, first + 1]
         for (const Interval& iv : reached)
-            for (int x = iv.lo; x <= iv.hi; ++x)
-                if (image_row[x][3] >= kDepthOpacity && !(half_key[x] < kInf)) half_key[x] = key;
+            for (int x = iv.lo; x <= iv.hi; ++x) {
+                const float a0 = before[x], a1 = image_row[x][3];
+                before[x] = a1;
+                if (!(a1 >= kDepthOpacity) || half_key[x] < kInf) continue;
+                // Transmittance falls from 1 - a0 to 1 - a1 geometrically across the keys: where it is 1/2.
+                const float t = a0 < a1 && a1 < 1.0f ? std::log((1.0f - kDepthOpacity) / (1.0f - a0)) /
+                                                           std::log((1.0f - a1) / (1.0f - a0))
+                                                     : 0.5f;
+                half_key[x] = first + std::clamp(t, 0.0f, 1.0f);
+            }
     }
 
     // Composites one scanline of one slice, splitting samples at fragments and clipping bounds (Split) or not.
@@ -641,7 +652,7 @@ const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers,
     const std::size_t pixels = static_cast<std::size_t>(f.width) * f.height;
     hold_at_least(st.image, pixels);  // both are set up row by row below
     // Buffers may come from an earlier render: what this one does not use must be empty (paths test for it).
-    st.exponent.clear(), st.last_sample.clear(), st.last_slice.clear(), st.half_key.clear();
+    st.exponent.clear(), st.last_sample.clear(), st.last_slice.clear(), st.half_key.clear(), st.depth_opacity.clear();
     if (pixels == 0) return st.image;
     if (in.rle) hold_at_least(st.skip, static_cast<std::size_t>(f.width + 1) * f.height);
     // Per-pixel state, row by row in parallel: a hybrid frame's intermediate image is the output's size.
@@ -665,7 +676,7 @@ const std::vector<Float4>& composite(const CompositeInput& in, Workers& workers,
                 st.exponent[y * f.width + x] = static_cast<float>(length(start + step * double(x)) * per_sample);
         });
     }
-    if (in.depth) st.half_key.assign(pixels, kInf);
+    if (in.depth) st.half_key.assign(pixels, kInf), st.depth_opacity.assign(pixels, 0.0f);
     if (in.rle && in.depth_samples > 1) {
         st.last_sample.resize(pixels);
         st.last_slice.assign(pixels, static_cast<std::size_t>(-1));

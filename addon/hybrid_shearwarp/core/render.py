@@ -124,8 +124,9 @@ def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None,
 def render_with_depth(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None, antialiasing: int = 1,
                       **settings: Any) -> tuple[np.ndarray, np.ndarray]:
     """``render``'s image and its depth, as Blender's Z pass has it: ``(height, width)`` float32, per pixel the
-    distance along the camera's view direction to where its accumulated opacity first reaches one half (inside the
-    volume to within a slice spacing, at a polygon exactly), the nearest of its samples when anti-aliased;
+    distance along the camera's view direction to where its accumulated opacity first reaches one half (at a
+    polygon exactly; inside the volume where the slice's samples, absorbing evenly over the stretch of ray they stand
+    for, reach it), the nearest of its samples when anti-aliased;
     ``DEPTH_NONE`` (1e10, Blender's background) where it never does."""
     image, depth = _render(scene, camera, stats, antialiasing, settings, depth=True)
     assert depth is not None

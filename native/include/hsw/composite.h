@@ -41,8 +41,9 @@ struct CompositeBuffers {
     std::vector<Float4> last_sample;   // depth samples: the pixel's sample of the slice last composited...
     std::vector<std::size_t> last_slice;  // ...and that slice's position in compositing order
     // With CompositeInput::depth, per pixel: the key where its opacity first reached kDepthOpacity (+inf: never),
-    // to within the slice spacing inside the volume and exactly at fragments behind it.
-    std::vector<float> half_key;
+    // inside the volume where the slice's samples' absorption puts it, exactly at fragments; and the pixel's opacity
+    // when its scanline last took samples (from which a slice's crossing is placed).
+    std::vector<float> half_key, depth_opacity;
     int width = 0;
 
     // Row `row` of the skip lists: s[x] == x where pixel x may still take samples, else a later pixel to try.
