@@ -48,8 +48,7 @@ bool intersect(Vec3 o, Vec3 d, Vec3 a, Vec3 b, Vec3 c, double& t, double& u, dou
 void mesh_hits(const PreparedScene& prep, Vec3 o, Vec3 d, double t_min, double t_max, std::vector<Hit>& hits) {
     hits.clear();
     for (std::size_t index = 0; index < prep.meshes.size(); ++index) {
-        const MeshData* m = prep.meshes[index];
-        const MeshData& mesh = *m;
+        const MeshData& mesh = *prep.meshes[index];
         for (std::size_t tri = 0; tri < mesh.triangle_count(); ++tri) {
             const std::int32_t* idx = &mesh.triangles[3 * tri];
             Vec3 p[3] = {mesh.vertex(idx[0]), mesh.vertex(idx[1]), mesh.vertex(idx[2])};
@@ -145,10 +144,10 @@ DenseVolume dense_volume(const VolumeGrid& grid, const PreparedScene& prep, Work
 }  // namespace
 
 Image render_reference(const SceneData& scene, const RenderSettings& settings, double step) {
-    PreparedScene prep = prepare(scene, settings);
     if (settings.antialiasing != 1)  // kept out of the truth: the tests average its renders of supersampled cameras
         throw std::invalid_argument("render_reference casts one ray per pixel (antialiasing 1): render a supersampled "
                                     "camera and average its pixels");
+    PreparedScene prep = prepare(scene, settings);
     Workers workers(resolve_threads(settings.threads));
     const CameraView& view = prep.view;
     DenseVolume dense;
