@@ -1,5 +1,5 @@
-"""Evaluated meshes -> world-space triangle arrays, merged into few ``hsw.Mesh``: lit and unlit, with colour
-attributes or not, and one per image texture.
+"""Evaluated meshes -> world-space triangle arrays, merged into few ``hsw.Mesh``: lit (one per material highlight)
+and unlit, with colour attributes or not, and one per image texture.
 
 Where every corner of a vertex has the vertex's normal (smooth shading without sharp edges, or one flat face),
 triangles index the mesh's vertices: a third of the data, and the renderer recognises a closed opaque object as a
@@ -218,6 +218,10 @@ def _repeated(values: np.ndarray | None, count: int) -> np.ndarray | None:
 _BATCH_VERTICES = 1 << 22
 
 
+# How a group of triangles is lit: lit or not (emitting only), and by its own material (None: the scene's).
+_Finish = tuple[bool, Material | None]
+
+
 @dataclass
 class MeshCollector:
     """Accumulates object instances in world space; ``meshes()`` merges them for the renderer."""
@@ -393,10 +397,6 @@ class MeshCollector:
     def is_empty(self) -> bool:
         return not any(self._chunks.values()) and not any(self._attribute_chunks.values()) and not any(
             self._textured_chunks.values())
-
-
-# How a group of triangles is lit: lit or not (emitting only), and by its own material (None: the scene's).
-_Finish = tuple[bool, Material | None]
 
 
 def _finish(surface: SurfaceColor) -> _Finish:
