@@ -101,7 +101,6 @@ class HybridShearWarpRenderEngine(bpy.types.RenderEngine):
         # The result is stored bottom row first.
         rect.foreach_set(np.ascontiguousarray(frame.region[::-1]).ravel())
 
-
     @staticmethod
     def _fill_depth(result: Any, view: str, depth: np.ndarray) -> None:
         rect = result.layers[0].passes.find_by_name("Depth", view).rect
