@@ -12,6 +12,8 @@ import pytest
 import hybrid_shearwarp as hsw
 from addon_helpers import file_pixels, image_pixels, render_still
 from hybrid_shearwarp.blender.export import export_scene
+from hybrid_shearwarp.blender.pipeline import render_depsgraph
+from hybrid_shearwarp.core import render as render_module
 
 
 def _pixel(demo, blender_scene, point):
@@ -82,6 +84,20 @@ def test_the_z_pass_holds_the_depth_where_the_view_layer_asks_for_it(demo, tmp_p
     assert 0.05 < covered.mean() < 0.95 and np.all(depth[~covered & (image[..., 3] == 0)] == hsw.DEPTH_NONE)
     # The demo's camera is about 10 m from its props: depths are its distances to them.
     assert 3.0 < depth[covered].min() < depth[covered].max() < 20.0
+
+
+def test_a_tiled_render_reports_its_tiles_and_stops_between_them_when_cancelled(demo, monkeypatch):
+    """The engine hands Blender's progress bar and Esc (test_break, which headless Blender never sets) to the
+    pipeline: an anti-aliased render in tiles moves the bar tile by tile and gives up the frame between tiles."""
+    monkeypatch.setattr(render_module, "_SAMPLES_PER_TILE", 2000)  # the 64x48 demo at 2 x 2 in several tiles
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    fractions: list[float] = []
+    frames = render_depsgraph(depsgraph, progress=fractions.append)
+    assert frames is not None and len(fractions) > 4 and fractions == sorted(fractions)
+    assert fractions[0] == 0.2 and fractions[-1] == pytest.approx(0.9)  # export, then the tiles
+    asked: list[int] = []
+    assert render_depsgraph(depsgraph, cancelled=lambda: asked.append(1) or len(asked) > 3) is None
+    assert len(asked) == 4  # once before the eye, then before each tile until the third
 
 
 def test_render_image_operator_matches_engine_without_render_pipeline(demo):

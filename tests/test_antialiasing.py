@@ -115,3 +115,21 @@ def test_tiles_are_few_within_the_limits_and_squarish(width, height, n):
     assert count <= 2 * least + 1
     if (width, height, n) == (1920, 1080, 2):
         assert (tile_width, tile_height) == (960, 1080)  # two halves side by side, not two strips
+
+
+def test_tiled_renders_report_progress_and_can_be_cancelled_between_tiles(monkeypatch):
+    """Each tile is reported as done, in order, up to 1; a ``cancelled()`` that says so stops the render before the
+    next tile with RenderCancelled (the add-on's pipeline then gives up the frame, as on Esc)."""
+    scene, camera = _props_scene(), _cameras()[0]
+    monkeypatch.setattr(render_module, "_SAMPLES_PER_TILE", 3000)
+    fractions: list[float] = []
+    hsw.render(scene, camera, antialiasing=2, progress=fractions.append)
+    assert len(fractions) > 5 and fractions == sorted(fractions) and fractions[-1] == 1.0
+    asked: list[int] = []
+
+    def cancel_after_two() -> bool:
+        asked.append(1)
+        return len(asked) > 2
+
+    with pytest.raises(hsw.RenderCancelled, match="cancelled after 2 of"):
+        hsw.render_with_depth(scene, camera, antialiasing=2, cancelled=cancel_after_two)

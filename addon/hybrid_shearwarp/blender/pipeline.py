@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.render import render, render_with_depth
+from ..core.render import RenderCancelled, render, render_with_depth
 from .errors import SceneError
 from .export import ExportedScene, Eye, export_camera, export_scene
 from .image import write_image
@@ -61,19 +61,27 @@ def render_depsgraph(
             exported, camera=export_camera(depsgraph, eye.camera_object, exported.layout, eye))
         stats: dict[str, Any] = {}
         frame_depth = None
+        def eye_progress(fraction: float, n: int = n) -> None:
+            """The eye's share of the progress bar, tile by tile (a large anti-aliased image is tiled)."""
+            progress(0.2 + 0.7 * (n + fraction) / len(eyes))
+
         try:
             if depth:
-                image, frame_depth = render_with_depth(view.scene, view.camera, stats=stats, **view.settings)
+                image, frame_depth = render_with_depth(view.scene, view.camera, stats=stats, progress=eye_progress,
+                                                       cancelled=cancelled, **view.settings)
             else:
-                image = render(view.scene, view.camera, stats=stats, **view.settings)
+                image = render(view.scene, view.camera, stats=stats, progress=eye_progress, cancelled=cancelled,
+                               **view.settings)
+        except RenderCancelled:
+            return None
         except ValueError as exc:
             raise SceneError(f"the renderer rejected the scene: {exc}") from None
         if stats.get("rays_lost") and _RAYS_LOST not in exported.warnings:
             exported.warnings.append(_RAYS_LOST)
         frames.append(RenderedFrame(view, image, {"export": exported_seconds if n == 0 else 0.0,
                                                   "render": time.perf_counter() - started}, frame_depth))
-        progress(0.2 + 0.7 * (n + 1) / len(eyes))
-    if cancelled():  # the native render itself cannot be interrupted; its result is dropped
+        eye_progress(1.0)
+    if cancelled():  # a tile of the native render cannot be interrupted; its result is dropped
         return None
     return frames
 

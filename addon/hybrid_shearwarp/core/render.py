@@ -106,6 +106,7 @@ _SAMPLES_PER_TILE = 4 * 1024 * 1024
 
 
 def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None, antialiasing: int = 1,
+           progress: Callable[[float], None] | None = None, cancelled: Callable[[], bool] | None = None,
            **settings: Any) -> np.ndarray:
     """Render with hybrid shear-warp. Returns ``(height, width, 4)`` float32 premultiplied linear RGBA, row 0 top.
 
@@ -115,20 +116,23 @@ def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None,
     ``min_voxel_opacity`` (voxels at or below it are skipped as transparent). ``antialiasing=n`` averages n x n
     samples on a regular grid in each pixel (a box filter), so that the edges of meshes and cutting planes are
     smooth; it costs about n x n renders (1, the default: one sample at each pixel's centre). Pass a dict as
-    ``stats`` to receive timings and zlist node counts.
+    ``stats`` to receive timings and zlist node counts. An anti-aliased image too large for one go is rendered in
+    tiles: ``progress(fraction)`` hears of each, and ``cancelled()`` is asked before each (True raises
+    ``RenderCancelled``).
     """
-    image, _ = _render(scene, camera, stats, antialiasing, settings, depth=False)
+    image, _ = _render(scene, camera, stats, antialiasing, settings, False, progress, cancelled)
     return image
 
 
 def render_with_depth(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None, antialiasing: int = 1,
+                      progress: Callable[[float], None] | None = None, cancelled: Callable[[], bool] | None = None,
                       **settings: Any) -> tuple[np.ndarray, np.ndarray]:
     """``render``'s image and its depth, as Blender's Z pass has it: ``(height, width)`` float32, per pixel the
     distance along the camera's view direction to where its accumulated opacity first reaches one half (at a
     polygon exactly; inside the volume where the slice's samples, absorbing evenly over the stretch of ray they stand
     for, reach it), the nearest of its samples when anti-aliased;
     ``DEPTH_NONE`` (1e10, Blender's background) where it never does."""
-    image, depth = _render(scene, camera, stats, antialiasing, settings, depth=True)
+    image, depth = _render(scene, camera, stats, antialiasing, settings, True, progress, cancelled)
     assert depth is not None
     return image, depth
 
@@ -136,8 +140,13 @@ def render_with_depth(scene: Scene, camera: Camera, *, stats: dict[str, Any] | N
 DEPTH_NONE = 1e10
 
 
+class RenderCancelled(Exception):
+    """Raised by a tiled render whose ``cancelled()`` said so before a tile."""
+
+
 def _render(scene: Scene, camera: Camera, stats: dict[str, Any] | None, antialiasing: int, settings: dict[str, Any],
-            depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
+            depth: bool, progress: Callable[[float], None] | None,
+            cancelled: Callable[[], bool] | None) -> tuple[np.ndarray, np.ndarray | None]:
     native_settings = _settings(settings)
     native_settings.depth = depth
     samples = _antialiasing(antialiasing)
@@ -152,7 +161,7 @@ def _render(scene: Scene, camera: Camera, stats: dict[str, Any] | None, antialia
         image, tile_depth = _render_native(scene, tile, native_settings, tile_stats[-1])
         return image if tile_depth is None else np.concatenate([image, tile_depth[..., None]], axis=2)
 
-    tiled = _tiled(camera, samples, render_tile, channels=5 if depth else 4)
+    tiled = _tiled(camera, samples, render_tile, 5 if depth else 4, progress, cancelled)
     if stats is not None:
         stats.update(_merged_stats(tile_stats), antialiasing=float(samples), tiles=float(len(tile_stats)))
     return (np.ascontiguousarray(tiled[..., :4]), np.ascontiguousarray(tiled[..., 4])) if depth else (tiled, None)
@@ -176,16 +185,21 @@ def _antialiasing(value: object) -> int:
                      f" 1 = none), got {value!r}")
 
 
-def _tiled(camera: Camera, samples: int, render_tile: Callable[[Camera], np.ndarray], channels: int = 4) -> np.ndarray:
+def _tiled(camera: Camera, samples: int, render_tile: Callable[[Camera], np.ndarray], channels: int = 4,
+           progress: Callable[[float], None] | None = None, cancelled: Callable[[], bool] | None = None) -> np.ndarray:
     """The image of ``camera`` with ``samples`` x ``samples`` samples a pixel, put together from ``render_tile``'s
     images (of ``channels`` channels) of regions of it (``Camera.region``) of at most _SAMPLES_PER_TILE samples and
-    the renderer's largest side."""
+    the renderer's largest side, telling ``progress`` of each and asking ``cancelled`` before each."""
     image = np.empty((camera.height, camera.width, channels), np.float32)
     tile_width, tile_height = _tile_size(camera.width, camera.height, samples)
-    for y in range(0, camera.height, tile_height):
-        for x in range(0, camera.width, tile_width):
-            width, height = min(tile_width, camera.width - x), min(tile_height, camera.height - y)
-            image[y:y + height, x:x + width] = render_tile(camera.region(x, y, width, height))
+    corners = [(x, y) for y in range(0, camera.height, tile_height) for x in range(0, camera.width, tile_width)]
+    for done, (x, y) in enumerate(corners):
+        if cancelled is not None and cancelled():
+            raise RenderCancelled(f"cancelled after {done} of {len(corners)} tiles")
+        width, height = min(tile_width, camera.width - x), min(tile_height, camera.height - y)
+        image[y:y + height, x:x + width] = render_tile(camera.region(x, y, width, height))
+        if progress is not None:
+            progress((done + 1) / len(corners))
     return image
 
 
