@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import hybrid_shearwarp as hsw
+from hybrid_shearwarp.core import shapes
 
 BRAINSMALL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "brainsmall.den"
 BRAINSMALL_SHAPE = (84, 128, 128)  # (nz, ny, nx)
@@ -57,3 +58,24 @@ def view_directions(seed: int, count: int) -> list[np.ndarray]:
         v = rng.normal(size=3)
         views.append(v / np.linalg.norm(v))
     return views
+
+
+def box_centre_size(volume: hsw.Volume) -> tuple[np.ndarray, np.ndarray]:
+    """The centre and size of the box between a volume's outer voxel centres, in world units."""
+    nx, ny, nz = volume.shape
+    lo = (volume.index_to_world @ np.array([0, 0, 0, 1.0]))[:3]
+    hi = (volume.index_to_world @ np.array([nx - 1, ny - 1, nz - 1, 1.0]))[:3]
+    return (lo + hi) / 2, np.abs(hi - lo)
+
+
+def figure4_props(volume: hsw.Volume) -> list[hsw.Mesh]:
+    """The paper's Fig. 4 (two perpendicular translucent planes and an opaque sphere inside the head), plus a
+    translucent box sticking out of the volume."""
+    c, size = box_centre_size(volume)
+    r = 0.5 * size
+    return [
+        shapes.quad(c, (0.8 * r[0], 0, 0), (0, 0, 0.8 * r[2]), (0.2, 0.5, 1.0, 0.4), name="plane xz"),
+        shapes.quad(c, (0, 0.8 * r[1], 0), (0, 0, 0.8 * r[2]), (1.0, 0.6, 0.2, 0.4), name="plane yz"),
+        shapes.uv_sphere(c + 0.3 * r * (1, -1, 0.5), 0.25 * r.min(), (0.9, 0.1, 0.1, 1.0), segments=16, rings=8),
+        shapes.box(c + r * (0.5, 0.3, -0.4), c + r * (1.4, 0.9, 0.1), (0.2, 1.0, 0.3, 0.3), name="box"),
+    ]

@@ -9,6 +9,8 @@ import pytest
 import hybrid_shearwarp as hsw
 from hybrid_shearwarp.core import render as render_module
 from hybrid_shearwarp.core import shapes
+from hybrid_shearwarp.core.phantom import head_phantom
+from render_support import box_centre_size, figure4_props, orbit_camera, view_directions
 
 
 def _facing_camera(perspective: bool) -> hsw.Camera:
@@ -134,3 +136,27 @@ def test_anti_aliased_depth_is_the_nearest_of_each_pixel_s_samples(monkeypatch):
     np.testing.assert_allclose(tiled_image, image, atol=1e-5)
     same = depth == tiled_depth  # tiles may move a sample's nearest intermediate pixel by rounding
     assert same.mean() > 0.99
+
+
+# Depth against the reference's, in voxels (about 4 units), over 10 seeded views of the phantom at 64 px, at the
+# worst view: measured medians 0.07-0.12 and 90th percentiles 0.45-1.06 (skull behind skin, with and without the Fig.
+# 4 props); 1.3-2.0% of pixels have a depth in one only (half opaque in one, not quite in the other, at edges).
+@pytest.mark.parametrize("perspective", [False, True])
+@pytest.mark.parametrize("transfer, props", [("ct_bone", True), ("ct_skin", False)])
+def test_depth_agrees_with_the_reference(perspective, transfer, props):
+    """The reference ray caster finds the same depth (where its opacity, sampled every quarter voxel and exactly at
+    polygons, first reaches one half) on the CT phantom's skull and skin, with the Fig. 4 props."""
+    volume = head_phantom((48, 52, 40), spacing=(4.0, 3.6, 4.5))
+    scene = hsw.Scene(volume=volume, transfer=getattr(hsw.TransferFunction, transfer)(),
+                      meshes=figure4_props(volume) if props else [], lights=[hsw.Light((0.3, 0.3, 1.0))])
+    centre, box = box_centre_size(volume)
+    extent = 1.3 * float(np.linalg.norm(box))
+    for direction in view_directions(3, 10):
+        camera = orbit_camera(centre, 2.0 * extent, direction, perspective, 64, extent)
+        _, depth = hsw.render_with_depth(scene, camera, max_ray_opacity=1.0, zlist_opacity_threshold=1.0)
+        _, reference = hsw.render_reference_with_depth(scene, camera)
+        both = (depth < hsw.DEPTH_NONE) & (reference < hsw.DEPTH_NONE)
+        assert both.mean() > 0.05
+        error = np.abs(depth[both] - reference[both]) / 4.0
+        assert np.median(error) <= 0.25 and np.percentile(error, 90) <= 1.5, (direction, np.median(error))
+        assert ((depth < hsw.DEPTH_NONE) != (reference < hsw.DEPTH_NONE)).mean() <= 0.03

@@ -8,33 +8,13 @@ import pytest
 import hybrid_shearwarp as hsw
 from hybrid_shearwarp.core import shapes
 from hybrid_shearwarp.core.phantom import head_phantom
-from render_support import brainsmall_volume, orbit_camera, psnr, view_directions
+from render_support import box_centre_size, brainsmall_volume, figure4_props, orbit_camera, psnr, view_directions
 
 EXACT = {"max_ray_opacity": 1.0, "zlist_opacity_threshold": 1.0}
 
 
-def _box_centre_size(volume: hsw.Volume) -> tuple[np.ndarray, np.ndarray]:
-    nx, ny, nz = volume.shape
-    lo = (volume.index_to_world @ np.array([0, 0, 0, 1.0]))[:3]
-    hi = (volume.index_to_world @ np.array([nx - 1, ny - 1, nz - 1, 1.0]))[:3]
-    return (lo + hi) / 2, np.abs(hi - lo)
-
-
-def figure4_props(volume: hsw.Volume) -> list[hsw.Mesh]:
-    """The paper's Fig. 4 (two perpendicular translucent planes and an opaque sphere inside the head), plus a
-    translucent box sticking out of the volume."""
-    c, size = _box_centre_size(volume)
-    r = 0.5 * size
-    return [
-        shapes.quad(c, (0.8 * r[0], 0, 0), (0, 0, 0.8 * r[2]), (0.2, 0.5, 1.0, 0.4), name="plane xz"),
-        shapes.quad(c, (0, 0.8 * r[1], 0), (0, 0, 0.8 * r[2]), (1.0, 0.6, 0.2, 0.4), name="plane yz"),
-        shapes.uv_sphere(c + 0.3 * r * (1, -1, 0.5), 0.25 * r.min(), (0.9, 0.1, 0.1, 1.0), segments=16, rings=8),
-        shapes.box(c + r * (0.5, 0.3, -0.4), c + r * (1.4, 0.9, 0.1), (0.2, 1.0, 0.3, 0.3), name="box"),
-    ]
-
-
 def _compare(volume, transfer, perspective, size, seed, views=52):
-    c, box = _box_centre_size(volume)
+    c, box = box_centre_size(volume)
     extent = 1.3 * float(np.linalg.norm(box))  # room for the box that sticks out
     scene = hsw.Scene(volume=volume, transfer=transfer, meshes=figure4_props(volume),
                       lights=[hsw.Light((0.3, 0.3, 1.0))])
@@ -69,7 +49,7 @@ def _small_scene(**kwargs) -> tuple[hsw.Scene, hsw.Camera]:
     volume = head_phantom((40, 40, 32), spacing=(4, 4, 4.5))
     scene = hsw.Scene(volume=volume, transfer=hsw.TransferFunction.ct_skin(0.4), meshes=figure4_props(volume),
                       lights=[hsw.Light((0.5, -1, 0.7))], **kwargs)
-    c, _ = _box_centre_size(volume)
+    c, _ = box_centre_size(volume)
     return scene, orbit_camera(c, 500.0, (0.6, -1.0, 0.45), True, 120, 260.0)
 
 
@@ -96,7 +76,7 @@ def test_a_prop_moving_in_depth_changes_nothing_else(with_volume, perspective, s
     # changed by up to 0.27-0.71 (of about 1). Now only the intermediate image's extent may change, by whole pixels.
     if with_volume:
         scene, _ = _small_scene()
-        centre, _ = _box_centre_size(scene.volume)
+        centre, _ = box_centre_size(scene.volume)
     else:
         centre = np.zeros(3)
         scene = hsw.Scene(meshes=[shapes.uv_sphere(centre, 60, (0.9, 0.1, 0.1, 1), smooth=False),
@@ -125,7 +105,7 @@ def test_regions_of_a_frame_render_its_pixels(perspective, sampling_rate):
     # differs (at most 2.8e-6 measured). Before regions knew their frame, each took its own automatic sampling rate
     # (in perspective, probed at its own corners) and the tiles differed by up to 0.40 at the props' edges.
     scene, _ = _small_scene()
-    centre, _ = _box_centre_size(scene.volume)
+    centre, _ = box_centre_size(scene.volume)
     camera = orbit_camera(centre, 500.0, (0.6, -1.0, 0.45), perspective, 90, 260.0)
     whole = hsw.render(scene, camera, sampling_rate=sampling_rate)
     assert whole[..., 3].mean() > 0.1
@@ -155,7 +135,7 @@ def test_kept_buffers_leave_nothing_behind_as_frame_sizes_change():
     from hybrid_shearwarp.core.render import release_render_buffers
 
     scene, _ = _small_scene(cutting_planes=[hsw.CuttingPlane((0, 0, 0), (0.3, -1, 0.2), show=True)])
-    c, _ = _box_centre_size(scene.volume)
+    c, _ = box_centre_size(scene.volume)
     cameras = [orbit_camera(c, 500.0, d, perspective, size, 260.0)
                for d, perspective, size in (((0.6, -1.0, 0.45), True, 140), ((1.0, 0.1, 0.2), False, 48),
                                             ((0.2, -1.0, -0.3), True, 160), ((0.1, 0.3, 1.0), False, 72))]
@@ -316,7 +296,7 @@ def test_opacity_threshold_bounds_node_counts():
 
 def test_props_outside_the_volume_render_in_order():
     volume = head_phantom((32, 32, 28), spacing=(4, 4, 4))
-    c, size = _box_centre_size(volume)
+    c, size = box_centre_size(volume)
     far = shapes.uv_sphere(c + (90, 400, 40), 60, (0.2, 0.9, 0.2, 1.0))  # far behind, as large as the head
     near = shapes.quad(c + (0, -150, 0), (150, 0, 0), (0, 0, 150), (1, 1, 1, 0.3), lit=False)  # in front
     scene = hsw.Scene(volume=volume, transfer=hsw.TransferFunction.ct_skin(0.4), meshes=[far, near])
@@ -444,7 +424,7 @@ def test_props_stay_sharp_when_a_small_volume_is_magnified():
 
 def test_cutting_plane_removes_the_outer_side():
     volume = head_phantom((40, 40, 32), spacing=(4, 4, 4.5))
-    c, _ = _box_centre_size(volume)
+    c, _ = box_centre_size(volume)
     transfer = hsw.TransferFunction.ct_skin(0.5)
     camera = orbit_camera(c, 600.0, (0.0, -1.0, 0.2), False, 96, 240.0)
     whole = hsw.render(hsw.Scene(volume=volume, transfer=transfer), camera)

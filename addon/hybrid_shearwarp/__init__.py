@@ -6,13 +6,20 @@ Importing the package never needs ``bpy``; ``register()`` / ``unregister()`` loa
 from __future__ import annotations
 
 from .core.io import load_volume
-from .core.render import DEPTH_NONE, RenderCancelled, render, render_reference, render_with_depth
+from .core.render import (
+    DEPTH_NONE,
+    RenderCancelled,
+    render,
+    render_reference,
+    render_reference_with_depth,
+    render_with_depth,
+)
 from .core.scene import Camera, CuttingPlane, Light, Material, Mesh, Scene, Texture, TransferFunction, Volume
 
 __all__ = [
     "DEPTH_NONE", "Camera", "CuttingPlane", "Light", "Material", "Mesh", "RenderCancelled", "Scene", "Texture",
-    "TransferFunction", "Volume", "load_volume", "register", "render", "render_reference", "render_with_depth",
-    "unregister",
+    "TransferFunction", "Volume", "load_volume", "register", "render", "render_reference",
+    "render_reference_with_depth", "render_with_depth", "unregister",
 ]
 
 

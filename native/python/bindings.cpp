@@ -270,7 +270,10 @@ PYBIND11_MODULE(_core, m) {
                 py::gil_scoped_release release;
                 image = render_reference(scene, settings, step);
             }
-            return to_numpy(std::move(image));
+            py::object depth = py::none();
+            if (settings.depth)
+                depth = py::array_t<float>({image.height, image.width}, image.depth.data());  // a copy
+            return py::make_tuple(to_numpy(std::move(image)), depth);
         },
         py::arg("scene"), py::arg("settings"), py::arg("step"));
 }

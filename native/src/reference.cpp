@@ -165,6 +165,7 @@ Image render_reference(const SceneData& scene, const RenderSettings& settings, d
     }
     const float max_opacity = static_cast<float>(settings.max_ray_opacity);
     Image out(scene.width, scene.height);
+    if (settings.depth) out.depth.assign(static_cast<std::size_t>(out.width) * out.height, kNoDepth);
     workers.parallel_for(static_cast<std::size_t>(out.height), [&](std::size_t py, int) {
         std::vector<Hit> hits;
         for (int px = 0; px < out.width; ++px) {
@@ -207,6 +208,8 @@ Image render_reference(const SceneData& scene, const RenderSettings& settings, d
                 }
             }
             Float4 acc{0, 0, 0, 0};
+            // With depth: the ray parameter where acc first reaches kDepthOpacity (infinite: not yet).
+            double half_t = std::numeric_limits<double>::infinity();
             auto piece = [&](double a, double b) {
                 a = std::max(a, t0), b = std::min(b, t1);
                 if (!(b > a) || acc[3] >= max_opacity) return;
@@ -218,7 +221,14 @@ Image render_reference(const SceneData& scene, const RenderSettings& settings, d
                 float corrected = alpha >= 1 ? 1.0f
                                              : static_cast<float>(-std::expm1((b - a) / prep.unit_length *
                                                                               std::log1p(-double(alpha))));
+                const double before = acc[3];
                 composite_over(acc, s * splat(corrected / alpha));
+                if (acc[3] >= kDepthOpacity && before < kDepthOpacity) {
+                    // The piece absorbs evenly along its length: where the transmittance halves.
+                    const double after = std::min(double(acc[3]), 1.0 - 1e-12);
+                    half_t = a + (b - a) * std::log((1.0 - kDepthOpacity) / (1.0 - before)) /
+                                     std::log((1.0 - after) / (1.0 - before));
+                }
             };
             std::size_t h = 0;
             auto fragments_until = [&](double t_end, double& t) {
@@ -228,7 +238,9 @@ Image render_reference(const SceneData& scene, const RenderSettings& settings, d
                         t = hits[h].t;
                     }
                     const ZNode& n = hits[h].fragment;
+                    const float before = acc[3];
                     composite_over(acc, Float4{n.r, n.g, n.b, n.a});
+                    if (acc[3] >= kDepthOpacity && before < kDepthOpacity) half_t = hits[h].t;
                 }
             };
             double t = -std::numeric_limits<double>::infinity();
@@ -246,6 +258,9 @@ Image render_reference(const SceneData& scene, const RenderSettings& settings, d
             fragments_until(std::numeric_limits<double>::infinity(), t);
             float* dst = out.row(static_cast<int>(py)) + 4 * px;
             for (int ch = 0; ch < 4; ++ch) dst[ch] = acc[ch];
+            if (settings.depth && half_t < std::numeric_limits<double>::infinity())
+                out.depth[py * static_cast<std::size_t>(out.width) + px] =
+                    static_cast<float>(dot(origin + dir * half_t - view.eye, view.forward));
         }
     });
     return out;

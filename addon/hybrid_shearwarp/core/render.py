@@ -265,17 +265,46 @@ def render_reference(scene: Scene, camera: Camera, step: float | None = None, *,
     """Brute-force ray casting of the same model: trilinear samples every ``step`` world units (default a quarter
     of the smallest voxel spacing) and exact ray-triangle intersections, ``antialiasing`` x ``antialiasing`` rays
     per pixel as in ``render``. Slow; the truth for tests."""
+    image, _ = _render_reference(scene, camera, step, antialiasing, settings, depth=False)
+    return image
+
+
+def render_reference_with_depth(scene: Scene, camera: Camera, step: float | None = None, *, antialiasing: int = 1,
+                                **settings: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``render_reference``'s image and the depth ``render_with_depth`` stands for: along each ray, where the
+    accumulated opacity first reaches one half (within a step, placed where its even absorption makes it so; at a
+    polygon exactly)."""
+    image, depth = _render_reference(scene, camera, step, antialiasing, settings, depth=True)
+    assert depth is not None
+    return image, depth
+
+
+def _render_reference(scene: Scene, camera: Camera, step: float | None, antialiasing: int, settings: dict[str, Any],
+                      depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
     settings.setdefault("max_ray_opacity", 1.0)
     native_settings = _settings(settings)
+    native_settings.depth = depth
     samples = _antialiasing(antialiasing)
     if step is not None:
         step = float(step)
         if not math.isfinite(step) or step <= 0:
             raise ValueError(f"step must be a positive length, got {step!r}")
 
-    def render_camera(camera: Camera) -> np.ndarray:
-        return _core.render_reference(_native_scene(scene, camera), native_settings, step or 0.0)
+    def render_camera(camera: Camera) -> tuple[np.ndarray, np.ndarray | None]:
+        image, image_depth = _core.render_reference(_native_scene(scene, camera), native_settings, step or 0.0)
+        return image, image_depth
 
     if samples == 1:
         return render_camera(camera)
-    return _tiled(camera, samples, lambda tile: _box_filtered(render_camera(tile.supersampled(samples)), samples))
+
+    def render_tile(tile: Camera) -> np.ndarray:
+        image, tile_depth = render_camera(tile.supersampled(samples))
+        image = _box_filtered(image, samples)
+        if tile_depth is None:
+            return image
+        height, width = image.shape[:2]
+        nearest = tile_depth.reshape(height, samples, width, samples).min(axis=(1, 3))
+        return np.concatenate([image, nearest[..., None]], axis=2)
+
+    tiled = _tiled(camera, samples, render_tile, 5 if depth else 4)
+    return (np.ascontiguousarray(tiled[..., :4]), np.ascontiguousarray(tiled[..., 4])) if depth else (tiled, None)
