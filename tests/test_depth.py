@@ -160,3 +160,17 @@ def test_depth_agrees_with_the_reference(perspective, transfer, props):
         error = np.abs(depth[both] - reference[both]) / 4.0
         assert np.median(error) <= 0.25 and np.percentile(error, 90) <= 1.5, (direction, np.median(error))
         assert ((depth < hsw.DEPTH_NONE) != (reference < hsw.DEPTH_NONE)).mean() <= 0.03
+
+
+def test_depth_does_not_depend_on_the_thread_count():
+    """Like the image, bit for bit: each pixel's depth comes from its own samples whatever the blocks' split."""
+    volume = head_phantom((48, 52, 40), spacing=(4.0, 3.6, 4.5))
+    scene = hsw.Scene(volume=volume, transfer=hsw.TransferFunction.ct_skin(0.4), meshes=figure4_props(volume),
+                      lights=[hsw.Light((0.3, 0.3, 1.0))])
+    centre, _ = box_centre_size(volume)
+    for perspective in (False, True):
+        camera = orbit_camera(centre, 600.0, (0.4, -1.0, 0.5), perspective, 160, 300.0)
+        for antialiasing in (1, 2):
+            one, two = (hsw.render_with_depth(scene, camera, threads=t, antialiasing=antialiasing) for t in (1, 2))
+            np.testing.assert_array_equal(one[1], two[1])
+            np.testing.assert_array_equal(one[0], two[0])
