@@ -131,7 +131,7 @@ def render_with_depth(scene: Scene, camera: Camera, *, stats: dict[str, Any] | N
     distance along the camera's view direction to where its accumulated opacity first reaches one half (at a
     polygon exactly; inside the volume where the slice's samples, absorbing evenly over the stretch of ray they stand
     for, reach it), the nearest of its samples when anti-aliased;
-    ``DEPTH_NONE`` (1e10, Blender's background) where it never does."""
+    ``DEPTH_NONE`` (1e10, what Cycles writes for the background) where it never does."""
     image, depth = _render(scene, camera, stats, antialiasing, settings, True, progress, cancelled)
     assert depth is not None
     return image, depth
@@ -158,13 +158,12 @@ def _render(scene: Scene, camera: Camera, stats: dict[str, Any] | None, antialia
 
     def render_tile(tile: Camera) -> np.ndarray:
         tile_stats.append({})
-        image, tile_depth = _render_native(scene, tile, native_settings, tile_stats[-1])
-        return image if tile_depth is None else np.concatenate([image, tile_depth[..., None]], axis=2)
+        return _stacked(*_render_native(scene, tile, native_settings, tile_stats[-1]))
 
     tiled = _tiled(camera, samples, render_tile, 5 if depth else 4, progress, cancelled)
     if stats is not None:
         stats.update(_merged_stats(tile_stats), antialiasing=float(samples), tiles=float(len(tile_stats)))
-    return (np.ascontiguousarray(tiled[..., :4]), np.ascontiguousarray(tiled[..., 4])) if depth else (tiled, None)
+    return _unstacked(tiled)
 
 
 def _render_native(scene: Scene, camera: Camera, native_settings: _core.RenderSettings,
@@ -201,6 +200,18 @@ def _tiled(camera: Camera, samples: int, render_tile: Callable[[Camera], np.ndar
         if progress is not None:
             progress((done + 1) / len(corners))
     return image
+
+
+def _stacked(image: np.ndarray, depth: np.ndarray | None) -> np.ndarray:
+    """A tile's image with its depth, if any, as a fifth channel (what _tiled puts together)."""
+    return image if depth is None else np.concatenate([image, depth[..., None]], axis=2)
+
+
+def _unstacked(tiled: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """The image and the depth (None without) of tiles put together from _stacked ones."""
+    if tiled.shape[2] == 4:
+        return tiled, None
+    return np.ascontiguousarray(tiled[..., :4]), np.ascontiguousarray(tiled[..., 4])
 
 
 def _tile_size(width: int, height: int, samples: int) -> tuple[int, int]:
@@ -291,20 +302,16 @@ def _render_reference(scene: Scene, camera: Camera, step: float | None, antialia
             raise ValueError(f"step must be a positive length, got {step!r}")
 
     def render_camera(camera: Camera) -> tuple[np.ndarray, np.ndarray | None]:
-        image, image_depth = _core.render_reference(_native_scene(scene, camera), native_settings, step or 0.0)
-        return image, image_depth
+        return _core.render_reference(_native_scene(scene, camera), native_settings, step or 0.0)
 
     if samples == 1:
         return render_camera(camera)
 
     def render_tile(tile: Camera) -> np.ndarray:
-        image, tile_depth = render_camera(tile.supersampled(samples))
+        image, fine_depth = render_camera(tile.supersampled(samples))
         image = _box_filtered(image, samples)
-        if tile_depth is None:
-            return image
         height, width = image.shape[:2]
-        nearest = tile_depth.reshape(height, samples, width, samples).min(axis=(1, 3))
-        return np.concatenate([image, nearest[..., None]], axis=2)
+        nearest = None if fine_depth is None else fine_depth.reshape(height, samples, width, samples).min(axis=(1, 3))
+        return _stacked(image, nearest)
 
-    tiled = _tiled(camera, samples, render_tile, 5 if depth else 4)
-    return (np.ascontiguousarray(tiled[..., :4]), np.ascontiguousarray(tiled[..., 4])) if depth else (tiled, None)
+    return _unstacked(_tiled(camera, samples, render_tile, 5 if depth else 4))
