@@ -18,6 +18,7 @@ from addon_helpers import file_pixels, render_still
 from hybrid_shearwarp.blender import importer
 from hybrid_shearwarp.blender.export import export_scene
 from hybrid_shearwarp.blender.transfer import transfer_from_settings
+from hybrid_shearwarp.blender.volumes import VolumeFacts
 from hybrid_shearwarp.core.io import read_volume_arrays
 from hybrid_shearwarp.core.phantom import head_phantom_array
 from hybrid_shearwarp.ui.panels import draw_import_menu
@@ -210,7 +211,7 @@ def test_arrays_made_in_code_take_a_preset_or_custom_points(empty_blender, tmp_p
         assert imported.transfer_preset == preset
     obj = bpy.data.objects["made"]
     settings = obj.hybrid_shearwarp.volume
-    rendered = transfer_from_settings(settings, (0.0, 23.0), obj.name)
+    rendered = transfer_from_settings(settings, VolumeFacts((0.0, 23.0)), obj.name)
     np.testing.assert_allclose(rendered.points, custom.points, rtol=1e-7)  # Blender keeps float32
     with pytest.raises(ValueError, match="only the add-on's presets carry a gradient-opacity table"):
         importer.set_transfer(settings, hsw.TransferFunction(custom.points, gradient_opacity=[(0, 0), (5, 1)]))

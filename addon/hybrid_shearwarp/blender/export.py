@@ -38,7 +38,7 @@ from .errors import SceneError
 from .materials import world_color
 from .meshes import MeshCollector, TriangleMesh, triangulate, with_attributes
 from .transfer import transfer_from_settings
-from .volumes import dense_grid_of
+from .volumes import dense_grid_of, volume_facts
 
 
 @dataclass(frozen=True)
@@ -333,8 +333,8 @@ def _read_volume(name: str, instance: Any, warnings: list[str]) -> _ExportedVolu
         warnings.append(f"Volume object '{name}': grid '{grid_name}' is one voxel thick along {' and '.join(flat)}"
                         " (its active voxels): a volume spans its voxel centres, so it has no depth there and"
                         " renders invisible")
-    return _ExportedVolume(name, volume, transfer_from_settings(settings, dense.value_range, name),
-                           settings.shading)
+    facts = volume_facts(instance.object, grid_name, dense, matrix_world)
+    return _ExportedVolume(name, volume, transfer_from_settings(settings, facts, name, warnings), settings.shading)
 
 
 def _cutting_plane(name: str, settings: Any, matrix_world: np.ndarray) -> CuttingPlane:

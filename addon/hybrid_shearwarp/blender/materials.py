@@ -144,14 +144,14 @@ def world_color(world: Any) -> tuple[float, float, float]:
     return (r, g, b)
 
 
-def _output_node(tree: Any) -> Any:
+def output_node(tree: Any) -> Any:
     """The node tree's active output node (for all renderers, else Cycles', else EEVEE's), or None."""
     return next((output for output in map(tree.get_output_node, _OUTPUT_TARGETS) if output is not None), None)
 
 
 def _surface_shader(owner: Any) -> Any:
     tree = owner.node_tree
-    output = _output_node(tree) if tree is not None else None
+    output = output_node(tree) if tree is not None else None
     if output is None:
         return None
     surface = output.inputs.get("Surface")
@@ -161,24 +161,29 @@ def _surface_shader(owner: Any) -> Any:
 def _volume_only(material: Any) -> bool:
     """Whether the material's output takes a Volume shader and no Surface shader."""
     tree = material.node_tree
-    output = _output_node(tree) if tree is not None else None
+    output = output_node(tree) if tree is not None else None
     if output is None or "Volume" not in output.inputs:
         return False
     return _source_node(output.inputs["Volume"]) is not None and _source_node(output.inputs["Surface"]) is None
 
 
-def _linked_output(socket: Any) -> tuple[Any, str] | None:
-    """The node feeding ``socket`` and the name of its output, looking through reroutes; None when unlinked or
-    muted."""
+def source_output(socket: Any) -> tuple[Any, Any] | None:
+    """The node feeding ``socket`` and its output socket, looking through reroutes; None when unlinked or muted."""
     while socket.is_linked:
         link = socket.links[0]
         if link.is_muted:
             return None
         node = link.from_node
         if node.bl_idname != "NodeReroute":
-            return node, link.from_socket.name
+            return node, link.from_socket
         socket = node.inputs[0]
     return None
+
+
+def _linked_output(socket: Any) -> tuple[Any, str] | None:
+    """The node feeding ``socket`` and the name of its output (see source_output)."""
+    source = source_output(socket)
+    return (source[0], source[1].name) if source is not None else None
 
 
 def _source_node(socket: Any) -> Any:
@@ -250,7 +255,7 @@ def _texture(node: Any, alpha: bool = False) -> ImageTexture | None:
 def _feeds_output(node: Any, output: str) -> bool:
     """Whether the node's output reaches the material's output through unmuted links (Blender treats a link to a
     node that reaches nothing as no link)."""
-    target = _output_node(node.id_data)
+    target = output_node(node.id_data)
     if target is None:
         return False
     feeding, pending = {target.as_pointer()}, [target]

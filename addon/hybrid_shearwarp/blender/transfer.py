@@ -7,7 +7,8 @@ from typing import Any
 from ..core import presets
 from ..core.scene import TransferFunction
 from .errors import SceneError
-from .volumes import value_range_of
+from .volume_material import material_transfer
+from .volumes import VolumeFacts, volume_facts_of
 
 # Presets defined in absolute units (Hounsfield, 8-bit density) ignore the grid's value range.
 _ABSOLUTE_PRESETS = {
@@ -18,11 +19,12 @@ _ABSOLUTE_PRESETS = {
 }
 
 
-def transfer_from_settings(settings: Any, value_range: tuple[float, float],
-                           object_name: str) -> TransferFunction:
-    """``settings`` is a ``HybridShearWarpVolumeSettings``; ``value_range`` the grid's (min, max)."""
+def transfer_from_settings(settings: Any, facts: VolumeFacts, object_name: str,
+                           warnings: list[str] | None = None) -> TransferFunction:
+    """``settings`` is a ``HybridShearWarpVolumeSettings``; ``facts`` what the rendered grid and its object give
+    (the From Material preset adds its notes to ``warnings``)."""
     try:
-        transfer = _preset_transfer(settings, value_range, object_name)
+        transfer = _preset_transfer(settings, facts, object_name, warnings if warnings is not None else [])
         if settings.opacity_scale != 1.0:
             transfer = presets.scale_opacity(transfer, settings.opacity_scale)
         if settings.use_gradient_opacity:
@@ -32,9 +34,12 @@ def transfer_from_settings(settings: Any, value_range: tuple[float, float],
     return transfer
 
 
-def _preset_transfer(settings: Any, value_range: tuple[float, float], object_name: str) -> TransferFunction:
+def _preset_transfer(settings: Any, facts: VolumeFacts, object_name: str, warnings: list[str]) -> TransferFunction:
     """The chosen preset before opacity scaling and the gradient override."""
-    preset = settings.transfer_preset
+    preset, value_range = settings.transfer_preset, facts.value_range
+    if preset == "MATERIAL":
+        return material_transfer(facts.material, facts.grid_name, facts.grid_names, value_range, facts.unit_length,
+                                 object_name, warnings)
     if preset == "FIT":
         return TransferFunction.fit(*value_range)
     if preset == "MR":
@@ -58,11 +63,11 @@ def _custom_points(settings: Any, object_name: str) -> TransferFunction:
     return TransferFunction(points)
 
 
-def copy_preset_to_points(settings: Any, value_range: tuple[float, float], object_name: str) -> None:
+def copy_preset_to_points(settings: Any, facts: VolumeFacts, object_name: str) -> None:
     """Replace the editable points with the current preset's and switch to Custom Points, so that a preset can
     be edited. A preset's gradient ramp carries over into the gradient-opacity settings."""
     try:
-        transfer = _preset_transfer(settings, value_range, object_name)
+        transfer = _preset_transfer(settings, facts, object_name, [])
     except ValueError as exc:
         raise SceneError(f"Volume object '{object_name}': invalid transfer function: {exc}") from None
     settings.points.clear()
@@ -116,4 +121,4 @@ def remove_point(settings: Any) -> None:
 def copy_object_preset_to_points(depsgraph: Any, obj: Any) -> None:
     """``copy_preset_to_points`` for the volume ``obj`` renders, with its grid's value range."""
     settings = obj.hybrid_shearwarp.volume
-    copy_preset_to_points(settings, value_range_of(depsgraph, obj), obj.name)
+    copy_preset_to_points(settings, volume_facts_of(depsgraph, obj), obj.name)

@@ -233,12 +233,35 @@ def _read_evaluated_grids(grids: Any, name: str, object_name: str) -> DenseGrid 
         return read_dense_grid(path, name, object_name)
 
 
-def value_range_of(depsgraph: Any, obj: Any) -> tuple[float, float]:
-    """The (min, max) of the grid that ``obj`` (a Volume object, or one whose geometry nodes make a volume)
-    renders; (0, 1) for an empty grid."""
+@dataclass(frozen=True)
+class VolumeFacts:
+    """What a transfer-function preset may read besides the object's settings: the rendered grid's value range,
+    and for From Material the grid's name, the object's grids and material, and the smallest voxel spacing."""
+
+    value_range: tuple[float, float]
+    grid_name: str = DEFAULT_GRID_NAME
+    grid_names: tuple[str, ...] = ()
+    unit_length: float = 1.0  # world units
+    material: Any = None
+
+
+def volume_facts(obj: Any, grid_name: str, dense: DenseGrid | None, matrix_world: np.ndarray) -> VolumeFacts:
+    """The facts of the evaluated Volume object ``obj`` (or volume instance) rendering ``dense`` (None: empty)."""
+    slots = obj.material_slots
+    material = slots[0].material if len(slots) else None
+    grid_names = tuple(grid.name for grid in obj.data.grids)
+    if dense is None:
+        return VolumeFacts((0.0, 1.0), grid_name, grid_names, 1.0, material)
+    spacing = np.linalg.norm((matrix_world @ dense.index_to_object)[:3, :3], axis=0)
+    return VolumeFacts(dense.value_range, grid_name, grid_names, float(spacing.min()), material)
+
+
+def volume_facts_of(depsgraph: Any, obj: Any) -> VolumeFacts:
+    """The facts of what ``obj`` (a Volume object, or one whose geometry nodes make a volume) renders; the
+    value range (0, 1) for an empty grid."""
     settings = obj.hybrid_shearwarp.volume
     for instance in depsgraph.object_instances:
         if instance.object.type == "VOLUME" and instance.object.original == obj:
-            _, dense = dense_grid_of(instance.object, instance.is_instance, settings.grid_name, obj.name)
-            return dense.value_range if dense is not None else (0.0, 1.0)
+            grid_name, dense = dense_grid_of(instance.object, instance.is_instance, settings.grid_name, obj.name)
+            return volume_facts(instance.object, grid_name, dense, np.array(instance.matrix_world))
     raise SceneError(f"Object '{obj.name}' has no volume to take a value range from")

@@ -68,6 +68,10 @@ class OBJECT_PT_hybrid_shearwarp_volume(_EnginePanel, bpy.types.Panel):
         if settings.transfer_preset == "WINDOW_LEVEL":
             layout.prop(settings, "window_width")
             layout.prop(settings, "window_level")
+        elif settings.transfer_preset == "MATERIAL":
+            material = context.object.active_material
+            layout.label(text=f"Material: {material.name}" if material else "No material: Blender's default volume",
+                         icon="MATERIAL")
         layout.prop(settings, "opacity_scale")
         layout.prop(settings, "use_gradient_opacity")
         column = layout.column(align=True)

@@ -28,6 +28,9 @@ TRANSFER_PRESETS = [
     ("MR", "MR", "A ramp over the grid's value range, for MR and other unit-less intensities"),
     ("VOLPACK_BRAIN", "VolPack Brain", "VolPack's example classification (8-bit density times gradient)"),
     ("WINDOW_LEVEL", "CT Window/Level", "A grey ramp over a CT display window"),
+    ("MATERIAL", "From Material", "The object's volume material as EEVEE and Cycles render it: its Principled Volume,"
+     " Volume Scatter or Volume Absorption, driven by the grid through Attribute, Color Ramp, Map Range and Math"
+     " nodes"),
     ("CUSTOM", "Custom Points", "The editable colour and opacity points below"),
 ]
 
