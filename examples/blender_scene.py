@@ -118,7 +118,7 @@ def build_demo_scene(folder: str, width: int = 64, height: int = 48,
     write_vdb(vdb_path, blob_density())
     volume_data = bpy.data.volumes.new("Blob")
     volume_data.filepath = vdb_path
-    volume_material = bpy.data.materials.new("Blob Volume")  # for Cycles; the hybrid engine ignores it
+    volume_material = bpy.data.materials.new("Blob Volume")  # Cycles'; ours reads it with From Material
     volume_material.node_tree.nodes.remove(volume_material.node_tree.nodes["Principled BSDF"])
     principled_volume = volume_material.node_tree.nodes.new("ShaderNodeVolumePrincipled")
     output = volume_material.node_tree.get_output_node("ALL")

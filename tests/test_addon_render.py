@@ -434,3 +434,64 @@ def test_stereo_3d_with_a_render_border_renders_each_eye_s_region(demo, tmp_path
     for eye, region in zip(whole, _stereo_render(scene, tmp_path / "border.exr"), strict=True):
         # Measured: at most 3.8e-6 apart (the region's own projection and warp, rounded).
         np.testing.assert_allclose(region, eye[12:36, 16:48], atol=1e-5)
+
+
+def _holdout_material():
+    material = bpy.data.materials.new("Matte")
+    tree = material.node_tree
+    tree.nodes.remove(tree.nodes["Principled BSDF"])
+    holdout = tree.nodes.new("ShaderNodeHoldout")
+    tree.links.new(holdout.outputs[0], tree.get_output_node("ALL").inputs["Surface"])
+    return material
+
+
+@pytest.mark.parametrize("how", ["object", "collection", "material"])
+def test_holdout_objects_leave_a_transparent_hole_even_over_the_world(demo, blender_scene, how):
+    """As Cycles does: the red sphere in front of everything, held out, leaves its pixels at zero alpha and
+    colour, with Film > Transparent and without (then the world colour shows everywhere else)."""
+    if how == "object":
+        demo.sphere.is_holdout = True
+    elif how == "collection":
+        collection = bpy.data.collections.new("Mattes")
+        demo.scene.collection.children.link(collection)
+        demo.scene.collection.objects.unlink(demo.sphere)
+        collection.objects.link(demo.sphere)
+        bpy.context.view_layer.layer_collection.children["Mattes"].holdout = True
+    else:
+        demo.sphere.data.materials.clear()
+        demo.sphere.data.materials.append(_holdout_material())
+    exported = export_scene(bpy.context.evaluated_depsgraph_get())
+    assert [m.holdout for m in exported.scene.meshes].count(True) == 1 and exported.warnings == []
+    x, y = _pixel(demo, blender_scene, blender_scene.SPHERE_CENTRE)
+    plane_only = _pixel(demo, blender_scene, (1.6, 0.0, 1.5))
+    bpy.ops.hybrid_shearwarp.render_image()
+    transparent = image_pixels()
+    np.testing.assert_allclose(transparent[y, x], 0.0, atol=1e-6)
+    assert transparent[plane_only[1], plane_only[0], 3] == pytest.approx(blender_scene.PLANE_ALPHA, abs=0.02)
+
+    world = bpy.data.worlds.new("World")
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.2, 0.4, 0.1, 1.0)
+    demo.scene.world, demo.scene.render.film_transparent = world, False
+    bpy.ops.hybrid_shearwarp.render_image()
+    over_world = image_pixels()
+    np.testing.assert_allclose(over_world[y, x], 0.0, atol=1e-6)
+    np.testing.assert_allclose(over_world[0, 0], (0.2, 0.4, 0.1, 1.0), atol=1e-6)
+    # Where the sphere covers part of a pixel, the world fills only the rest: alpha is 1 less its coverage.
+    passes = hsw.render_passes(exported.scene, exported.camera, **exported.settings)
+    np.testing.assert_allclose(over_world[..., 3], 1.0 - passes.holdout, atol=1e-6)
+
+
+def test_a_held_out_volume_hides_what_lies_behind_it_and_adds_nothing(demo, blender_scene):
+    demo.volume.is_holdout = True
+    exported = export_scene(bpy.context.evaluated_depsgraph_get())
+    assert exported.scene.volume_holdout
+    bpy.ops.hybrid_shearwarp.render_image()
+    held = image_pixels()
+    demo.volume.is_holdout = False
+    bpy.ops.hybrid_shearwarp.render_image()
+    whole = image_pixels()
+    x, y = _pixel(demo, blender_scene, (-0.4, 0.0, -0.3))  # the plane inside the blob
+    # The plane's colour in front of the blob's back half stays, its alpha too; the blob's own is gone.
+    assert held[y, x, 3] < whole[y, x, 3] - 0.2
+    x, y = _pixel(demo, blender_scene, blender_scene.SPHERE_CENTRE)  # the sphere, in front of it all
+    np.testing.assert_allclose(held[y, x], whole[y, x], atol=1e-6)

@@ -195,3 +195,60 @@ def test_a_material_transfer_copies_to_points_and_renders_as_its_opacity_says(de
         length = (n - 1) * SPACING  # a volume spans its voxel centres
         # Measured 4.5e-5 and 1.3e-6 off (the simplified points' 1e-3 bounds what the sampling may add).
         assert image_pixels()[24, 32, 3] == pytest.approx(1 - math.exp(-density * 0.5 * length), abs=2e-3)
+
+
+def test_muted_nodes_loops_and_unused_sockets_are_read_as_blender_reads_them(demo):
+    tree, principled = _volume_material(demo.volume)
+    principled.inputs["Density Attribute"].default_value = ""
+    principled.inputs["Density"].default_value = 5.0
+    value = tree.nodes.new("ShaderNodeValue")  # muted, with no internal link: Density keeps its own 5
+    value.outputs[0].default_value, value.mute = 0.25, True
+    tree.links.new(value.outputs[0], principled.inputs["Density"])
+    np.testing.assert_allclose(_at(_export().scene.transfer, [0.0])[0, 3], 1 - math.exp(-5.0 * SPACING), atol=1e-6)
+
+    # Two Math nodes feeding each other: Blender marks a link of the loop invalid and ignores it.
+    first, second = tree.nodes.new("ShaderNodeMath"), tree.nodes.new("ShaderNodeMath")
+    first.inputs[1].default_value = second.inputs[1].default_value = 1.0
+    tree.links.new(first.outputs[0], second.inputs[0])
+    tree.links.new(second.outputs[0], first.inputs[0])
+    tree.links.new(second.outputs[0], principled.inputs["Density"])
+    assert np.isfinite(_export().scene.transfer.points).all()
+
+    # Map Range in Float mode keeps a Vector output that is not in use: a link from it counts for nothing.
+    map_range = tree.nodes.new("ShaderNodeMapRange")
+    tree.links.new(_by_id(map_range.outputs, "Vector"), principled.inputs["Density"])
+    np.testing.assert_allclose(_at(_export().scene.transfer, [0.0])[0, 3], 1 - math.exp(-5.0 * SPACING), atol=1e-6)
+
+    principled.mute = True  # a muted shader without an internal link: no volume, as in Blender
+    exported = _export()
+    assert np.all(np.array(exported.scene.transfer.points)[:, 4] == 0)
+    assert any("Volume shader 'Principled Volume' is muted, so the volume is invisible" in w
+               for w in exported.warnings)
+
+
+def test_map_range_interpolations_and_steps(demo):
+    tree, principled = _volume_material(demo.volume)
+    principled.inputs["Density Attribute"].default_value = ""
+    attribute = tree.nodes.new("ShaderNodeAttribute")
+    attribute.attribute_name = "density"
+    map_range = tree.nodes.new("ShaderNodeMapRange")
+    map_range.inputs["From Min"].default_value, map_range.inputs["From Max"].default_value = 0.8, 0.2  # falling
+    map_range.inputs["To Max"].default_value = 10.0
+    tree.links.new(attribute.outputs["Factor"], map_range.inputs["Value"])
+    tree.links.new(map_range.outputs["Result"], principled.inputs["Density"])
+    high = _export().scene.volume.value_range()[1]
+    values = np.linspace(0.0, high, 60)
+    t = np.clip((values - 0.2) / 0.6, 0, 1)
+    expected = {"SMOOTHSTEP": 1 - t * t * (3 - 2 * t), "SMOOTHERSTEP": 1 - t ** 3 * (t * (6 * t - 15) + 10),
+                "STEPPED": np.clip(np.floor((values - 0.8) / -0.6 * 5) / 4, 0, 1)}  # 4 steps, clamped
+    _by_id(map_range.inputs, "Steps").default_value = 4.0
+    for interpolation, factor in expected.items():
+        map_range.interpolation_type = interpolation
+        alpha = _at(_export().scene.transfer, values)[:, 3]
+        # Steps are sampled 257 times across the range and joined by straight lines: near a step, a sample apart.
+        near_step = np.zeros_like(values, bool)
+        if interpolation == "STEPPED":
+            for edge in 0.8 - 0.6 * np.arange(1, 5) / 5:
+                near_step |= np.abs(values - edge) < 2 * high / 256
+        np.testing.assert_allclose(alpha[~near_step], (1 - np.exp(-10 * factor * SPACING))[~near_step],
+                                   atol=TOLERANCE, err_msg=interpolation)

@@ -9,7 +9,9 @@ from .core.io import load_volume
 from .core.render import (
     DEPTH_NONE,
     RenderCancelled,
+    RenderPasses,
     render,
+    render_passes,
     render_reference,
     render_reference_with_depth,
     render_with_depth,
@@ -17,8 +19,8 @@ from .core.render import (
 from .core.scene import Camera, CuttingPlane, Light, Material, Mesh, Scene, Texture, TransferFunction, Volume
 
 __all__ = [
-    "DEPTH_NONE", "Camera", "CuttingPlane", "Light", "Material", "Mesh", "RenderCancelled", "Scene", "Texture",
-    "TransferFunction", "Volume", "load_volume", "register", "render", "render_reference",
+    "DEPTH_NONE", "Camera", "CuttingPlane", "Light", "Material", "Mesh", "RenderCancelled", "RenderPasses", "Scene",
+    "Texture", "TransferFunction", "Volume", "load_volume", "register", "render", "render_passes", "render_reference",
     "render_reference_with_depth", "render_with_depth", "unregister",
 ]
 

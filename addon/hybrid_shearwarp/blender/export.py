@@ -35,7 +35,7 @@ import numpy as np
 from ..core.linalg import determinant3, inverse_transpose3
 from ..core.scene import Camera, CuttingPlane, Light, Scene, TransferFunction, Volume, crop_projection
 from .errors import SceneError
-from .materials import world_color
+from .materials import is_holdout, world_color
 from .meshes import MeshCollector, TriangleMesh, triangulate, with_attributes
 from .transfer import transfer_from_settings
 from .volumes import dense_grid_of, volume_facts
@@ -91,19 +91,22 @@ class ExportedScene:
     volume_object: str | None = None
     warnings: list[str] = field(default_factory=list)
 
-    def composite(self, image: np.ndarray) -> np.ndarray:
-        """The renderer's premultiplied image over the background."""
+    def composite(self, image: np.ndarray, holdout: np.ndarray | None = None) -> np.ndarray:
+        """The renderer's premultiplied image over the background, which does not show where holdouts are seen
+        (``holdout``: their coverage, see ``render_passes``): there the image stays transparent, as in Cycles."""
         if self.background is None:
             return image
         # Channel by channel, each a single pass over the frame: broadcasting the (h, w, 1) uncovered part over the
         # channels ran numpy's inner loop once per pixel, 7-8 ms for 640x480 against 2.6 ms (the same values).
         pixels = image.reshape(-1, 4)
         uncovered = 1.0 - pixels[:, 3]
+        if holdout is not None:
+            uncovered = np.clip(uncovered - holdout.reshape(-1), 0.0, 1.0)
         out = np.empty_like(pixels)
         for channel, value in enumerate(np.asarray(self.background, np.float32)):
             np.multiply(uncovered, value, out=out[:, channel])
             out[:, channel] += pixels[:, channel]
-        out[:, 3] = 1.0
+        out[:, 3] = 1.0 if holdout is None else 1.0 - holdout.reshape(-1)
         return out.reshape(image.shape)
 
 
@@ -131,6 +134,9 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
     camera = export_camera(depsgraph, camera_object, layout)
     hidden = _render_hidden_test(scene) if depsgraph.mode == "VIEWPORT" else (lambda instance: False)
     collector = MeshCollector()
+    # Objects held out (Object Properties > Visibility > Holdout, a collection set to Holdout in the view layer, or
+    # Holdout shaders for all of their materials): mattes, whose colours are not read.
+    holdouts = MeshCollector()
     geometry: dict[int, TriangleMesh] = {}  # per mesh datablock
     triangulated: dict[tuple[int, tuple[str, ...], tuple[str, ...]], TriangleMesh] = {}  # and what is read of it
     # Per use of a triangulation (by an object, with its materials): the materials and the instances' matrices.
@@ -161,30 +167,38 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
                 if key[0] not in geometry:
                     geometry[key[0]] = triangulate(obj.data)
                 triangulated[key] = with_attributes(obj.data, geometry[key[0]], key[1], key[2])
+            held = owner.holdout_get(view_layer=depsgraph.view_layer) or bool(
+                materials and all(map(is_holdout, materials)))
             # Instances of one mesh with one set of materials are filed together, after the walk.
-            use = (key, owner.name, tuple(material.as_pointer() if material else 0 for material in materials))
+            use = (key, owner.name, tuple(material.as_pointer() if material else 0 for material in materials), held)
             uses.setdefault(use, (materials, []))[1].append(matrix_world)
         elif role == "VOLUME":
             volume_names.append(owner.name)
 
-    for (key, owner_name, _), (materials, matrices) in uses.items():
-        collector.add(owner_name, triangulated[key], np.stack(matrices), materials)
+    for (key, owner_name, _, held), (materials, matrices) in uses.items():
+        if held:
+            holdouts.add(owner_name, triangulated[key], np.stack(matrices), [])
+        else:
+            collector.add(owner_name, triangulated[key], np.stack(matrices), materials)
     warnings: list[str] = []
     volume = _export_volume(depsgraph, hidden, volume_names, warnings)
-    bounds = _scene_bounds(collector, volume.volume)
+    bounds = _scene_bounds((collector, holdouts), volume.volume)
     # Lights at energy 0 stay (dark, as in Blender): the renderer's headlight is for scenes without light objects.
     directional = [light.directional(bounds, warnings) for light in lights]
-    if volume.volume is None and collector.is_empty:
+    if volume.volume is None and collector.is_empty and holdouts.is_empty:
         warnings.append(f"Scene '{scene.name}': nothing to render (no visible meshes or volumes)")
     try:
         meshes = collector.meshes()
+        for matte in holdouts.meshes():
+            matte.holdout = True
+            meshes.append(matte)
     except ValueError as exc:  # more triangles in all than a renderer mesh takes
         raise SceneError(f"Scene '{scene.name}': the visible meshes together: {exc}; hide some, or lower their "
                          "modifiers' render levels") from None
     warnings += collector.warnings
     return ExportedScene(
-        scene=Scene(volume=volume.volume, transfer=volume.transfer, meshes=meshes,
-                    lights=directional, cutting_planes=list(planes.values()), shading=volume.shading),
+        scene=Scene(volume=volume.volume, transfer=volume.transfer, meshes=meshes, lights=directional,
+                    cutting_planes=list(planes.values()), shading=volume.shading, volume_holdout=volume.holdout),
         camera=camera,
         settings=_render_settings(scene),
         layout=layout,
@@ -291,6 +305,7 @@ class _ExportedVolume(NamedTuple):
     volume: Volume | None = None
     transfer: TransferFunction | None = None
     shading: bool = True
+    holdout: bool = False
 
 
 def _export_volume(depsgraph: Any, hidden: Callable[[Any], bool], names: list[str],
@@ -307,7 +322,8 @@ def _export_volume(depsgraph: Any, hidden: Callable[[Any], bool], names: list[st
     volume_instances = (i for i in _visible_instances(depsgraph, hidden) if _role(i) == "VOLUME")
     for index, instance in enumerate(volume_instances):
         if index == rank:
-            return _read_volume(name, instance, warnings)
+            exported = _read_volume(name, instance, warnings)
+            return exported._replace(holdout=instance.object.original.holdout_get(view_layer=depsgraph.view_layer))
     raise AssertionError("the depsgraph changed between two iterations")
 
 
@@ -349,8 +365,9 @@ def _cutting_plane(name: str, settings: Any, matrix_world: np.ndarray) -> Cuttin
         raise SceneError(f"Cutting plane '{name}': {exc} (is its scale zero?)") from None
 
 
-def _scene_bounds(collector: MeshCollector, volume: Volume | None) -> tuple[np.ndarray, np.ndarray]:
-    low, high = collector.bounds_min.copy(), collector.bounds_max.copy()
+def _scene_bounds(collectors: tuple[MeshCollector, ...], volume: Volume | None) -> tuple[np.ndarray, np.ndarray]:
+    low = np.min([c.bounds_min for c in collectors], axis=0)
+    high = np.max([c.bounds_max for c in collectors], axis=0)
     if volume is not None:
         nx, ny, nz = volume.shape
         corners = np.array([(i, j, k, 1.0) for i in (0, nx - 1) for j in (0, ny - 1) for k in (0, nz - 1)])

@@ -29,7 +29,7 @@ from ..core.scene import Material
 
 DEFAULT_SURFACE = (0.8, 0.8, 0.8, 1.0)  # what Blender renders for a face without a material
 GLASS_OPACITY = 0.1
-_OUTPUT_TARGETS = ("ALL", "CYCLES", "EEVEE")
+_OUTPUT_TARGETS = ("CYCLES", "EEVEE")  # each also finds an output for all renderers
 
 
 @dataclass(frozen=True)
@@ -95,12 +95,24 @@ def surface_color(material: Any) -> SurfaceColor:
                             finish=finish, note=note)
     if kind == "ShaderNodeBsdfTransparent":
         return SurfaceColor(_rgba(viewport, 0.0))
+    if kind == "ShaderNodeHoldout":  # an object all of whose materials are holdouts is held out (see is_holdout)
+        return SurfaceColor(_rgba(viewport, viewport[3]), note="its Holdout shader holds out only objects all of "
+                            "whose materials are Holdout shaders; with the object's other materials it renders in "
+                            "its viewport colour")
     if kind == "ShaderNodeEmission":
         rgb, attribute, image_node = _colour(shader.inputs["Color"], viewport)
         strength = (_constant(shader.inputs["Strength"]) or (1.0,))[0]
         return SurfaceColor(_rgba([max(0.0, c * strength) for c in rgb[:3]], 1.0), lit=False, attribute=attribute,
                             texture=_texture(image_node))
     return SurfaceColor(_rgba(viewport, viewport[3]))
+
+
+def is_holdout(material: Any) -> bool:
+    """Whether the material's surface is a Holdout shader."""
+    if material is None:
+        return False
+    shader = _surface_shader(material)
+    return shader is not None and shader.bl_idname == "ShaderNodeHoldout"
 
 
 # Blender's Principled defaults (Roughness 0.5, Specular IOR Level 0.5) give the renderer's default highlight.
@@ -145,7 +157,8 @@ def world_color(world: Any) -> tuple[float, float, float]:
 
 
 def output_node(tree: Any) -> Any:
-    """The node tree's active output node (for all renderers, else Cycles', else EEVEE's), or None."""
+    """The node tree's active output node that Cycles renders (its own, else one for all renderers), else EEVEE's,
+    or None."""
     return next((output for output in map(tree.get_output_node, _OUTPUT_TARGETS) if output is not None), None)
 
 
@@ -168,10 +181,11 @@ def _volume_only(material: Any) -> bool:
 
 
 def source_output(socket: Any) -> tuple[Any, Any] | None:
-    """The node feeding ``socket`` and its output socket, looking through reroutes; None when unlinked or muted."""
+    """The node feeding ``socket`` and its output socket, looking through reroutes; None when unlinked, or linked
+    as Blender ignores it (a muted or invalid link, as in a loop, or one to or from a socket not in use)."""
     while socket.is_linked:
         link = socket.links[0]
-        if link.is_muted:
+        if link.is_muted or not link.is_valid or not link.from_socket.enabled or not link.to_socket.enabled:
             return None
         node = link.from_node
         if node.bl_idname != "NodeReroute":

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.render import RenderCancelled, render, render_with_depth
+from ..core.render import RenderCancelled, render_passes
 from .errors import SceneError
 from .export import ExportedScene, Eye, export_camera, export_scene
 from .image import write_image
@@ -25,11 +25,12 @@ class RenderedFrame:
     image: np.ndarray  # the renderer's image of the rendered region: premultiplied RGBA, row 0 = top
     timings: dict[str, float] = field(default_factory=dict)
     depth: np.ndarray | None = None  # with it: the region's depth (render_with_depth), row 0 = top
+    holdout: np.ndarray | None = None  # with holdouts: their coverage (render_passes), row 0 = top
 
     @cached_property
     def region(self) -> np.ndarray:
         """The rendered region over the background (computed by the write-back, which it is part of)."""
-        return self.exported.composite(self.image)
+        return self.exported.composite(self.image, self.holdout)
 
     @property
     def output_image(self) -> np.ndarray:
@@ -60,26 +61,23 @@ def render_depsgraph(
         view = exported if eye is None else replace(
             exported, camera=export_camera(depsgraph, eye.camera_object, exported.layout, eye))
         stats: dict[str, Any] = {}
-        frame_depth = None
+
         def eye_progress(fraction: float, n: int = n) -> None:
             """The eye's share of the progress bar, tile by tile (a large anti-aliased image is tiled)."""
             progress(0.2 + 0.7 * (n + fraction) / len(eyes))
 
         try:
-            if depth:
-                image, frame_depth = render_with_depth(view.scene, view.camera, stats=stats, progress=eye_progress,
-                                                       cancelled=cancelled, **view.settings)
-            else:
-                image = render(view.scene, view.camera, stats=stats, progress=eye_progress, cancelled=cancelled,
-                               **view.settings)
+            passes = render_passes(view.scene, view.camera, depth=depth, stats=stats, progress=eye_progress,
+                                   cancelled=cancelled, **view.settings)
         except RenderCancelled:
             return None
         except ValueError as exc:
             raise SceneError(f"the renderer rejected the scene: {exc}") from None
         if stats.get("rays_lost") and _RAYS_LOST not in exported.warnings:
             exported.warnings.append(_RAYS_LOST)
-        frames.append(RenderedFrame(view, image, {"export": exported_seconds if n == 0 else 0.0,
-                                                  "render": time.perf_counter() - started}, frame_depth))
+        frames.append(RenderedFrame(view, passes.image, {"export": exported_seconds if n == 0 else 0.0,
+                                                         "render": time.perf_counter() - started},
+                                    passes.depth, passes.holdout))
         eye_progress(1.0)
     if cancelled():  # a tile of the native render cannot be interrupted; its result is dropped
         return None

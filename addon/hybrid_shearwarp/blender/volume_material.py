@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import bpy
 import numpy as np
 
 from ..core.scene import TransferFunction
@@ -24,8 +25,9 @@ SAMPLES = 257  # values across the grid's range at which the material is evaluat
 # Points the simplified transfer function may leave out: those it interpolates to within this, in colour and
 # opacity (0..1), from the points kept around them.
 SIMPLIFY_TOLERANCE = 1e-3
-# Blender's luminance of a colour read as a float (linear Rec. 709, its default scene-linear space).
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+# Blender's luminance of a colour read as a float, per working colour space of the file (Rec. 709 the default).
+LUMINANCE = {"Linear Rec.709": (0.2126, 0.7152, 0.0722), "Linear Rec.2020": (0.2627, 0.6780, 0.0593),
+             "ACEScg": (0.2722, 0.6741, 0.0537)}
 # What a Volume object without a material renders as in Blender: a Principled Volume at its defaults.
 DEFAULT_VOLUME = {"Color": (0.5, 0.5, 0.5), "Density": 1.0, "Density Attribute": "density",
                   "Absorption Color": (0.0, 0.0, 0.0)}
@@ -41,7 +43,11 @@ def material_transfer(material: Any, grid_name: str, grid_names: tuple[str, ...]
     low, high = value_range
     values = np.linspace(low, high, SAMPLES) if high > low else np.array([low, low + 1.0])
     evaluator = _Evaluator(values, grid_name, grid_names, object_name, material, warnings)
-    scattering, absorption, density = evaluator.volume_shader()
+    with np.errstate(all="ignore"):
+        scattering, absorption, density = evaluator.volume_shader()
+    if not (np.isfinite(scattering).all() and np.isfinite(absorption).all() and np.isfinite(density).all()):
+        raise evaluator.fail("its nodes give non-finite values (a division or power out of range) for some grid "
+                             "values")
     extinction = scattering + absorption
     strongest = np.max(extinction, axis=1, keepdims=True)
     # The colour where the density is 0 too (it is the shader's colour there, and a point fewer).
@@ -137,6 +143,9 @@ class _Evaluator:
         self.owner = (f"Volume object '{object_name}'" if material is None
                       else f"Volume object '{object_name}', material '{material.name}'")
         self.cache: dict[tuple[str, str], np.ndarray] = {}
+        self.visiting: set[str] = set()  # nodes being evaluated: one of them again is a loop
+        space = getattr(getattr(bpy.data, "colorspace", None), "working_space", "Linear Rec.709")
+        self.luminance = np.array(LUMINANCE.get(space, LUMINANCE["Linear Rec.709"]))
 
     def fail(self, what: str) -> SceneError:
         return SceneError(f"{self.owner}: {what}; choose another transfer function in Object Properties > "
@@ -151,6 +160,15 @@ class _Evaluator:
         tree = self.material.node_tree
         output = output_node(tree) if tree is not None else None
         source = source_output(output.inputs["Volume"]) if output is not None and "Volume" in output.inputs else None
+        while source is not None and source[0].mute:  # a muted shader passes on what its internal link takes
+            node = source[0]
+            passed = next((link.from_socket for link in node.internal_links if link.to_socket == source[1]), None)
+            if passed is None:
+                self.warnings.append(f"{self.owner}: its Volume shader '{node.name}' is muted, so the volume is "
+                                     "invisible, as in Blender")
+                nothing = np.zeros((len(self.values), 3))
+                return nothing, nothing, np.zeros(len(self.values))
+            source = source_output(passed)
         if source is None:
             raise self.fail("it has no Volume shader")
         node = source[0]
@@ -222,7 +240,7 @@ class _Evaluator:
     # Sockets.
     def float(self, socket: Any) -> np.ndarray:
         value = self._socket(socket)
-        return value @ LUMINANCE if value.ndim == 2 else value
+        return value @ self.luminance if value.ndim == 2 else value
 
     def colour(self, socket: Any) -> np.ndarray:
         value = self._socket(socket)
@@ -233,9 +251,16 @@ class _Evaluator:
         if source is None:
             return self._constant(socket.default_value)
         node, output = source
+        if node.mute:  # passes on what its internal link takes; without one, the link is dropped
+            passed = next((link.from_socket for link in node.internal_links if link.to_socket == output), None)
+            return self._socket(passed) if passed is not None else self._constant(socket.default_value)
         key = (node.name, output.identifier)
         if key not in self.cache:
+            if node.name in self.visiting:
+                raise self.fail(f"its '{node.name}' node feeds itself through a loop of links")
+            self.visiting.add(node.name)
             self.cache[key] = self._output(node, output)
+            self.visiting.discard(node.name)
         return self.cache[key]
 
     def _constant(self, value: Any) -> np.ndarray:
@@ -249,9 +274,6 @@ class _Evaluator:
 
     def _output(self, node: Any, output: Any) -> np.ndarray:
         kind = node.bl_idname
-        if node.mute:
-            passed = next((link.from_socket for link in node.internal_links if link.to_socket == output), None)
-            return self._socket(passed) if passed is not None else self._constant(0.0)
         if kind in ("ShaderNodeValue", "ShaderNodeRGB"):
             return self._constant(output.default_value)
         if kind == "ShaderNodeAttribute":
@@ -260,7 +282,7 @@ class _Evaluator:
             values = self._grid_value(VOLUME_INFO_GRIDS[output.name], f"its Volume Info node's {output.name}")
             return values if output.name != "Color" else np.repeat(values[:, None], 3, axis=1)
         if kind == "ShaderNodeValToRGB":
-            factor = self.float(node.inputs["Fac"])
+            factor = np.nan_to_num(self.float(node.inputs["Fac"]), nan=0.0)  # Blender clamps NaN to 0
             ramp = np.array([node.color_ramp.evaluate(float(f)) for f in factor])
             return ramp[:, :3] if output.name == "Color" else ramp[:, 3]
         if kind == "ShaderNodeFloatCurve":
@@ -268,7 +290,7 @@ class _Evaluator:
             mapping = node.mapping
             mapping.initialize()
             curved = np.array([mapping.evaluate(mapping.curves[0], float(v)) for v in value])
-            return value + np.clip(factor, 0.0, 1.0) * (curved - value)
+            return value + factor * (curved - value)
         if kind == "ShaderNodeMapRange":
             return self._map_range(node)
         if kind == "ShaderNodeMath":
@@ -309,12 +331,16 @@ class _Evaluator:
         interpolation = node.interpolation_type
         if interpolation == "STEPPED":
             steps = self.float(self._input(node, "Steps"))
-            factor = _safe_divide(np.floor(factor * (steps + 1.0)), steps)
+            factor = np.where(steps > 0, _safe_divide(np.floor(factor * (steps + 1.0)), steps), 0.0)
         elif interpolation in ("SMOOTHSTEP", "SMOOTHERSTEP"):
             smooth = _smoothstep if interpolation == "SMOOTHSTEP" else _smootherstep
-            # Blender's: from the smaller end of the range to the larger, and mirrored for a falling range.
-            t = _safe_divide(value - np.minimum(from_min, from_max), np.abs(from_max - from_min))
+            # Blender's: from the smaller end of the range to the larger, and mirrored for a falling range; a
+            # smoothstep over no range is a step there (a smootherstep's is 0).
+            low = np.minimum(from_min, from_max)
+            t = _safe_divide(value - low, np.abs(from_max - from_min))
             factor = np.where(from_min > from_max, 1.0 - smooth(t), smooth(t))
+            if interpolation == "SMOOTHSTEP":
+                factor = np.where(from_min == from_max, (value >= low).astype(float), factor)
         result = to_min + factor * (to_max - to_min)
         if node.clamp and interpolation in ("LINEAR", "STEPPED"):
             result = np.clip(result, np.minimum(to_min, to_max), np.maximum(to_min, to_max))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -118,10 +119,11 @@ def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None,
     smooth; it costs about n x n renders (1, the default: one sample at each pixel's centre). Pass a dict as
     ``stats`` to receive timings and zlist node counts. An anti-aliased image too large for one go is rendered in
     tiles: ``progress(fraction)`` hears of each, and ``cancelled()`` is asked before each (True raises
-    ``RenderCancelled``).
+    ``RenderCancelled``). A scene with holdouts (``Mesh(holdout=True)``, ``Scene(volume_holdout=True)``) renders
+    twice; see ``render_passes``.
     """
-    image, _ = _render(scene, camera, stats, antialiasing, settings, False, progress, cancelled)
-    return image
+    return render_passes(scene, camera, stats=stats, antialiasing=antialiasing, progress=progress,
+                         cancelled=cancelled, **settings).image
 
 
 def render_with_depth(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None, antialiasing: int = 1,
@@ -132,9 +134,63 @@ def render_with_depth(scene: Scene, camera: Camera, *, stats: dict[str, Any] | N
     polygon exactly; inside the volume where the slice's samples, absorbing evenly over the stretch of ray they stand
     for, reach it), the nearest of its samples when anti-aliased;
     ``DEPTH_NONE`` (1e10, what Cycles writes for the background) where it never does."""
-    image, depth = _render(scene, camera, stats, antialiasing, settings, True, progress, cancelled)
-    assert depth is not None
-    return image, depth
+    passes = render_passes(scene, camera, depth=True, stats=stats, antialiasing=antialiasing, progress=progress,
+                           cancelled=cancelled, **settings)
+    assert passes.depth is not None
+    return passes.image, passes.depth
+
+
+@dataclass(frozen=True)
+class RenderPasses:
+    """What ``render_passes`` renders: the image; the depth (with ``depth=True``, as ``render_with_depth``); and
+    with holdouts in the scene, how much of each pixel they cover where seen (``(height, width)`` in [0, 1]): the
+    image's alpha leaves it out, and a background composited under the image must leave it out too."""
+
+    image: np.ndarray
+    depth: np.ndarray | None = None
+    holdout: np.ndarray | None = None
+
+
+def render_passes(scene: Scene, camera: Camera, *, depth: bool = False, stats: dict[str, Any] | None = None,
+                  antialiasing: int = 1, progress: Callable[[float], None] | None = None,
+                  cancelled: Callable[[], bool] | None = None, **settings: Any) -> RenderPasses:
+    """``render`` (and with ``depth=True`` ``render_with_depth``), with the holdouts' coverage.
+
+    Holdouts are mattes: they hide what lies behind them and add nothing, so that where one is seen the image keeps
+    only what lies in front of it. The scene renders twice, its holdouts black and then white (``Scene.matte``):
+    everything else renders the same in both, and compositing is linear in colour, so the two differ exactly by the
+    holdouts' coverage, which the first image's alpha then leaves out. Twice the time, for scenes with holdouts only;
+    ``progress`` hears of the two halves in turn.
+    """
+    def render_once(this: Scene, with_depth: bool, share: Callable[[float], None] | None,
+                    this_stats: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray | None]:
+        return _render(this, camera, this_stats, antialiasing, dict(settings), with_depth, share, cancelled)
+
+    return _held_out(scene, render_once, depth, progress, stats)
+
+
+RenderOnce = Callable[[Scene, bool, Callable[[float], None] | None, dict[str, Any] | None],
+                      tuple[np.ndarray, np.ndarray | None]]
+
+
+def _held_out(scene: Scene, render_once: RenderOnce, depth: bool, progress: Callable[[float], None] | None,
+              stats: dict[str, Any] | None) -> RenderPasses:
+    """``render_once(scene, depth, progress, stats)``'s image, twice with holdouts (see ``render_passes``)."""
+    if not isinstance(scene, Scene) or not scene.has_holdouts:
+        image, image_depth = render_once(scene, depth, progress, stats)
+        return RenderPasses(image, image_depth)
+    halves: list[dict[str, Any]] = [{}, {}]
+
+    def half(n: int) -> Callable[[float], None] | None:
+        return None if progress is None else (lambda fraction: progress((n + fraction) / 2))
+
+    image, image_depth = render_once(scene.matte(0.0), depth, half(0), halves[0])
+    white, _ = render_once(scene.matte(1.0), False, half(1), halves[1])
+    coverage = np.clip((white[..., :3] - image[..., :3]).mean(axis=2), 0.0, 1.0)
+    image[..., 3] = np.clip(image[..., 3] - coverage, 0.0, 1.0)
+    if stats is not None:
+        stats.update(_merged_stats(halves), holdout_passes=2.0)
+    return RenderPasses(image, image_depth, coverage)
 
 
 DEPTH_NONE = 1e10
@@ -275,7 +331,7 @@ def render_reference(scene: Scene, camera: Camera, step: float | None = None, *,
                      **settings: Any) -> np.ndarray:
     """Brute-force ray casting of the same model: trilinear samples every ``step`` world units (default a quarter
     of the smallest voxel spacing) and exact ray-triangle intersections, ``antialiasing`` x ``antialiasing`` rays
-    per pixel as in ``render``. Slow; the truth for tests."""
+    per pixel as in ``render`` (holdouts in two passes, as there). Slow; the truth for tests."""
     image, _ = _render_reference(scene, camera, step, antialiasing, settings, depth=False)
     return image
 
@@ -292,6 +348,16 @@ def render_reference_with_depth(scene: Scene, camera: Camera, step: float | None
 
 def _render_reference(scene: Scene, camera: Camera, step: float | None, antialiasing: int, settings: dict[str, Any],
                       depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    def render_once(this: Scene, with_depth: bool, progress: Callable[[float], None] | None,
+                    stats: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray | None]:
+        return _render_reference_once(this, camera, step, antialiasing, dict(settings), with_depth)
+
+    passes = _held_out(scene, render_once, depth, None, None)
+    return passes.image, passes.depth
+
+
+def _render_reference_once(scene: Scene, camera: Camera, step: float | None, antialiasing: int,
+                           settings: dict[str, Any], depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
     settings.setdefault("max_ray_opacity", 1.0)
     native_settings = _settings(settings)
     native_settings.depth = depth

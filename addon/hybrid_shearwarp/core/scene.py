@@ -7,7 +7,7 @@ errors name the offending argument. The native module re-checks invariants and n
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -122,6 +122,18 @@ class Volume:
     def spacing(self) -> np.ndarray:
         """World length of one index step along i, j, k."""
         return np.linalg.norm(self._matrix[:3, :3], axis=0)
+
+    def matte_twin(self, grey: float) -> Volume:
+        """The same voxels as a volume of their own (its own classification cache), for the second pass of a render
+        holding this volume out; an RGBA volume's colours made ``grey``. Made once per grey."""
+        twins = self.__dict__.setdefault("_matte_twins", {})
+        if grey not in twins:
+            data = self._data
+            if self.is_rgba:
+                data = data.copy()
+                data[..., :3] = grey
+            twins[grey] = Volume(data, self._matrix)
+        return twins[grey]
 
     def value_range(self) -> tuple[float, float]:
         if self.is_rgba:
@@ -348,6 +360,10 @@ class Mesh:
 
     ``material`` (a ``Material``, optional): the lighting coefficients of this mesh (a shiny instrument, a matte
     implant), in place of the scene's ``material``.
+
+    ``holdout=True`` makes the mesh a matte, as Blender's holdout objects are: where it is seen, whatever lies behind
+    it is hidden and the image left transparent (only what lies in front of it shows), so that footage or another
+    render can be composited there. Its colours, texture and lighting are then not used.
     """
 
     MAX_TRIANGLES = 50_000_000
@@ -365,8 +381,10 @@ class Mesh:
         points: object | None = None,
         emission: object | None = None,
         material: Material | None = None,
+        holdout: bool = False,
     ) -> None:
         self.name = str(name)
+        self.holdout = bool(holdout)
         if material is not None and not isinstance(material, Material):
             raise ValueError(f"Mesh {self.name!r}: material must be a hybrid_shearwarp.Material or None, got "
                              f"{type(material).__name__}")
@@ -434,6 +452,15 @@ class Mesh:
                                                       material.shininess)
         self._native = (_core.MeshData(v, t, c, self.per_vertex_colors, n, self.lit, uv, native_texture, p, e,
                                        coefficients) if len(t) else None)
+
+    def matte(self, grey: float) -> Mesh:
+        """This mesh, opaque, unlit and of one ``grey``: what a holdout renders as in one of its two passes (see
+        ``render``). Made once per grey."""
+        mattes = self.__dict__.setdefault("_mattes", {})
+        if grey not in mattes:
+            mattes[grey] = Mesh(self.vertices, self.triangles, (grey, grey, grey, 1.0), lit=False, name=self.name,
+                                points=self.points)
+        return mattes[grey]
 
     def _texture(self, uvs: object | None, texture: object | None,
                  vertex_count: int) -> tuple[np.ndarray | None, Texture | None]:
@@ -667,6 +694,8 @@ class Scene:
     cutting_planes: Sequence[CuttingPlane] = ()
     shading: bool = True
     material: Material = field(default_factory=Material)
+    # The volume as a matte (see Mesh's holdout): meshes behind it are hidden by its opacity, and it adds none.
+    volume_holdout: bool = False
 
     def __post_init__(self) -> None:
         if self.volume is not None and not isinstance(self.volume, Volume):
@@ -682,3 +711,21 @@ class Scene:
                     raise ValueError(f"Scene expects {kind.__name__} objects, got {type(item).__name__}")
         if not isinstance(self.material, Material):
             raise ValueError("Scene.material must be a Material")
+
+    @property
+    def has_holdouts(self) -> bool:
+        return any(mesh.holdout for mesh in self.meshes) or (self.volume_holdout and self.volume is not None)
+
+    def matte(self, grey: float) -> Scene:
+        """This scene with its holdouts (meshes, and the volume if held out) unlit, opaque where they were and of one
+        ``grey``: two renders with different greys differ only where holdouts are seen, by how much of them is."""
+        meshes = [mesh.matte(grey) if mesh.holdout else mesh for mesh in self.meshes]
+        if not (self.volume_holdout and self.volume is not None):
+            return replace(self, meshes=meshes, volume_holdout=False)
+        transfer = self.transfer
+        if not self.volume.is_rgba:
+            transfer = transfer or TransferFunction.fit(*self.volume.value_range())
+            transfer = TransferFunction([(p[0], grey, grey, grey, p[4]) for p in transfer.points],
+                                        transfer.gradient_opacity, transfer.unit_length)
+        return replace(self, volume=self.volume.matte_twin(grey), transfer=transfer, meshes=meshes, shading=False,
+                       volume_holdout=False)
