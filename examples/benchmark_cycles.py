@@ -8,6 +8,9 @@ write-back (render result + image datablock); the rest of the end-to-end time is
 (render depsgraph evaluation, which loads the VDB, colour management and saving the PNG). Each engine renders
 once to warm up (first-use costs: kernel loading, the grid cache) before timing; times are medians. Ours
 anti-aliases with the add-on's default 2 x 2 samples a pixel unless ``--antialiasing`` says otherwise.
+
+It also checks whether Cycles renders the VDB volume at all: the ``bpy`` 5.0.1 wheel's Cycles renders VDB Volume
+objects as empty (a mesh volume with the same material renders), and its times then leave the volume out.
 """
 
 from __future__ import annotations
@@ -71,6 +74,23 @@ def benchmark(size: int, repeats: int, cycles_repeats: int, antialiasing: int, f
     return result
 
 
+def cycles_renders_the_volume(folder: str) -> bool:
+    """Whether Cycles shows the demo's blob, alone on a transparent film (it covers about a third of the frame):
+    some opacity in at least a twentieth of the pixels (a stray sample lights one or two)."""
+    demo = blender_scene.build_demo_scene(folder, width=32, height=24)
+    for prop in (demo.plane, demo.sphere):
+        prop.hide_render = True
+    scene = demo.scene
+    scene.render.engine, scene.cycles.samples, scene.render.film_transparent = "CYCLES", 4, True
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.filepath = os.path.join(folder, "cycles_volume_alone.exr")
+    bpy.ops.render.render(write_still=True)
+    image = bpy.data.images.load(scene.render.filepath)
+    alpha = list(image.pixels)[3::4]
+    bpy.data.images.remove(image)
+    return sum(a > 0.05 for a in alpha) > len(alpha) / 20
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -92,6 +112,9 @@ def main() -> None:
                   f"{r['cycles'] / r['ours']:>7.0f}x | {r['export'] * 1e3:>7.1f} {r['render'] * 1e3:>7.1f} "
                   f"{r['write_back'] * 1e3:>6.1f} {r['blender_pipeline'] * 1e3:>8.1f}"
                   f"{'' if not r['cycles_denoising'] else '   (Cycles denoising on)'}")
+        if not cycles_renders_the_volume(folder):
+            print("note: this Cycles renders the VDB volume as empty (as the bpy 5.0.1 wheel's does), so its times "
+                  "do not include rendering the volume")
     hybrid_shearwarp.unregister()
 
 
