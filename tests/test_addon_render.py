@@ -495,3 +495,35 @@ def test_a_held_out_volume_hides_what_lies_behind_it_and_adds_nothing(demo, blen
     assert held[y, x, 3] < whole[y, x, 3] - 0.2
     x, y = _pixel(demo, blender_scene, blender_scene.SPHERE_CENTRE)  # the sphere, in front of it all
     np.testing.assert_allclose(held[y, x], whole[y, x], atol=1e-6)
+
+
+def test_instances_are_held_out_by_their_instancer_and_keep_their_materials_opacity(demo, blender_scene):
+    """As in Cycles: a collection instance is held out when its instancer is, and a held-out object holds out as
+    much as its material is opaque."""
+    collection = bpy.data.collections.new("Props")
+    demo.scene.collection.objects.unlink(demo.sphere)
+    collection.objects.link(demo.sphere)
+    instancer = bpy.data.objects.new("Instancer", None)
+    instancer.instance_type, instancer.instance_collection = "COLLECTION", collection
+    demo.scene.collection.objects.link(instancer)
+    instancer.is_holdout = True
+    exported = export_scene(bpy.context.evaluated_depsgraph_get())
+    assert [m.holdout for m in exported.scene.meshes].count(True) == 1
+    x, y = _pixel(demo, blender_scene, blender_scene.SPHERE_CENTRE)
+    bpy.ops.hybrid_shearwarp.render_image()
+    np.testing.assert_allclose(image_pixels()[y, x], 0.0, atol=1e-6)
+
+    instancer.is_holdout = False
+    demo.sphere.is_holdout = True  # the instanced object's own setting does not hold its instances out
+    assert not any(m.holdout for m in export_scene(bpy.context.evaluated_depsgraph_get()).scene.meshes)
+
+    bpy.data.objects.remove(instancer)
+    demo.scene.collection.objects.link(demo.sphere)
+    demo.sphere.active_material.node_tree.nodes["Principled BSDF"].inputs["Alpha"].default_value = 0.5
+    bpy.ops.hybrid_shearwarp.render_image()
+    half = image_pixels()[y, x]
+    demo.sphere.is_holdout = False
+    bpy.ops.hybrid_shearwarp.render_image()
+    shown = image_pixels()[y, x]
+    # Held out at opacity 0.5, it leaves what lies behind it at half its strength and adds no colour of its own.
+    assert 0.2 < half[3] < shown[3] - 0.2 and half[0] < shown[0]

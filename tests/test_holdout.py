@@ -77,25 +77,25 @@ def test_a_translucent_prop_in_front_of_a_holdout_shows_alone():
 
 
 def test_the_volume_held_out_and_the_props_held_out_add_up_to_the_whole_render():
-    """Compositing is linear: the props' share (the volume held out) plus the volume's share (the props held out,
-    which are opaque, as holdouts are) is the whole image, colour and alpha."""
+    """Compositing is linear: the props' share (the volume held out) plus the volume's share (the props held out)
+    is the whole image, colour and alpha."""
     scene = _translucent_head()
     centre, size = box_centre_size(scene.volume)
     props = [shapes.uv_sphere(centre + (20, 30, 0), 25, (0.9, 0.2, 0.1, 1.0)),
-             shapes.quad(centre, (0.4 * size[0], 0, 0), (0, 0, 0.4 * size[2]), (0.2, 0.5, 1.0, 1.0))]
+             shapes.quad(centre, (0.4 * size[0], 0, 0), (0, 0, 0.4 * size[2]), (0.2, 0.5, 1.0, 0.4))]
     camera = orbit_camera(centre, 600.0, np.array([0.4, -1.0, 0.3]), True, 64, 260.0)
     whole = hsw.render(hsw.Scene(volume=scene.volume, transfer=scene.transfer, lights=scene.lights, meshes=props),
                        camera, max_ray_opacity=1.0)
     volume_held = hsw.Scene(volume=scene.volume, transfer=scene.transfer, lights=scene.lights, meshes=props,
                             volume_holdout=True)
     props_held = hsw.Scene(volume=scene.volume, transfer=scene.transfer, lights=scene.lights,
-                           meshes=[_held(shapes.merge([p.matte(0.0) for p in props]))])
+                           meshes=[_held(shapes.merge(props))])
     stats: dict = {}
     passes = hsw.render_passes(volume_held, camera, stats=stats, max_ray_opacity=1.0)
     props_share, volume_share = passes.image, hsw.render(props_held, camera, max_ray_opacity=1.0)
     assert stats["holdout_passes"] == 2
     np.testing.assert_allclose(props_share + volume_share, whole, atol=2e-5)
-    assert props_share[..., 3].max() > 0.5 and volume_share[..., 3].max() > 0.5  # both shares are substantial
+    assert props_share[..., 3].max() > 0.3 and volume_share[..., 3].max() > 0.3  # both shares are substantial
     np.testing.assert_allclose(passes.holdout, whole[..., 3] - props_share[..., 3], atol=2e-5)
 
 
@@ -111,3 +111,52 @@ def test_holdouts_anti_alias_and_give_depth_like_any_render():
     outside = plain_depth == hsw.DEPTH_NONE
     np.testing.assert_array_equal(image[outside], plain[outside])
     assert image[..., 3].max() <= plain[..., 3].max() + 1e-6
+
+
+def _facing(size: int = 24) -> hsw.Camera:
+    """Looking down -Z at the origin."""
+    return hsw.Camera.look_at((0, 0, 10), (0, 0, 0), (0, 1, 0), width=size, height=size, ortho_scale=4)
+
+
+def test_a_translucent_holdout_holds_out_as_much_as_it_is_opaque():
+    """As Cycles does: a holdout of opacity 0.5 in front of an opaque red emitter leaves half the red, at half
+    alpha (Cycles 5.0 gives (0.5, 0, 0, 0.5) there)."""
+    red = shapes.quad((0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 0, 0, 1), lit=False)
+    matte = _held(shapes.quad((0, 0, 1), (1, 0, 0), (0, 1, 0), (0, 1, 0, 0.5)))
+    passes = hsw.render_passes(hsw.Scene(meshes=[red, matte]), _facing(), max_ray_opacity=1.0,
+                               zlist_opacity_threshold=1.0)
+    np.testing.assert_allclose(passes.image[12, 12], (0.5, 0, 0, 0.5), atol=1e-6)
+    assert passes.holdout[12, 12] == pytest.approx(0.5, abs=1e-6)
+    # A texture's opacity holds out too: its left half transparent, its right half opaque.
+    texels = np.ones((2, 2, 4), np.float32)
+    texels[:, 0, 3] = 0.0
+    labelled = _held(shapes.quad((0, 0, 1), (1, 0, 0), (0, 1, 0), (0.3, 0.3, 0.3, 1.0),
+                                 texture=hsw.Texture(texels, interpolation="closest", extension="extend")))
+    image = hsw.render(hsw.Scene(meshes=[red, labelled]), _facing())
+    np.testing.assert_allclose(image[12, 8], (1, 0, 0, 1), atol=1e-6)  # left: the red shows
+    np.testing.assert_allclose(image[12, 16], 0.0, atol=1e-6)  # right: held out
+
+
+def test_depth_behind_a_holdout_is_the_background_s():
+    """Blender's Z pass keeps the background depth where a holdout is seen: what shows there never becomes half
+    opaque. A translucent layer in front of the holdout that is half opaque itself keeps its depth."""
+    back = shapes.quad((0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 0, 0, 1), lit=False)
+    matte = _held(shapes.quad((0, 0, 1), (1, 0, 0), (0, 1, 0), (1, 1, 1, 1)))
+    _, depth = hsw.render_with_depth(hsw.Scene(meshes=[back, matte]), _facing())
+    assert depth[12, 12] == hsw.DEPTH_NONE
+    glass = shapes.quad((0, 0, 2), (0.5, 0, 0), (0, 0.5, 0), (0, 0, 1, 0.6), lit=False)
+    image, depth = hsw.render_with_depth(hsw.Scene(meshes=[back, matte, glass]), _facing())
+    assert depth[12, 12] == pytest.approx(8.0) and image[12, 12, 3] == pytest.approx(0.6, abs=1e-6)
+
+
+def test_cancelling_between_the_two_passes_stops_the_render():
+    matte = _held(shapes.quad((0, 0, 1), (1, 0, 0), (0, 1, 0), (1, 1, 1, 1)))
+    asked: list[int] = []
+
+    def cancelled() -> bool:
+        asked.append(1)
+        return True
+
+    with pytest.raises(hsw.RenderCancelled, match="between the two passes"):
+        hsw.render(hsw.Scene(meshes=[matte]), _facing(), cancelled=cancelled)
+    assert len(asked) == 1

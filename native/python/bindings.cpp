@@ -200,6 +200,7 @@ PYBIND11_MODULE(_core, m) {
             [](SceneData& s, const py::array& a) { s.transfer.gradient = to_rows<2>(a, "gradient opacity points"); })
         .def_readwrite("unit_length", &SceneData::unit_length)
         .def_readwrite("shading", &SceneData::shading)
+        .def_readwrite("volume_matte", &SceneData::volume_matte)
         .def_readwrite("width", &SceneData::width)
         .def_readwrite("height", &SceneData::height)
         .def_readwrite("frame_x", &SceneData::frame_x)

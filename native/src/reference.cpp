@@ -127,7 +127,8 @@ DenseVolume dense_volume(const VolumeGrid& grid, const PreparedScene& prep, Work
     dv.dims = grid.dims();
     auto classes = classify_volume(grid, prep.transfer, workers);
     dv.rgba.assign(grid.voxel_count(), Float4{0, 0, 0, 0});
-    const VoxelShading shading(prep.volume_shader, prep.view.forward * -1.0, classes->color_scale, workers);
+    const std::unique_ptr<VoxelShading> lit = volume_shading(prep, classes->color_scale, workers);
+    const VoxelShading& shading = *lit;
     workers.parallel_for(dv.dims[2], [&](std::size_t k, int) {
         for (std::size_t j = 0; j < dv.dims[1]; ++j)
             for (std::size_t i = 0; i < dv.dims[0]; ++i) {

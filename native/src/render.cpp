@@ -63,6 +63,14 @@ void validate(const SceneData& scene, const RenderSettings& settings) {
             throw std::invalid_argument("light direction and colour must be finite, direction non-zero");
     if (!std::isfinite(scene.unit_length) || scene.unit_length < 0)
         throw std::invalid_argument("unit_length must be a positive length");
+    if (!(scene.volume_matte <= 1))
+        throw std::invalid_argument("volume_matte must be a grey in [0, 1], or negative for none");
+}
+
+std::unique_ptr<VoxelShading> volume_shading(const PreparedScene& prep, float color_scale, Workers& workers) {
+    auto shading = std::make_unique<VoxelShading>(prep.volume_shader, prep.view.forward * -1.0, color_scale, workers);
+    if (prep.volume_matte >= 0) shading->paint(prep.volume_matte);
+    return shading;
 }
 
 PreparedScene prepare(const SceneData& scene, const RenderSettings& settings) {
@@ -78,6 +86,7 @@ PreparedScene prepare(const SceneData& scene, const RenderSettings& settings) {
                                              p.view.forward));
     p.transfer = scene.transfer;
     p.transfer.min_voxel_opacity = settings.min_voxel_opacity;
+    p.volume_matte = scene.volume_matte;
     if (scene.volume) {
         p.unit_length = scene.unit_length > 0 ? scene.unit_length : scene.volume->min_spacing();
         p.volume_clip = volume_clip_planes(scene, p.view);
@@ -140,8 +149,7 @@ Image render(const SceneData& image_scene, const RenderSettings& settings, Rende
         rle = classified_rle(*scene.volume, prep.transfer, f.axis, workers, &classify_seconds);
         stats["classify_seconds"] = classify_seconds;
         auto t = Clock::now();
-        shading = std::make_unique<VoxelShading>(prep.volume_shader, prep.view.forward * -1.0, rle->color_scale,
-                                                 workers);
+        shading = volume_shading(prep, rle->color_scale, workers);
         stats["shade_seconds"] = seconds_since(t);
         stats["stored_voxels"] = double(rle->voxels.size());
     }

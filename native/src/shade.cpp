@@ -102,4 +102,8 @@ VoxelShading::VoxelShading(const Shader& shader, Vec3 to_eye, float color_scale,
     }, 64);
 }
 
+void VoxelShading::paint(float grey) {
+    for (std::size_t code = 0; code <= kNoNormal; ++code) table[code] = {Float4{0, 0, 0, 0}, Float4{grey, grey, grey, 1}};
+}
+
 }  // namespace hsw

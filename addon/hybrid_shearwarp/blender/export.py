@@ -167,8 +167,9 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
                 if key[0] not in geometry:
                     geometry[key[0]] = triangulate(obj.data)
                 triangulated[key] = with_attributes(obj.data, geometry[key[0]], key[1], key[2])
-            held = owner.holdout_get(view_layer=depsgraph.view_layer) or bool(
-                materials and all(map(is_holdout, materials)))
+            # Held out by its settings (its opacity from its materials), or by Holdout shaders (wholly).
+            held = "SHADERS" if materials and all(map(is_holdout, materials)) else (
+                "OBJECT" if _held_out(instance, depsgraph) else "")
             # Instances of one mesh with one set of materials are filed together, after the walk.
             use = (key, owner.name, tuple(material.as_pointer() if material else 0 for material in materials), held)
             uses.setdefault(use, (materials, []))[1].append(matrix_world)
@@ -176,10 +177,8 @@ def export_scene(depsgraph: Any, camera_object: Any = None) -> ExportedScene:
             volume_names.append(owner.name)
 
     for (key, owner_name, _, held), (materials, matrices) in uses.items():
-        if held:
-            holdouts.add(owner_name, triangulated[key], np.stack(matrices), [])
-        else:
-            collector.add(owner_name, triangulated[key], np.stack(matrices), materials)
+        target = holdouts if held else collector
+        target.add(owner_name, triangulated[key], np.stack(matrices), [] if held == "SHADERS" else materials)
     warnings: list[str] = []
     volume = _export_volume(depsgraph, hidden, volume_names, warnings)
     bounds = _scene_bounds((collector, holdouts), volume.volume)
@@ -293,6 +292,13 @@ def _role(instance: Any) -> str | None:
     return None
 
 
+def _held_out(instance: Any, depsgraph: Any) -> bool:
+    """Whether an instance renders as a holdout by its object's settings or its collection's in the view layer: for
+    an instance, its instancer's, as in Cycles."""
+    source = instance.parent if instance.is_instance and instance.parent is not None else instance.object
+    return bool(source.original.holdout_get(view_layer=depsgraph.view_layer))
+
+
 def _visible_instances(depsgraph: Any, hidden: Callable[[Any], bool]) -> Iterator[Any]:
     """The depsgraph's object instances that render. Each is valid only until the iteration moves on."""
     for instance in depsgraph.object_instances:
@@ -323,7 +329,7 @@ def _export_volume(depsgraph: Any, hidden: Callable[[Any], bool], names: list[st
     for index, instance in enumerate(volume_instances):
         if index == rank:
             exported = _read_volume(name, instance, warnings)
-            return exported._replace(holdout=instance.object.original.holdout_get(view_layer=depsgraph.view_layer))
+            return exported._replace(holdout=_held_out(instance, depsgraph))
     raise AssertionError("the depsgraph changed between two iterations")
 
 

@@ -84,6 +84,7 @@ def _native_scene(scene: Scene, camera: Camera) -> _core.SceneData:
         data.add_cutting_plane(plane.point, plane.normal, plane.show, plane.outer_color, plane.inner_color)
     m = scene.material
     data.shading = bool(scene.shading)
+    data.volume_matte = -1.0 if scene.volume_matte is None else float(scene.volume_matte)
     data.material = (m.ambient, m.diffuse, m.specular, m.shininess)
     data.world_to_camera = camera.world_to_camera
     data.projection = camera.projection
@@ -166,7 +167,7 @@ def render_passes(scene: Scene, camera: Camera, *, depth: bool = False, stats: d
                     this_stats: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray | None]:
         return _render(this, camera, this_stats, antialiasing, dict(settings), with_depth, share, cancelled)
 
-    return _held_out(scene, render_once, depth, progress, stats)
+    return _held_out(scene, render_once, depth, progress, stats, cancelled)
 
 
 RenderOnce = Callable[[Scene, bool, Callable[[float], None] | None, dict[str, Any] | None],
@@ -174,8 +175,10 @@ RenderOnce = Callable[[Scene, bool, Callable[[float], None] | None, dict[str, An
 
 
 def _held_out(scene: Scene, render_once: RenderOnce, depth: bool, progress: Callable[[float], None] | None,
-              stats: dict[str, Any] | None) -> RenderPasses:
-    """``render_once(scene, depth, progress, stats)``'s image, twice with holdouts (see ``render_passes``)."""
+              stats: dict[str, Any] | None, cancelled: Callable[[], bool] | None = None) -> RenderPasses:
+    """``render_once(scene, depth, progress, stats)``'s image, twice with holdouts (see ``render_passes``); the
+    depth is the first pass's where what shows of a pixel is at least half opaque (the crossing lies in front of
+    the holdouts there), else DEPTH_NONE."""
     if not isinstance(scene, Scene) or not scene.has_holdouts:
         image, image_depth = render_once(scene, depth, progress, stats)
         return RenderPasses(image, image_depth)
@@ -185,15 +188,20 @@ def _held_out(scene: Scene, render_once: RenderOnce, depth: bool, progress: Call
         return None if progress is None else (lambda fraction: progress((n + fraction) / 2))
 
     image, image_depth = render_once(scene.matte(0.0), depth, half(0), halves[0])
+    if cancelled is not None and cancelled():
+        raise RenderCancelled("cancelled between the two passes of a render with holdouts")
     white, _ = render_once(scene.matte(1.0), False, half(1), halves[1])
     coverage = np.clip((white[..., :3] - image[..., :3]).mean(axis=2), 0.0, 1.0)
     image[..., 3] = np.clip(image[..., 3] - coverage, 0.0, 1.0)
+    if image_depth is not None:
+        image_depth[(coverage > 0) & (image[..., 3] < _DEPTH_OPACITY)] = DEPTH_NONE
     if stats is not None:
         stats.update(_merged_stats(halves), holdout_passes=2.0)
     return RenderPasses(image, image_depth, coverage)
 
 
 DEPTH_NONE = 1e10
+_DEPTH_OPACITY = 0.5  # the accumulated opacity at which depth is taken (the native kDepthOpacity)
 
 
 class RenderCancelled(Exception):

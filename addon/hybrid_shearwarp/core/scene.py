@@ -123,18 +123,6 @@ class Volume:
         """World length of one index step along i, j, k."""
         return np.linalg.norm(self._matrix[:3, :3], axis=0)
 
-    def matte_twin(self, grey: float) -> Volume:
-        """The same voxels as a volume of their own (its own classification cache), for the second pass of a render
-        holding this volume out; an RGBA volume's colours made ``grey``. Made once per grey."""
-        twins = self.__dict__.setdefault("_matte_twins", {})
-        if grey not in twins:
-            data = self._data
-            if self.is_rgba:
-                data = data.copy()
-                data[..., :3] = grey
-            twins[grey] = Volume(data, self._matrix)
-        return twins[grey]
-
     def value_range(self) -> tuple[float, float]:
         if self.is_rgba:
             return 0.0, 1.0
@@ -362,8 +350,9 @@ class Mesh:
     implant), in place of the scene's ``material``.
 
     ``holdout=True`` makes the mesh a matte, as Blender's holdout objects are: where it is seen, whatever lies behind
-    it is hidden and the image left transparent (only what lies in front of it shows), so that footage or another
-    render can be composited there. Its colours, texture and lighting are then not used.
+    it is hidden as much as the mesh is opaque and the image left that transparent (only what lies in front of it
+    shows), so that footage or another render can be composited there. Only its opacity is used (its colours' alpha
+    and its texture's), not its colours or lighting.
     """
 
     MAX_TRIANGLES = 50_000_000
@@ -454,12 +443,20 @@ class Mesh:
                                        coefficients) if len(t) else None)
 
     def matte(self, grey: float) -> Mesh:
-        """This mesh, opaque, unlit and of one ``grey``: what a holdout renders as in one of its two passes (see
-        ``render``). Made once per grey."""
+        """This mesh unlit and of one straight ``grey``, as opaque as it is (its colours' and its texture's
+        opacity): what a holdout renders as in one of the two passes of ``render_passes``. Made once per grey."""
         mattes = self.__dict__.setdefault("_mattes", {})
         if grey not in mattes:
-            mattes[grey] = Mesh(self.vertices, self.triangles, (grey, grey, grey, 1.0), lit=False, name=self.name,
-                                points=self.points)
+            colors = self.colors.copy()
+            colors[:, :3] = grey
+            texture = None
+            if self.texture is not None and self.texture.alpha == "opacity":  # its alpha alone, on white
+                texels = self.texture.texels.copy()
+                texels[..., :3] = 1.0
+                texture = Texture(texels, self.texture.extension, self.texture.interpolation, "opacity",
+                                  name=self.texture.name)
+            mattes[grey] = Mesh(self.vertices, self.triangles, colors, lit=False, name=self.name,
+                                uvs=self.uvs if texture is not None else None, texture=texture, points=self.points)
         return mattes[grey]
 
     def _texture(self, uvs: object | None, texture: object | None,
@@ -696,6 +693,9 @@ class Scene:
     material: Material = field(default_factory=Material)
     # The volume as a matte (see Mesh's holdout): meshes behind it are hidden by its opacity, and it adds none.
     volume_holdout: bool = False
+    # The volume unlit in this one straight grey, with its own opacity (what a held-out volume renders as in one of
+    # render_passes' two passes); None: as its transfer function and shading make it.
+    volume_matte: float | None = None
 
     def __post_init__(self) -> None:
         if self.volume is not None and not isinstance(self.volume, Volume):
@@ -711,21 +711,17 @@ class Scene:
                     raise ValueError(f"Scene expects {kind.__name__} objects, got {type(item).__name__}")
         if not isinstance(self.material, Material):
             raise ValueError("Scene.material must be a Material")
+        if self.volume_matte is not None and not 0 <= self.volume_matte <= 1:
+            raise ValueError(f"Scene.volume_matte must be a grey in [0, 1] or None, got {self.volume_matte!r}")
 
     @property
     def has_holdouts(self) -> bool:
         return any(mesh.holdout for mesh in self.meshes) or (self.volume_holdout and self.volume is not None)
 
     def matte(self, grey: float) -> Scene:
-        """This scene with its holdouts (meshes, and the volume if held out) unlit, opaque where they were and of one
-        ``grey``: two renders with different greys differ only where holdouts are seen, by how much of them is."""
+        """This scene with its holdouts (meshes, and the volume if held out) unlit and of one straight ``grey``, as
+        opaque as they were: two renders with different greys differ only where holdouts are seen, by how much of
+        them is."""
         meshes = [mesh.matte(grey) if mesh.holdout else mesh for mesh in self.meshes]
-        if not (self.volume_holdout and self.volume is not None):
-            return replace(self, meshes=meshes, volume_holdout=False)
-        transfer = self.transfer
-        if not self.volume.is_rgba:
-            transfer = transfer or TransferFunction.fit(*self.volume.value_range())
-            transfer = TransferFunction([(p[0], grey, grey, grey, p[4]) for p in transfer.points],
-                                        transfer.gradient_opacity, transfer.unit_length)
-        return replace(self, volume=self.volume.matte_twin(grey), transfer=transfer, meshes=meshes, shading=False,
-                       volume_holdout=False)
+        volume_matte = grey if self.volume_holdout and self.volume is not None else None
+        return replace(self, meshes=meshes, volume_holdout=False, volume_matte=volume_matte)

@@ -19,6 +19,7 @@ struct PreparedScene {
     Shader volume_shader;
     std::vector<Shader> mesh_shaders;  // per mesh of `meshes`: its material's, else the scene's
     TransferFunction transfer;
+    float volume_matte = -1;  // SceneData::volume_matte
     double unit_length = 1;
     std::vector<ClipPlane> volume_clip;  // world space
 };
@@ -26,6 +27,8 @@ struct PreparedScene {
 // Validates everything native code relies on (throws std::invalid_argument with a clear message).
 void validate(const SceneData& scene, const RenderSettings& settings);
 PreparedScene prepare(const SceneData& scene, const RenderSettings& settings);
+// How the stored voxels of a volume (packed at `color_scale`) are lit for this scene, by both renderers.
+std::unique_ptr<VoxelShading> volume_shading(const PreparedScene& prep, float color_scale, Workers& workers);
 
 // Working memory and worker threads a caller may keep between renders (one per thread that renders; a second
 // render using them while one runs is refused).

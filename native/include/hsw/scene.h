@@ -85,6 +85,9 @@ struct SceneData {
     std::vector<LightData> lights;
     std::vector<CuttingPlaneData> cutting_planes;
     bool shading = true;
+    // >= 0: every voxel unlit in this straight grey, with its own opacity (the volume as a matte, in one of a
+    // holdout render's two passes); negative: the volume as its transfer function and shading make it.
+    float volume_matte = -1;
     MaterialData material;
     Mat4 world_to_camera = Mat4::identity(), projection = Mat4::identity();
     int width = 0, height = 0;

@@ -142,6 +142,8 @@ struct VoxelShading {
 
     // `color_scale`: that of the packed voxels to be shaded (RleVolume::color_scale).
     VoxelShading(const Shader& shader, Vec3 to_eye, float color_scale, Workers& workers);
+    // Every voxel unlit in this one straight grey, whatever its colour and normal: the volume as a matte.
+    void paint(float grey);
     // Lit and premultiplied: a straight colour (any fourth lane) of opacity a with normal code `normal`.
     Float4 shade(Float4 straight, std::uint32_t normal, float a) const {
         const Entry& e = table[normal];
