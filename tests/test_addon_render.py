@@ -527,3 +527,33 @@ def test_instances_are_held_out_by_their_instancer_and_keep_their_materials_opac
     shown = image_pixels()[y, x]
     # Held out at opacity 0.5, it leaves what lies behind it at half its strength and adds no colour of its own.
     assert 0.2 < half[3] < shown[3] - 0.2 and half[0] < shown[0]
+
+
+def test_view_layers_with_holdout_collections_split_the_volume_from_the_props(demo, tmp_path):
+    """The compositing set-up Cycles users make: one view layer with the props' collection held out (the volume
+    alone, with holes where props hide it), one with the volume held out (the props alone). Linear compositing
+    makes the two layers add up to the whole render, which a third layer holds."""
+    scene = demo.scene
+    props = bpy.data.collections.new("Props")
+    scene.collection.children.link(props)
+    for obj in (demo.plane, demo.sphere):
+        scene.collection.objects.unlink(obj)
+        props.objects.link(obj)
+    scene.view_layers[0].name = "Whole"
+    volume_layer = scene.view_layers.new("Volume")
+    volume_layer.layer_collection.children["Props"].holdout = True
+    props_layer = scene.view_layers.new("Props")
+    volumes = bpy.data.collections.new("Volumes")
+    scene.collection.children.link(volumes)
+    scene.collection.objects.unlink(demo.volume)
+    volumes.objects.link(demo.volume)
+    props_layer.layer_collection.children["Volumes"].holdout = True
+    scene.render.image_settings.media_type = "MULTI_LAYER_IMAGE"
+    layers = _exr_layers(render_still(scene, tmp_path / "split.exr", "OPEN_EXR_MULTILAYER"))
+
+    def combined(layer: str) -> np.ndarray:
+        return layers[", ".join(f"{layer}.Combined.{c}" for c in "RGBA")]
+
+    whole, volume_share, props_share = combined("Whole"), combined("Volume"), combined("Props")
+    assert volume_share[..., 3].max() > 0.3 and props_share[..., 3].max() > 0.3
+    np.testing.assert_allclose(volume_share + props_share, whole, atol=1e-5)
