@@ -55,6 +55,13 @@ void validate(const SceneData& scene, const RenderSettings& settings) {
                                                  std::to_string(settings.antialiasing) + " samples a pixel"
                                            : std::string()) +
                                     " is out of range (at most 16384 samples per side and 64M samples)");
+    // The frame's numbers are multiplied by the samples per pixel (supersampled): kept where ints hold them.
+    for (const int v : {scene.frame_x, scene.frame_y, scene.frame_width, scene.frame_height})
+        if (std::abs(static_cast<double>(v)) * n > double(1 << 30))
+            throw std::invalid_argument("the image's frame (" + std::to_string(scene.frame_x) + ", " +
+                                        std::to_string(scene.frame_y) + ", " + std::to_string(scene.frame_width) +
+                                        " x " + std::to_string(scene.frame_height) + ") times " +
+                                        std::to_string(settings.antialiasing) + " samples a pixel is out of range");
     for (const auto& p : scene.cutting_planes)
         if (!std::isfinite(length(p.point) + length(p.normal)) || !(length(p.normal) > 0))
             throw std::invalid_argument("cutting plane point and normal must be finite, normal non-zero");

@@ -52,6 +52,10 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     std::size_t pixels = static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_);
     hold_at_least(store_.heads, pixels);  // a row's are set up when it is first given fragments
     hold_at_least(store_.head_keys, pixels);
+    if (store_.ends_size < pixels) {  // read only where a list has two nodes, which writes it first
+        store_.ends.allocate(pixels);
+        store_.ends_size = pixels;
+    }
     store_.rows.assign(static_cast<std::size_t>(height_), {std::numeric_limits<float>::infinity(), false, width_, 0});
 }
 

@@ -191,7 +191,8 @@ def _held_out(scene: Scene, render_once: RenderOnce, depth: bool, progress: Call
     if cancelled is not None and cancelled():
         raise RenderCancelled("cancelled between the two passes of a render with holdouts")
     white, _ = render_once(scene.matte(1.0), False, half(1), halves[1])
-    coverage = np.clip((white[..., :3] - image[..., :3]).mean(axis=2), 0.0, 1.0)
+    # (Colours beyond float range make inf - inf: such a pixel counts as not held out.)
+    coverage = np.clip(np.nan_to_num((white[..., :3] - image[..., :3]).mean(axis=2), nan=0.0), 0.0, 1.0)
     image[..., 3] = np.clip(image[..., 3] - coverage, 0.0, 1.0)
     if image_depth is not None:
         image_depth[(coverage > 0) & (image[..., 3] < _DEPTH_OPACITY)] = DEPTH_NONE

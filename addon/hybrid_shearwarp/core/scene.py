@@ -711,7 +711,8 @@ class Scene:
                     raise ValueError(f"Scene expects {kind.__name__} objects, got {type(item).__name__}")
         if not isinstance(self.material, Material):
             raise ValueError("Scene.material must be a Material")
-        if self.volume_matte is not None and not 0 <= self.volume_matte <= 1:
+        if self.volume_matte is not None and not (isinstance(self.volume_matte, (int, float, np.floating))
+                                                  and 0 <= self.volume_matte <= 1):
             raise ValueError(f"Scene.volume_matte must be a grey in [0, 1] or None, got {self.volume_matte!r}")
 
     @property
@@ -723,5 +724,5 @@ class Scene:
         opaque as they were: two renders with different greys differ only where holdouts are seen, by how much of
         them is."""
         meshes = [mesh.matte(grey) if mesh.holdout else mesh for mesh in self.meshes]
-        volume_matte = grey if self.volume_holdout and self.volume is not None else None
+        volume_matte = grey if self.volume_holdout and self.volume is not None else self.volume_matte
         return replace(self, meshes=meshes, volume_holdout=False, volume_matte=volume_matte)

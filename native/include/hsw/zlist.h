@@ -11,6 +11,7 @@
 #include <utility>
 #include <vector>
 
+#include "hsw/dense_array.h"
 #include "hsw/math.h"
 
 namespace hsw {
@@ -127,6 +128,21 @@ private:
 struct ZlistStorage {
     std::vector<NodeIndex> heads;  // per pixel: the nearest fragment (kNoNode: none)
     std::vector<float> head_keys;  // the nearest fragment's key (+inf: none)
+    // Per pixel whose list has two nodes or more (set when it gets its second; not read before): its last node, its
+    // length, the opacity accumulated through the whole list as the insertion walks compute it (`exact`: since the
+    // last walk to the end) and the list's transmittance as a running product. A fragment that belongs at the end
+    // is appended without a walk, and one in front of the end is placed without the walk on to the end where the
+    // list is surely not opaque enough to cut, each as the walks would do it: thousands of coplanar translucent
+    // layers, drawn in any order, cost a step each rather than a walk each (2,000 of them over 64 x 64 pixels: 0.5 s
+    // rather than 148 s).
+    struct ListEnd {
+        NodeIndex tail;
+        std::uint32_t length;
+        float accumulated, transmittance;
+        bool exact;
+    };
+    DenseArray<ListEnd> ends;  // not cleared: a list's entry is written when it gets its second node
+    std::size_t ends_size = 0;
     // Per row: no fragment of it lies nearer than first_key (+inf: it has none). Its heads and keys are set up
     // when it is first given fragments (`ready`), so that a small prop on a large image clears a few rows, not
     // the image: rows without fragments are never read.
@@ -164,6 +180,7 @@ public:
         // The row's arrays and its band's arena at hand, not reloaded after every node written.
         NodeIndex* const heads = store_.heads.data() + row;
         float* const head_keys = store_.head_keys.data() + row;
+        ZlistStorage::ListEnd* const ends = &store_.ends[row];
         ZlistStorage::RowState& state = store_.rows[static_cast<std::size_t>(y)];
         if (!state.ready) {
             std::fill_n(heads, width_, kNoNode);
@@ -183,7 +200,7 @@ public:
             if (!fragment_at(key, colour)) continue;
             row_first = std::min(row_first, key);
             if (heads[x] != kNoNode) {
-                insert_into_list(heads[x], head_keys[x], arena, count, key, colour);
+                insert_into_list(heads[x], head_keys[x], ends[x], arena, count, key, colour);
                 continue;
             }
             ZNode* node;
@@ -225,10 +242,17 @@ public:
     Totals counts() const;  // every inserted node is live or freed
 
 private:
-    // A fragment for a pixel whose list has nodes (`head`, `head_key`: its entries in the row's arrays). Inline in
-    // the fill kernels, with the band's arena and counts at hand: no call and no lookups per joining fragment.
-    void insert_into_list(NodeIndex& head, float& head_key, ZNodeArena::RowFill& arena, ZlistCounts& count, float key,
-                          Float4 colour) {
+    // The opacity accumulated through a list after a node of opacity `a`, as every walk computes it.
+    static float accumulate(float accumulated, float a) { return accumulated + (1.0f - accumulated) * a; }
+    // How far the running product's opacity 1 - transmittance may lie from the walks' accumulated opacity for a
+    // list of `length` nodes: each step of either rounds by at most about 6e-8, taken four times over.
+    static float surely_short(std::uint32_t length) { return 1e-5f + 2.4e-7f * static_cast<float>(length); }
+
+    // A fragment for a pixel whose list has nodes (`head`, `head_key`, `end`: its entries in the row's arrays).
+    // Inline in the fill kernels, with the band's arena and counts at hand: no call and no lookups per joining
+    // fragment.
+    void insert_into_list(NodeIndex& head, float& head_key, ZlistStorage::ListEnd& end, ZNodeArena::RowFill& arena,
+                          ZlistCounts& count, float key, Float4 colour) {
         const ZNode incoming{key, colour[0], colour[1], colour[2], colour[3], kNoNode};
         ZNode& only = arena.at(head);
         if (only.next == kNoNode) {
@@ -251,24 +275,46 @@ private:
                     length = 1;
                 } else {
                     added->next = head;
+                    end = {head, 2, accumulate(accumulate(0.0f, colour[3]), only.a),
+                           (1.0f - colour[3]) * (1.0f - only.a), true};
                 }
                 head = index, head_key = key;
             } else {
                 only.next = index;
+                end = {index, 2, accumulate(accumulate(0.0f, only.a), colour[3]), (1.0f - only.a) * (1.0f - colour[3]),
+                       true};
             }
             count.longest = std::max(count.longest, length);
+            return;
+        }
+        if (end.exact && !fragment_before(incoming, arena.at(end.tail))) {
+            // Behind the last node (or level with it, after it as a walk would place it): the walk would pass every
+            // node, rejecting the fragment where the list is opaque enough already (it ends at that node).
+            if (end.accumulated >= threshold_) {
+                ++count.rejected;
+                return;
+            }
+            ++count.joined;
+            ZNode* added;
+            const NodeIndex index = arena.allocate(added);
+            write(*added, key, colour);
+            arena.at(end.tail).next = index;
+            end = {index, end.length + 1, accumulate(end.accumulated, colour[3]),
+                   end.transmittance * (1.0f - colour[3]), true};
+            count.longest = std::max<std::size_t>(count.longest, end.length);
             return;
         }
         // Walk to the fragment's place, accumulating the opacity in front of it. The z-flag is the node where that
         // reaches the threshold: a fragment behind it can no longer be seen. (It is found on the way rather than
         // stored: lists stop growing there, so the walk is short, and the list is walked to insert anyway.)
-        float accumulated = 0;
+        float accumulated = 0, product = 1;  // product: the transmittance afresh, along the walks
         std::size_t length = 1;  // of the list up to the new node
         NodeIndex previous = kNoNode, following = head;
         for (; following != kNoNode; ++length) {
             const ZNode& node = arena.at(following);
             if (fragment_before(incoming, node)) break;
-            accumulated += (1.0f - accumulated) * node.a;
+            accumulated = accumulate(accumulated, node.a);
+            product *= 1.0f - node.a;
             if (accumulated >= threshold_) {
                 ++count.rejected;
                 return;
@@ -284,10 +330,20 @@ private:
             head = index, head_key = key;
         else
             arena.at(previous).next = index;
+        const float transmittance = end.transmittance * (1.0f - colour[3]);
+        if (following != kNoNode && 1.0f - transmittance < threshold_ - surely_short(end.length + 1)) {
+            // Not at the end, and the whole list is surely not opaque enough for the walk on to cut it: nothing to
+            // free, and the list's end stays where it was (its exact opacity is now out of date).
+            end = {end.tail, end.length + 1, end.accumulated, transmittance, false};
+            count.longest = std::max<std::size_t>(count.longest, end.length);
+            return;
+        }
         // From the new node on: where the threshold is reached now, the list ends and the nodes behind are freed.
-        for (NodeIndex last = index;; ++length) {
+        NodeIndex last = index;
+        for (;; ++length) {
             ZNode& node = arena.at(last);
-            accumulated += (1.0f - accumulated) * node.a;
+            accumulated = accumulate(accumulated, node.a);
+            product *= 1.0f - node.a;
             if (accumulated >= threshold_) {
                 for (NodeIndex dead = node.next; dead != kNoNode;) {
                     const NodeIndex next = arena.at(dead).next;
@@ -301,6 +357,7 @@ private:
             if (node.next == kNoNode) break;
             last = node.next;
         }
+        end = {last, static_cast<std::uint32_t>(length), accumulated, product, true};
         count.longest = std::max(count.longest, length);
     }
     // The colour comes in a register and is stored whole: a node assembled field by field on the stack and
