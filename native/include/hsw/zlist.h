@@ -128,7 +128,7 @@ private:
 struct ZlistStorage {
     std::vector<NodeIndex> heads;  // per pixel: the nearest fragment (kNoNode: none)
     std::vector<float> head_keys;  // the nearest fragment's key (+inf: none)
-    // Per pixel whose list has two nodes or more (set when it gets its second; not read before): its last node, its
+    // Per pixel whose list has three nodes or more (set when it gets its third; not read before): its last node, its
     // length, the opacity accumulated through the whole list as the insertion walks compute it (`exact`: since the
     // last walk to the end) and the list's transmittance as a running product. A fragment that belongs at the end
     // is appended without a walk, and one in front of the end is placed without the walk on to the end where the
@@ -141,7 +141,7 @@ struct ZlistStorage {
         float accumulated, transmittance;
         bool exact;
     };
-    DenseArray<ListEnd> ends;  // not cleared: a list's entry is written when it gets its second node
+    DenseArray<ListEnd> ends;  // not cleared: a list's entry is written when it gets its third node
     std::size_t ends_size = 0;
     // Per row: no fragment of it lies nearer than first_key (+inf: it has none). Its heads and keys are set up
     // when it is first given fragments (`ready`), so that a small prop on a large image clears a few rows, not
@@ -174,13 +174,12 @@ public:
     // premultiplied colour and opacity. Only the thread owning y's band may call this. A pixel's first fragment is
     // placed here (the usual case), the others by insert_into_list.
     template <class FragmentAt>
-    void insert_row(int y, int x_begin, int x_end, FragmentAt&& fragment_at) {
+    __attribute__((always_inline)) void insert_row(int y, int x_begin, int x_end, FragmentAt&& fragment_at) {
         const std::size_t row = static_cast<std::size_t>(y) * width_;
         const std::size_t band = static_cast<std::size_t>(y >> band_shift_);
         // The row's arrays and its band's arena at hand, not reloaded after every node written.
         NodeIndex* const heads = store_.heads.data() + row;
         float* const head_keys = store_.head_keys.data() + row;
-        ZlistStorage::ListEnd* const ends = &store_.ends[row];
         ZlistStorage::RowState& state = store_.rows[static_cast<std::size_t>(y)];
         if (!state.ready) {
             std::fill_n(heads, width_, kNoNode);
@@ -200,7 +199,7 @@ public:
             if (!fragment_at(key, colour)) continue;
             row_first = std::min(row_first, key);
             if (heads[x] != kNoNode) {
-                insert_into_list(heads[x], head_keys[x], ends[x], arena, count, key, colour);
+                insert_into_list(heads[x], head_keys[x], arena, count, key, colour);
                 continue;
             }
             ZNode* node;
@@ -248,11 +247,12 @@ private:
     // list of `length` nodes: each step of either rounds by at most about 6e-8, taken four times over.
     static float surely_short(std::uint32_t length) { return 1e-5f + 2.4e-7f * static_cast<float>(length); }
 
-    // A fragment for a pixel whose list has nodes (`head`, `head_key`, `end`: its entries in the row's arrays).
-    // Inline in the fill kernels, with the band's arena and counts at hand: no call and no lookups per joining
-    // fragment.
-    void insert_into_list(NodeIndex& head, float& head_key, ZlistStorage::ListEnd& end, ZNodeArena::RowFill& arena,
-                          ZlistCounts& count, float key, Float4 colour) {
+    // A fragment for a pixel whose list has nodes (`head`, `head_key`: its entries in the row's arrays). Inline in
+    // the fill kernels, with the band's arena and counts at hand: no call and no lookups per joining fragment.
+    // (Forced, as insert_row is: grown by the lists' ends, they were no longer inlined, and the calls cost the
+    // Fig. 4 props' scan conversion 19% more instructions.)
+    __attribute__((always_inline)) void insert_into_list(NodeIndex& head, float& head_key, ZNodeArena::RowFill& arena,
+                                                         ZlistCounts& count, float key, Float4 colour) {
         const ZNode incoming{key, colour[0], colour[1], colour[2], colour[3], kNoNode};
         ZNode& only = arena.at(head);
         if (only.next == kNoNode) {
@@ -275,19 +275,21 @@ private:
                     length = 1;
                 } else {
                     added->next = head;
-                    end = {head, 2, accumulate(accumulate(0.0f, colour[3]), only.a),
-                           (1.0f - colour[3]) * (1.0f - only.a), true};
                 }
                 head = index, head_key = key;
             } else {
                 only.next = index;
-                end = {index, 2, accumulate(accumulate(0.0f, only.a), colour[3]), (1.0f - only.a) * (1.0f - colour[3]),
-                       true};
             }
             count.longest = std::max(count.longest, length);
             return;
         }
-        if (end.exact && !fragment_before(incoming, arena.at(end.tail))) {
+        // Lists of two (two props crossing, the usual join after the first) are walked: their end is kept from three
+        // nodes on, so that it costs the props nothing until lists grow long (kept for every list of two, it cost
+        // the Fig. 4 props' scan conversion 0.1 ms, a third: the ends' lines are cold).
+        const bool kept_end = arena.at(only.next).next != kNoNode;
+        // Found from the head's place rather than kept at hand in the fill's loop, which it would crowd.
+        ZlistStorage::ListEnd& end = store_.ends[static_cast<std::size_t>(&head - store_.heads.data())];
+        if (kept_end && end.exact && !fragment_before(incoming, arena.at(end.tail))) {
             // Behind the last node (or level with it, after it as a walk would place it): the walk would pass every
             // node, rejecting the fragment where the list is opaque enough already (it ends at that node).
             if (end.accumulated >= threshold_) {
@@ -330,13 +332,15 @@ private:
             head = index, head_key = key;
         else
             arena.at(previous).next = index;
-        const float transmittance = end.transmittance * (1.0f - colour[3]);
-        if (following != kNoNode && 1.0f - transmittance < threshold_ - surely_short(end.length + 1)) {
-            // Not at the end, and the whole list is surely not opaque enough for the walk on to cut it: nothing to
-            // free, and the list's end stays where it was (its exact opacity is now out of date).
-            end = {end.tail, end.length + 1, end.accumulated, transmittance, false};
-            count.longest = std::max<std::size_t>(count.longest, end.length);
-            return;
+        if (kept_end && following != kNoNode) {
+            const float transmittance = end.transmittance * (1.0f - colour[3]);
+            if (1.0f - transmittance < threshold_ - surely_short(end.length + 1)) {
+                // Not at the end, and the whole list is surely not opaque enough for the walk on to cut it: nothing
+                // to free, and the list's end stays where it was (its exact opacity is now out of date).
+                end = {end.tail, end.length + 1, end.accumulated, transmittance, false};
+                count.longest = std::max<std::size_t>(count.longest, end.length);
+                return;
+            }
         }
         // From the new node on: where the threshold is reached now, the list ends and the nodes behind are freed.
         NodeIndex last = index;
