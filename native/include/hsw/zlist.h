@@ -263,10 +263,8 @@ private:
                 ++count.rejected;
                 return;
             }
-            ++count.joined;
             ZNode* added;
-            const NodeIndex index = arena.allocate(added);
-            write(*added, key, colour);
+            const NodeIndex index = joined_node(arena, count, key, colour, added);
             std::size_t length = 2;
             if (front) {
                 if (colour[3] >= threshold_) {
@@ -296,10 +294,8 @@ private:
                 ++count.rejected;
                 return;
             }
-            ++count.joined;
             ZNode* added;
-            const NodeIndex index = arena.allocate(added);
-            write(*added, key, colour);
+            const NodeIndex index = joined_node(arena, count, key, colour, added);
             arena.at(end.tail).next = index;
             end = {index, end.length + 1, accumulate(end.accumulated, colour[3]),
                    end.transmittance * (1.0f - colour[3]), true};
@@ -323,10 +319,8 @@ private:
             }
             previous = following, following = node.next;
         }
-        ++count.joined;
         ZNode* added;
-        const NodeIndex index = arena.allocate(added);
-        write(*added, key, colour);
+        const NodeIndex index = joined_node(arena, count, key, colour, added);
         added->next = following;
         if (previous == kNoNode)
             head = index, head_key = key;
@@ -363,6 +357,14 @@ private:
         }
         end = {last, static_cast<std::uint32_t>(length), accumulated, product, true};
         count.longest = std::max(count.longest, length);
+    }
+    // The node of a fragment joining a list, written (the caller links it), and counted.
+    __attribute__((always_inline)) static NodeIndex joined_node(ZNodeArena::RowFill& arena, ZlistCounts& count,
+                                                                float key, Float4 colour, ZNode*& node) {
+        ++count.joined;
+        const NodeIndex index = arena.allocate(node);
+        write(*node, key, colour);
+        return index;
     }
     // The colour comes in a register and is stored whole: a node assembled field by field on the stack and
     // copied was read back wider than written, which stalled every fragment.
