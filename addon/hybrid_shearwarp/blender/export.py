@@ -355,7 +355,7 @@ def _read_volume(name: str, instance: Any, warnings: list[str]) -> _ExportedVolu
         warnings.append(f"Volume object '{name}': grid '{grid_name}' is one voxel thick along {' and '.join(flat)}"
                         " (its active voxels): a volume spans its voxel centres, so it has no depth there and"
                         " renders invisible")
-    facts = volume_facts(instance.object, grid_name, dense, matrix_world)
+    facts = volume_facts(instance.object, grid_name, dense, volume)
     return _ExportedVolume(name, volume, transfer_from_settings(settings, facts, name, warnings), settings.shading)
 
 

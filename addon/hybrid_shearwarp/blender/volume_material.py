@@ -29,7 +29,7 @@ SIMPLIFY_TOLERANCE = 1e-3
 LUMINANCE = {"Linear Rec.709": (0.2126, 0.7152, 0.0722), "Linear Rec.2020": (0.2627, 0.6780, 0.0593),
              "ACEScg": (0.2722, 0.6741, 0.0537)}
 # What a Volume object without a material renders as in Blender: a Principled Volume at its defaults.
-DEFAULT_VOLUME = {"Color": (0.5, 0.5, 0.5), "Density": 1.0, "Density Attribute": "density",
+DEFAULT_VOLUME = {"Color": (0.5, 0.5, 0.5), "Color Attribute": "", "Density": 1.0, "Density Attribute": "density",
                   "Absorption Color": (0.0, 0.0, 0.0)}
 # Volume Info's outputs and the grids they read.
 VOLUME_INFO_GRIDS = {"Density": "density", "Color": "color", "Flame": "flame", "Temperature": "temperature"}
@@ -71,6 +71,16 @@ def _simplified(points: np.ndarray) -> np.ndarray:
             kept.append(anchor)
     kept.append(len(points) - 1)
     return points[kept]
+
+
+def _grey(values: np.ndarray) -> np.ndarray:
+    """Float values as colours (n, 3), as Blender converts them."""
+    return np.repeat(values[:, None], 3, axis=1)
+
+
+def _passed_through(node: Any, output: Any) -> Any:
+    """The input socket a muted node passes on to ``output`` (its internal link), or None."""
+    return next((link.from_socket for link in node.internal_links if link.to_socket == output), None)
 
 
 def _safe_divide(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -162,7 +172,7 @@ class _Evaluator:
         source = source_output(output.inputs["Volume"]) if output is not None and "Volume" in output.inputs else None
         while source is not None and source[0].mute:  # a muted shader passes on what its internal link takes
             node = source[0]
-            passed = next((link.from_socket for link in node.internal_links if link.to_socket == source[1]), None)
+            passed = _passed_through(node, source[1])
             if passed is None:
                 self.warnings.append(f"{self.owner}: its Volume shader '{node.name}' is muted, so the volume is "
                                      "invisible, as in Blender")
@@ -205,7 +215,7 @@ class _Evaluator:
             self.warnings.append(f"{self.owner}: its Principled Volume's Density Attribute '{density_grid}' names "
                                  "no grid of the object, so its density is uniform, as in Cycles")
         colour = np.clip(read("Color", colour=True), 0.0, None)
-        colour_grid = "" if node is None else attribute("Color Attribute")
+        colour_grid = attribute("Color Attribute")
         if colour_grid:
             tint = self.grid(colour_grid, "", required=False)
             if tint is not None:
@@ -244,7 +254,7 @@ class _Evaluator:
 
     def colour(self, socket: Any) -> np.ndarray:
         value = self._socket(socket)
-        return value if value.ndim == 2 else np.repeat(value[:, None], 3, axis=1)
+        return value if value.ndim == 2 else _grey(value)
 
     def _socket(self, socket: Any) -> np.ndarray:
         source = source_output(socket)
@@ -252,7 +262,7 @@ class _Evaluator:
             return self._constant(socket.default_value)
         node, output = source
         if node.mute:  # passes on what its internal link takes; without one, the link is dropped
-            passed = next((link.from_socket for link in node.internal_links if link.to_socket == output), None)
+            passed = _passed_through(node, output)
             return self._socket(passed) if passed is not None else self._constant(socket.default_value)
         key = (node.name, output.identifier)
         if key not in self.cache:
@@ -280,7 +290,7 @@ class _Evaluator:
             return self._attribute(node, output)
         if kind == "ShaderNodeVolumeInfo":
             values = self._grid_value(VOLUME_INFO_GRIDS[output.name], f"its Volume Info node's {output.name}")
-            return values if output.name != "Color" else np.repeat(values[:, None], 3, axis=1)
+            return values if output.name != "Color" else _grey(values)
         if kind == "ShaderNodeValToRGB":
             factor = np.nan_to_num(self.float(node.inputs["Fac"]), nan=0.0)  # Blender clamps NaN to 0
             ramp = np.array([node.color_ramp.evaluate(float(f)) for f in factor])
@@ -320,7 +330,7 @@ class _Evaluator:
         values = self._grid_value(node.attribute_name, f"its Attribute node '{node.name}'")
         if output.name == "Alpha":
             return np.ones(len(self.values))
-        return np.repeat(values[:, None], 3, axis=1) if output.name in ("Color", "Vector") else values
+        return _grey(values) if output.name in ("Color", "Vector") else values
 
     def _map_range(self, node: Any) -> np.ndarray:
         if node.data_type != "FLOAT":

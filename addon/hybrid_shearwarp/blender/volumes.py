@@ -245,15 +245,15 @@ class VolumeFacts:
     material: Any = None
 
 
-def volume_facts(obj: Any, grid_name: str, dense: DenseGrid | None, matrix_world: np.ndarray) -> VolumeFacts:
-    """The facts of the evaluated Volume object ``obj`` (or volume instance) rendering ``dense`` (None: empty)."""
+def volume_facts(obj: Any, grid_name: str, dense: DenseGrid | None, volume: Volume | None) -> VolumeFacts:
+    """The facts of the evaluated Volume object ``obj`` (or volume instance) rendering ``dense`` as ``volume``
+    (both None: empty)."""
     slots = obj.material_slots
     material = slots[0].material if len(slots) else None
     grid_names = tuple(grid.name for grid in obj.data.grids)
-    if dense is None:
+    if dense is None or volume is None:
         return VolumeFacts((0.0, 1.0), grid_name, grid_names, 1.0, material)
-    spacing = np.linalg.norm((matrix_world @ dense.index_to_object)[:3, :3], axis=0)
-    return VolumeFacts(dense.value_range, grid_name, grid_names, float(spacing.min()), material)
+    return VolumeFacts(dense.value_range, grid_name, grid_names, float(volume.spacing.min()), material)
 
 
 def volume_facts_of(depsgraph: Any, obj: Any) -> VolumeFacts:
@@ -263,5 +263,9 @@ def volume_facts_of(depsgraph: Any, obj: Any) -> VolumeFacts:
     for instance in depsgraph.object_instances:
         if instance.object.type == "VOLUME" and instance.object.original == obj:
             grid_name, dense = dense_grid_of(instance.object, instance.is_instance, settings.grid_name, obj.name)
-            return volume_facts(instance.object, grid_name, dense, np.array(instance.matrix_world))
+            try:
+                volume = dense.volume(np.array(instance.matrix_world)) if dense is not None else None
+            except ValueError as exc:
+                raise SceneError(f"Volume object '{obj.name}': {exc}") from None
+            return volume_facts(instance.object, grid_name, dense, volume)
     raise SceneError(f"Object '{obj.name}' has no volume to take a value range from")

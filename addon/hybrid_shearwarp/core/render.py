@@ -170,11 +170,11 @@ def render_passes(scene: Scene, camera: Camera, *, depth: bool = False, stats: d
     return _held_out(scene, render_once, depth, progress, stats, cancelled)
 
 
-RenderOnce = Callable[[Scene, bool, Callable[[float], None] | None, dict[str, Any] | None],
+_RenderOnce = Callable[[Scene, bool, Callable[[float], None] | None, dict[str, Any] | None],
                       tuple[np.ndarray, np.ndarray | None]]
 
 
-def _held_out(scene: Scene, render_once: RenderOnce, depth: bool, progress: Callable[[float], None] | None,
+def _held_out(scene: Scene, render_once: _RenderOnce, depth: bool, progress: Callable[[float], None] | None,
               stats: dict[str, Any] | None, cancelled: Callable[[], bool] | None = None) -> RenderPasses:
     """``render_once(scene, depth, progress, stats)``'s image, twice with holdouts (see ``render_passes``); the
     depth is the first pass's where what shows of a pixel is at least half opaque (the crossing lies in front of

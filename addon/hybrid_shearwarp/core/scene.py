@@ -374,6 +374,7 @@ class Mesh:
     ) -> None:
         self.name = str(name)
         self.holdout = bool(holdout)
+        self._mattes: dict[float, Mesh] = {}  # see matte
         if material is not None and not isinstance(material, Material):
             raise ValueError(f"Mesh {self.name!r}: material must be a hybrid_shearwarp.Material or None, got "
                              f"{type(material).__name__}")
@@ -445,7 +446,7 @@ class Mesh:
     def matte(self, grey: float) -> Mesh:
         """This mesh unlit and of one straight ``grey``, as opaque as it is (its colours' and its texture's
         opacity): what a holdout renders as in one of the two passes of ``render_passes``. Made once per grey."""
-        mattes = self.__dict__.setdefault("_mattes", {})
+        mattes = self._mattes
         if grey not in mattes:
             colors = self.colors.copy()
             colors[:, :3] = grey
