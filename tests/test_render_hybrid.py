@@ -294,15 +294,17 @@ def test_opacity_threshold_bounds_node_counts():
     assert stats["zlist_peak_nodes"] <= 2 * stats["zlist_covered_pixels"]
 
 
-@pytest.mark.parametrize("order", ["coplanar", "near_first", "far_first"])
+@pytest.mark.parametrize("order", ["coplanar", "near_first", "far_first", "random"])
 def test_thousands_of_faint_layers_composite_as_their_product(order):
     """3,000 layers of opacity 0.001 never complete the threshold, so every pixel's list holds them all: the
     image's opacity is 1 - 0.999 ** 3000 (0.9503), in whatever order the layers come. Lists take a fragment at
-    their end, or in front of it while they are surely not opaque enough to cut, without walking them (before,
-    every fragment walked its whole list: 2,000 layers over 64 x 64 pixels took 148 s, now 0.5 s)."""
+    their end, or in front of it while they are surely not opaque enough to cut, without walking them, and one
+    whose place lies far down the list at its end, sorted later (before, every fragment walked its whole list:
+    2,000 layers over 64 x 64 pixels took 148 s coplanar and 60 s in random order, now 0.6 s and 1.3 s)."""
     count = 3000
     depths = {"coplanar": np.zeros(count), "near_first": np.linspace(1, -1, count),
-              "far_first": np.linspace(-1, 1, count)}[order]
+              "far_first": np.linspace(-1, 1, count),
+              "random": np.random.default_rng(5).permutation(np.linspace(-1, 1, count))}[order]
     layers = shapes.merge([shapes.quad((0, 0, z), (2, 0, 0), (0, 2, 0), (0.5, 0.5, 0.5, 0.001), lit=False)
                            for z in depths])
     camera = hsw.Camera.look_at((0, 0, 10), (0, 0, 0), (0, 1, 0), width=24, height=24, ortho_scale=3)
@@ -311,6 +313,37 @@ def test_thousands_of_faint_layers_composite_as_their_product(order):
     assert stats["zlist_longest_list"] == count
     # Float rounding over 3,000 layers: measured within 2e-5.
     np.testing.assert_allclose(image[12, 12], (0.5 * 0.9503, 0.5 * 0.9503, 0.5 * 0.9503, 0.9503), atol=1e-4)
+
+
+def test_long_lists_come_out_the_same_in_any_order():
+    """Layers of opacity 0.01, each its own colour: 1 - 0.99 ** 299 >= 0.95 > 1 - 0.99 ** 298, so a pixel's list
+    keeps the 299 nearest of 2,000 however they come. Drawn far to near, each layer moves the cut; in random order
+    most land far down the list: both are placed unsorted and uncut and sorted later, and must leave the lists, and
+    so the image, exactly as walking every fragment to its place does (near to far, each is rejected or appended)."""
+    count = 2000
+    depths = np.linspace(-1, 1, count)  # the camera looks down from z = 10: larger z is nearer
+    colours = np.random.default_rng(6).uniform(0.2, 1.0, (count, 3))
+    camera = hsw.Camera.look_at((0, 0, 10), (0, 0, 0), (0, 1, 0), width=16, height=16, ortho_scale=3)
+    results = {}
+    for order, layers in {"near_first": np.arange(count)[::-1], "far_first": np.arange(count),
+                          "random": np.random.default_rng(7).permutation(count)}.items():
+        quads = [shapes.quad((0, 0, depths[n]), (2, 0, 0), (0, 2, 0), (*colours[n], 0.01), lit=False) for n in layers]
+        stats: dict = {}
+        image = hsw.render(hsw.Scene(meshes=[shapes.merge(quads)]), camera, stats=stats, zlist_opacity_threshold=0.95)
+        results[order] = image, stats
+    image, stats = results["near_first"]
+    assert stats["zlist_longest_list"] == 299
+    assert stats["zlist_nodes"] == 299 * stats["zlist_covered_pixels"]
+    for order in ("far_first", "random"):
+        other, other_stats = results[order]
+        assert np.array_equal(other, image), order
+        assert other_stats["zlist_nodes"] == stats["zlist_nodes"]
+        assert other_stats["zlist_longest_list"] == 299
+    # The 299 nearest layers over one another, front to back (float32 rounding: measured within 3e-7).
+    expected = np.zeros(4)
+    for n in range(count - 1, count - 300, -1):
+        expected += (1 - expected[3]) * 0.01 * np.append(colours[n], 1.0)
+    np.testing.assert_allclose(image[8, 8], expected, atol=1e-5)
 
 
 def test_props_outside_the_volume_render_in_order():

@@ -870,6 +870,7 @@ RasterCounts rasterize(const RasterInput& in, ZlistBuffer& zlists, Workers& work
                 rasterize_triangle(in, ts, poly[0], poly[v], poly[v + 1], row_begin, row_end, zlists, f.width,
                                    setup.span);
         }
+        zlists.finish_band(static_cast<int>(band));
     });
     return {drawn.size(), std::accumulate(culled.begin(), culled.end(), std::size_t{0})};
 }

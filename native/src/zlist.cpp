@@ -56,7 +56,73 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
         store_.ends.allocate(pixels);
         store_.ends_size = pixels;
     }
-    store_.rows.assign(static_cast<std::size_t>(height_), {std::numeric_limits<float>::infinity(), false, width_, 0});
+    store_.rows.assign(static_cast<std::size_t>(height_),
+                       {std::numeric_limits<float>::infinity(), false, false, false, width_, 0});
+    if (store_.sort_scratch.size() < static_cast<std::size_t>(bands_))
+        store_.sort_scratch.resize(static_cast<std::size_t>(bands_));
+}
+
+void ZlistBuffer::sort_list(std::size_t pixel, std::vector<KeyedNode>& order, ZNodeArena::RowFill& arena,
+                            ZlistCounts& count) {
+    ZlistStorage::ListEnd& end = store_.ends[pixel];
+    // Sorted by key beside the index (the nodes lie scattered through the arena), the rest of the order only
+    // between equal keys.
+    order.clear();
+    for (NodeIndex n = store_.heads[pixel]; n != kNoNode; n = arena.at(n).next) order.push_back({arena.at(n).key, n});
+    std::sort(order.begin(), order.end(), [&](const KeyedNode& x, const KeyedNode& y) {
+        return x.key != y.key ? x.key < y.key : fragment_before(arena.at(x.node), arena.at(y.node));
+    });
+    // Linked in order up to the node where the accumulated opacity reaches the threshold, as the walks compute it;
+    // the nodes behind it can no longer be seen.
+    float accumulated = 0, product = 1;
+    std::size_t length = 0;
+    for (; length < order.size(); ++length) {
+        const ZNode& node = arena.at(order[length].node);
+        accumulated = accumulate(accumulated, node.a);
+        product *= 1.0f - node.a;
+        if (accumulated >= threshold_) {
+            ++length;
+            break;
+        }
+    }
+    for (std::size_t n = length; n < order.size(); ++n) {
+        arena.release(order[n].node);
+        ++count.freed;
+    }
+    for (std::size_t n = 0; n + 1 < length; ++n) arena.at(order[n].node).next = order[n + 1].node;
+    arena.at(order[length - 1].node).next = kNoNode;
+    store_.heads[pixel] = order[0].node;
+    store_.head_keys[pixel] = order[0].key;
+    end = {order[length - 1].node, static_cast<std::uint32_t>(length), 0, accumulated, product, true};
+    count.longest = std::max(count.longest, length);
+}
+
+void ZlistBuffer::sort_row(int y, bool all) {
+    ZlistStorage::RowState& row = store_.rows[static_cast<std::size_t>(y)];
+    const std::size_t band = static_cast<std::size_t>(y >> band_shift_);
+    ZNodeArena::RowFill arena(store_.arenas[band]);
+    ZlistCounts count = counts_[band];
+    bool left = false;  // lists of the row still unsorted
+    for (int x = row.x_begin; x < row.x_end; ++x) {
+        const std::size_t pixel = static_cast<std::size_t>(y) * width_ + x;
+        const NodeIndex head = store_.heads[pixel];
+        // Only lists of three nodes or more have an end (ZlistStorage::ListEnd).
+        if (head == kNoNode || arena.at(head).next == kNoNode || arena.at(arena.at(head).next).next == kNoNode) continue;
+        const ZlistStorage::ListEnd& end = store_.ends[pixel];
+        if (end.unsorted == 0) continue;
+        if (all || 2 * end.unsorted >= end.length)
+            sort_list(pixel, store_.sort_scratch[band].order, arena, count);
+        else
+            left = true;
+    }
+    counts_[band] = count;
+    row.unsorted = left, row.due = false;
+}
+
+void ZlistBuffer::finish_band(int band) {
+    const int first = band * band_rows_, last = std::min(height_, first + band_rows_);
+    for (int y = first; y < last; ++y)
+        if (store_.rows[static_cast<std::size_t>(y)].unsorted) sort_row(y, true);
 }
 
 std::size_t ZlistBuffer::live_nodes() const {

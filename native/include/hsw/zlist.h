@@ -38,6 +38,12 @@ inline bool fragment_before(const ZNode& x, const ZNode& y) {
     return x.b < y.b;
 }
 
+// A node's index beside its key, as lists are sorted.
+struct KeyedNode {
+    float key;
+    NodeIndex node;
+};
+
 // The nodes all bands may hold together, kept well inside the machine's memory: lists of translucent fragments
 // that never complete the opacity threshold grow with every layer.
 struct NodeBudget {
@@ -133,11 +139,15 @@ struct ZlistStorage {
     // last walk to the end) and the list's transmittance as a running product. A fragment that belongs at the end
     // is appended without a walk, and one in front of the end is placed without the walk on to the end where the
     // list is surely not opaque enough to cut, each as the walks would do it: thousands of coplanar translucent
-    // layers, drawn in any order, cost a step each rather than a walk each (2,000 of them over 64 x 64 pixels: 0.5 s
-    // rather than 148 s).
+    // layers cost a step each rather than a walk each (2,000 of them over 64 x 64 pixels: 0.5 s rather than 148 s).
+    // A fragment whose place lies further down a long list than kLongestWalk nodes is appended at its end instead,
+    // and one placed so that the cut it moves lies further on is left there uncut; such a list is sorted and cut
+    // once those fragments (`unsorted`) are as many as the others, and when its band is filled: layers in random
+    // depth order, or drawn far to near once the list is opaque enough to cut, cost a sort's share each rather than a
+    // walk each.
     struct ListEnd {
         NodeIndex tail;
-        std::uint32_t length;
+        std::uint32_t length, unsorted;
         float accumulated, transmittance;
         bool exact;
     };
@@ -149,10 +159,18 @@ struct ZlistStorage {
     struct RowState {
         float first_key;
         bool ready;
+        // Whether lists of the row have unsorted or uncut nodes (ListEnd::unsorted), and whether one of them has as
+        // many of those as of the others.
+        bool unsorted, due;
         int x_begin, x_end;  // the pixels given fragments lie in [x_begin, x_end) (empty: width, 0)
     };
     std::vector<RowState> rows;
     std::vector<ZNodeArena> arenas;  // one per band of rows
+    // Per band, room for sorting a list (cache-line aligned: each band's thread grows its own).
+    struct alignas(64) SortScratch {
+        std::vector<KeyedNode> order;
+    };
+    std::vector<SortScratch> sort_scratch;
     NodeBudget budget;
 };
 
@@ -189,26 +207,31 @@ public:
         state.x_begin = std::min(state.x_begin, x_begin), state.x_end = std::max(state.x_end, x_end);
         // A node per pixel at most.
         store_.arenas[band].reserve(static_cast<std::size_t>(std::max(0, x_end - x_begin)));
-        // The band's arena state and counts in locals while the row is filled (see RowFill).
-        ZNodeArena::RowFill arena(store_.arenas[band]);
-        ZlistCounts count = counts_[band];
         float row_first = state.first_key;
-        for (int x = x_begin; x < x_end; ++x) {
-            float key;
-            Float4 colour;
-            if (!fragment_at(key, colour)) continue;
-            row_first = std::min(row_first, key);
-            if (heads[x] != kNoNode) {
-                insert_into_list(heads[x], head_keys[x], arena, count, key, colour);
-                continue;
+        {
+            // The band's arena state and counts in locals while the row is filled (see RowFill).
+            ZNodeArena::RowFill arena(store_.arenas[band]);
+            ZlistCounts count = counts_[band];
+            for (int x = x_begin; x < x_end; ++x) {
+                float key;
+                Float4 colour;
+                if (!fragment_at(key, colour)) continue;
+                row_first = std::min(row_first, key);
+                if (heads[x] != kNoNode) {
+                    insert_into_list(heads[x], head_keys[x], arena, count, key, colour);
+                    continue;
+                }
+                ZNode* node;
+                heads[x] = arena.allocate(node);
+                head_keys[x] = key;
+                write(*node, key, colour);
             }
-            ZNode* node;
-            heads[x] = arena.allocate(node);
-            head_keys[x] = key;
-            write(*node, key, colour);
+            counts_[band] = count;
         }
         state.first_key = row_first;
-        counts_[band] = count;
+        // Lists are sorted once the row is filled, not as they fall due: no call in the fill's loop, which would cost
+        // the Fig. 4 props' scan conversion 12% more instructions (callgrind) though it never ran there.
+        if (state.due) sort_row(y, false);
     }
     const ZNode& node(NodeIndex index) const { return store_.arenas[index >> ZNodeArena::kLocalBits].at(index); }
     // Every list of row y lives in the arena of y's band (its thread filled them): walking a row's lists needs
@@ -229,6 +252,10 @@ public:
     NodeIndex* consumed_heads(int y) { return store_.heads.data() + static_cast<std::size_t>(y) * width_; }
     float* consumed_head_keys(int y) { return store_.head_keys.data() + static_cast<std::size_t>(y) * width_; }
 
+    // Sorts and cuts the lists of a band left unsorted or uncut (see ZlistStorage::ListEnd): after its last
+    // insert_row, before the lists are read. Only the thread owning the band may call this.
+    void finish_band(int band);
+
     std::size_t live_nodes() const;
     std::size_t peak_nodes() const;
     struct Totals {
@@ -246,6 +273,9 @@ private:
     // How far the running product's opacity 1 - transmittance may lie from the walks' accumulated opacity for a
     // list of `length` nodes: each step of either rounds by at most about 6e-8, taken four times over.
     static float surely_short(std::uint32_t length) { return 1e-5f + 2.4e-7f * static_cast<float>(length); }
+    // The nodes a fragment walks down a list of three or more, to its place or on to the cut, before the list is
+    // left unsorted or uncut instead (see ZlistStorage::ListEnd).
+    static constexpr std::size_t kLongestWalk = 32;
 
     // A fragment for a pixel whose list has nodes (`head`, `head_key`: its entries in the row's arrays). Inline in
     // the fill kernels, with the band's arena and counts at hand: no call and no lookups per joining fragment.
@@ -286,7 +316,12 @@ private:
         // the Fig. 4 props' scan conversion 0.1 ms, a third: the ends' lines are cold).
         const bool kept_end = arena.at(only.next).next != kNoNode;
         // Found from the head's place rather than kept at hand in the fill's loop, which it would crowd.
-        ZlistStorage::ListEnd& end = store_.ends[static_cast<std::size_t>(&head - store_.heads.data())];
+        const std::size_t pixel = static_cast<std::size_t>(&head - store_.heads.data());
+        ZlistStorage::ListEnd& end = store_.ends[pixel];
+        if (kept_end && end.unsorted > 0) {
+            append_unsorted(pixel, end, arena, count, key, colour);
+            return;
+        }
         if (kept_end && end.exact && !fragment_before(incoming, arena.at(end.tail))) {
             // Behind the last node (or level with it, after it as a walk would place it): the walk would pass every
             // node, rejecting the fragment where the list is opaque enough already (it ends at that node).
@@ -297,7 +332,7 @@ private:
             ZNode* added;
             const NodeIndex index = joined_node(arena, count, key, colour, added);
             arena.at(end.tail).next = index;
-            end = {index, end.length + 1, accumulate(end.accumulated, colour[3]),
+            end = {index, end.length + 1, 0, accumulate(end.accumulated, colour[3]),
                    end.transmittance * (1.0f - colour[3]), true};
             count.longest = std::max<std::size_t>(count.longest, end.length);
             return;
@@ -309,6 +344,10 @@ private:
         std::size_t length = 1;  // of the list up to the new node
         NodeIndex previous = kNoNode, following = head;
         for (; following != kNoNode; ++length) {
+            if (kept_end && length > kLongestWalk) {
+                append_unsorted(pixel, end, arena, count, key, colour);
+                return;
+            }
             const ZNode& node = arena.at(following);
             if (fragment_before(incoming, node)) break;
             accumulated = accumulate(accumulated, node.a);
@@ -331,14 +370,18 @@ private:
             if (1.0f - transmittance < threshold_ - surely_short(end.length + 1)) {
                 // Not at the end, and the whole list is surely not opaque enough for the walk on to cut it: nothing
                 // to free, and the list's end stays where it was (its exact opacity is now out of date).
-                end = {end.tail, end.length + 1, end.accumulated, transmittance, false};
+                end = {end.tail, end.length + 1, 0, end.accumulated, transmittance, false};
                 count.longest = std::max<std::size_t>(count.longest, end.length);
                 return;
             }
         }
         // From the new node on: where the threshold is reached now, the list ends and the nodes behind are freed.
         NodeIndex last = index;
-        for (;; ++length) {
+        for (std::size_t walked = 0;; ++length, ++walked) {
+            if (kept_end && walked > kLongestWalk) {  // not at the end (the new node would be it)
+                deferred(pixel, end, end.tail, colour[3]);
+                return;
+            }
             ZNode& node = arena.at(last);
             accumulated = accumulate(accumulated, node.a);
             product *= 1.0f - node.a;
@@ -355,9 +398,31 @@ private:
             if (node.next == kNoNode) break;
             last = node.next;
         }
-        end = {last, static_cast<std::uint32_t>(length), accumulated, product, true};
+        end = {last, static_cast<std::uint32_t>(length), 0, accumulated, product, true};
         count.longest = std::max(count.longest, length);
     }
+    // A fragment joining a long list at its end whatever its key (see ZlistStorage::ListEnd).
+    __attribute__((always_inline)) void append_unsorted(std::size_t pixel, ZlistStorage::ListEnd& end,
+                                                        ZNodeArena::RowFill& arena, ZlistCounts& count, float key,
+                                                        Float4 colour) {
+        ZNode* added;
+        const NodeIndex index = joined_node(arena, count, key, colour, added);
+        arena.at(end.tail).next = index;
+        deferred(pixel, end, index, colour[3]);
+    }
+    // A long list given a fragment of opacity `a` and left unsorted or uncut, ending at `tail`: it falls due to be
+    // sorted and cut once the fragments so placed are as many as the others. No call: see insert_row.
+    __attribute__((always_inline)) void deferred(std::size_t pixel, ZlistStorage::ListEnd& end, NodeIndex tail,
+                                                 float a) {
+        ZlistStorage::RowState& row = store_.rows[pixel / static_cast<std::size_t>(width_)];
+        end = {tail, end.length + 1, end.unsorted + 1, end.accumulated, end.transmittance * (1.0f - a), false};
+        row.unsorted = true;
+        if (2 * end.unsorted >= end.length) row.due = true;
+    }
+    // Sorts and cuts the lists of row y that have unsorted or uncut nodes: all of them, or those fallen due.
+    __attribute__((noinline, cold)) void sort_row(int y, bool all);
+    // The list of `pixel` in order, cut where its opacity reaches the threshold, as the walks would have left it.
+    void sort_list(std::size_t pixel, std::vector<KeyedNode>& order, ZNodeArena::RowFill& arena, ZlistCounts& count);
     // The node of a fragment joining a list, written (the caller links it), and counted.
     __attribute__((always_inline)) static NodeIndex joined_node(ZNodeArena::RowFill& arena, ZlistCounts& count,
                                                                 float key, Float4 colour, ZNode*& node) {
