@@ -133,3 +133,37 @@ def test_tiled_renders_report_progress_and_can_be_cancelled_between_tiles(monkey
 
     with pytest.raises(hsw.RenderCancelled, match="cancelled after 2 of"):
         hsw.render_with_depth(scene, camera, antialiasing=2, cancelled=cancel_after_two)
+
+
+def test_a_render_is_cancelled_while_it_runs():
+    """``cancelled()`` is asked every 20 ms or so while the native renderer works, not only between tiles (a render
+    of about a second here asks it some fifty times): True stops it at once with RenderCancelled, and the next render
+    with the thread's kept buffers comes out as if none had been stopped. What it raises ends the render as an
+    error."""
+    scene = _props_scene()
+    camera = hsw.Camera.look_at((300, -400, 150), (0, 0, 0), width=1600, height=1200, fov_degrees=35)
+    asked: list[bool] = []
+
+    def never() -> bool:
+        asked.append(False)
+        return False
+
+    whole = hsw.render(scene, camera, cancelled=never)
+    assert len(asked) >= 4
+    stop_at = len(asked) // 2
+    calls: list[int] = []
+
+    def halfway() -> bool:
+        calls.append(1)
+        return len(calls) == stop_at
+
+    with pytest.raises(hsw.RenderCancelled, match="while rendering"):
+        hsw.render(scene, camera, cancelled=halfway)
+    assert len(calls) == stop_at
+    np.testing.assert_array_equal(hsw.render(scene, camera), whole)
+
+    def broken() -> bool:
+        raise KeyError("lost the flag")
+
+    with pytest.raises(RuntimeError, match=r"cancelled\(\) raised KeyError"):
+        hsw.render(scene, camera, threads=1, cancelled=broken)

@@ -4,6 +4,7 @@
 #include <pybind11/stl.h>
 
 #include <cstring>
+#include <functional>
 #include <stdexcept>
 
 #include "hsw/reference.h"
@@ -245,14 +246,26 @@ PYBIND11_MODULE(_core, m) {
                                                               "Working memory kept between renders of one thread")
         .def(py::init<>());
 
+    py::register_exception<Cancelled>(m, "Cancelled");
     m.def(
         "render",
-        [](const SceneData& scene, const RenderSettings& settings, std::shared_ptr<RenderBuffers> buffers) {
+        [](const SceneData& scene, const RenderSettings& settings, std::shared_ptr<RenderBuffers> buffers,
+           const py::object& cancelled) {
+            // Asked with the GIL taken again, on this thread; what it raises ends the render as an error of ours
+            // (a Python exception must not outlive the GIL in the native render's unwinding).
+            const std::function<bool()> check = [&cancelled]() {
+                py::gil_scoped_acquire gil;
+                try {
+                    return py::bool_(cancelled()).cast<bool>();
+                } catch (const py::error_already_set& e) {
+                    throw std::runtime_error(std::string("cancelled() raised ") + e.what());
+                }
+            };
             RenderStats stats;
             Image image;
             {
                 py::gil_scoped_release release;
-                image = render(scene, settings, stats, buffers.get());
+                image = render(scene, settings, stats, buffers.get(), cancelled.is_none() ? nullptr : &check);
             }
             py::dict info;
             for (const auto& [key, value] : stats) info[py::str(key)] = value;
@@ -261,7 +274,7 @@ PYBIND11_MODULE(_core, m) {
                 depth = py::array_t<float>({image.height, image.width}, image.depth.data());  // a copy
             return py::make_tuple(to_numpy(std::move(image)), info, depth);
         },
-        py::arg("scene"), py::arg("settings"), py::arg("buffers") = nullptr);
+        py::arg("scene"), py::arg("settings"), py::arg("buffers") = nullptr, py::arg("cancelled") = py::none());
 
     m.def(
         "render_reference",

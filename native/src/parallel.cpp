@@ -51,6 +51,14 @@ Workers::~Workers() {
     for (auto& t : helpers_) t.join();
 }
 
+void Workers::poll_cancel() {
+    if (!cancel_) return;
+    const auto now = std::chrono::steady_clock::now();
+    if (now < next_poll_) return;
+    next_poll_ = now + kCancelPoll;
+    if ((*cancel_)()) throw Cancelled("the render was cancelled");
+}
+
 void Workers::run_items(int worker) {
     for (;;) {
         const std::size_t begin = next_.fetch_add(grain_);
@@ -58,6 +66,7 @@ void Workers::run_items(int worker) {
         const std::size_t end = std::min(count_, begin + grain_);
         try {
             for (std::size_t i = begin; i < end; ++i) (*body_)(i, worker);
+            if (worker == 0) poll_cancel();
         } catch (...) {
             std::lock_guard<std::mutex> lock(mutex_);
             if (!error_) error_ = std::current_exception();
@@ -99,7 +108,10 @@ void Workers::help(int worker) {
 void Workers::parallel_for(std::size_t count, const std::function<void(std::size_t, int)>& body, std::size_t grain) {
     if (count == 0) return;
     if (helpers_.empty() || count <= grain) {
-        for (std::size_t i = 0; i < count; ++i) body(i, 0);
+        for (std::size_t i = 0; i < count; ++i) {
+            body(i, 0);
+            poll_cancel();
+        }
         return;
     }
     {

@@ -102,7 +102,7 @@ PreparedScene prepare(const SceneData& scene, const RenderSettings& settings) {
 }
 
 Image render(const SceneData& image_scene, const RenderSettings& settings, RenderStats& stats,
-             RenderBuffers* buffers) {
+             RenderBuffers* buffers, const std::function<bool()>* cancelled) {
     const auto start = Clock::now();
     validate(image_scene, settings);
     // Anti-aliased, everything up to the warp renders the frame whose pixels are the samples.
@@ -129,6 +129,7 @@ Image render(const SceneData& image_scene, const RenderSettings& settings, Rende
         kept.owner_process = process;
     }
     Workers& workers = *kept.workers;
+    const Workers::CancelCheck cancel_check(workers, cancelled);
     workers.wake();  // kept helpers sleep between renders; they get up while the view is factorised
     const Factorization f = factorize(scene, prep.meshes, prep.view, settings);
     stats["principal_axis"] = f.axis;

@@ -79,7 +79,7 @@ def render_depsgraph(
                                                          "render": time.perf_counter() - started},
                                     passes.depth, passes.holdout))
         eye_progress(1.0)
-    if cancelled():  # a tile of the native render cannot be interrupted; its result is dropped
+    if cancelled():  # since the last time the native render asked
         return None
     return frames
 

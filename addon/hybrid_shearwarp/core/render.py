@@ -119,9 +119,10 @@ def render(scene: Scene, camera: Camera, *, stats: dict[str, Any] | None = None,
     samples on a regular grid in each pixel (a box filter), so that the edges of meshes and cutting planes are
     smooth; it costs about n x n renders (1, the default: one sample at each pixel's centre). Pass a dict as
     ``stats`` to receive timings and zlist node counts. An anti-aliased image too large for one go is rendered in
-    tiles: ``progress(fraction)`` hears of each, and ``cancelled()`` is asked before each (True raises
-    ``RenderCancelled``). A scene with holdouts (``Mesh(holdout=True)``, ``Scene(volume_holdout=True)``) renders
-    twice; see ``render_passes``.
+    tiles: ``progress(fraction)`` hears of each. ``cancelled()`` is asked every 20 ms or so while the render runs,
+    on the calling thread (True raises ``RenderCancelled``; what it raises ends the render with a RuntimeError).
+    A scene with holdouts (``Mesh(holdout=True)``, ``Scene(volume_holdout=True)``) renders twice; see
+    ``render_passes``.
     """
     return render_passes(scene, camera, stats=stats, antialiasing=antialiasing, progress=progress,
                          cancelled=cancelled, **settings).image
@@ -206,7 +207,8 @@ _DEPTH_OPACITY = 0.5  # the accumulated opacity at which depth is taken (the nat
 
 
 class RenderCancelled(Exception):
-    """Raised by a tiled render whose ``cancelled()`` said so before a tile."""
+    """Raised by a render whose ``cancelled()`` said so: it is asked every 20 ms or so while the native renderer
+    works, and before each tile and pass."""
 
 
 def _render(scene: Scene, camera: Camera, stats: dict[str, Any] | None, antialiasing: int, settings: dict[str, Any],
@@ -216,14 +218,14 @@ def _render(scene: Scene, camera: Camera, stats: dict[str, Any] | None, antialia
     native_settings.depth = depth
     samples = _antialiasing(antialiasing)
     if samples == 1:
-        return _render_native(scene, camera, native_settings, stats)
+        return _render_native(scene, camera, native_settings, stats, cancelled)
     # The native renderer averages each pixel's samples as it warps: the fine frame is never held whole.
     native_settings.antialiasing = samples
     tile_stats: list[dict[str, Any]] = []
 
     def render_tile(tile: Camera) -> np.ndarray:
         tile_stats.append({})
-        return _stacked(*_render_native(scene, tile, native_settings, tile_stats[-1]))
+        return _stacked(*_render_native(scene, tile, native_settings, tile_stats[-1], cancelled))
 
     tiled = _tiled(camera, samples, render_tile, 5 if depth else 4, progress, cancelled)
     if stats is not None:
@@ -232,9 +234,13 @@ def _render(scene: Scene, camera: Camera, stats: dict[str, Any] | None, antialia
 
 
 def _render_native(scene: Scene, camera: Camera, native_settings: _core.RenderSettings,
-                   stats: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray | None]:
+                   stats: dict[str, Any] | None,
+                   cancelled: Callable[[], bool] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
     buffers = getattr(_per_thread, "buffers", None) or _core.RenderBuffers()
-    image, info, depth = _core.render(_native_scene(scene, camera), native_settings, buffers)
+    try:
+        image, info, depth = _core.render(_native_scene(scene, camera), native_settings, buffers, cancelled)
+    except _core.Cancelled:
+        raise RenderCancelled("cancelled while rendering") from None
     large = info.get("intermediate_width", 0) * info.get("intermediate_height", 0) > _KEEP_BUFFERS_UP_TO_PIXELS
     _per_thread.buffers = None if large else buffers
     if stats is not None:

@@ -1,6 +1,7 @@
 #pragma once
 // Orchestration of one hybrid shear-warp render: classify (cached) -> shade -> rasterize props into the
 // zlist-buffer -> composite slices with fragments -> warp. Also the preparation shared with the reference.
+#include <functional>
 #include <memory>
 #include <mutex>
 #include <vector>
@@ -40,7 +41,9 @@ struct RenderBuffers {
     std::mutex in_use;
 };
 
+// `cancelled`, if given, is asked every 20 ms or so while the render runs (on the calling thread): true stops it
+// with Cancelled.
 Image render(const SceneData& scene, const RenderSettings& settings, RenderStats& stats,
-             RenderBuffers* buffers = nullptr);
+             RenderBuffers* buffers = nullptr, const std::function<bool()>* cancelled = nullptr);
 
 }  // namespace hsw
