@@ -340,7 +340,19 @@ def test_principled_roughness_and_specular_level_set_the_highlight(demo):
     brighter = hsw.render(shiny.scene, shiny.camera, **shiny.settings) - hsw.render(dull.scene, dull.camera,
                                                                                      **dull.settings)
     assert brighter[..., :3].min() >= 0 and brighter[..., :3].max() > 0.1, brighter[..., :3].max()  # measured 0.40
+    # Metallic is the renderer's: the metal sphere keeps only its highlight, so the frame (the sphere on the head)
+    # renders darker than with the dull one.
+    principled.inputs["Specular IOR Level"].default_value = 0.5
+    principled.inputs["Metallic"].default_value = 1.0
+    metal = _export()
+    assert metal.scene.meshes[0].material == hsw.Material(metallic=1.0)
+    metal_image = hsw.render(metal.scene, metal.camera, **metal.settings)
+    dull_image = hsw.render(dull.scene, dull.camera, **dull.settings)
+    darker = dull_image[..., :3].sum() - metal_image[..., :3].sum()
+    assert darker > 0.1 * dull_image[..., :3].sum()  # measured 0.18 of the frame's light
+    principled.inputs["Metallic"].default_value = 0.0
     # Roughness from a texture is not read: Blender's default, and a warning.
+    principled.inputs["Specular IOR Level"].default_value = 1.0
     tree = demo.sphere.data.materials[0].node_tree
     tree.links.new(tree.nodes.new("ShaderNodeTexNoise").outputs["Fac"], principled.inputs["Roughness"])
     exported = _export()

@@ -186,7 +186,7 @@ def _assert_sorted_composite_away_from_edges(scene: hsw.Scene, camera: hsw.Camer
     return reference, covered
 
 
-def _assert_within_the_reference_around(scene: hsw.Scene, camera: hsw.Camera) -> None:
+def _assert_within_the_reference_around(scene: hsw.Scene, camera: hsw.Camera, tolerance: float = 1e-5) -> None:
     """For smooth lit meshes, whose shading varies from pixel to pixel: inside them (the reference's opacity
     constant over a pixel's 3x3 neighbourhood, so no edge within the bilinear warp's reach) each pixel lies within
     the range of the reference's values around it, which the intermediate pixels it blends sample."""
@@ -197,7 +197,7 @@ def _assert_within_the_reference_around(scene: hsw.Scene, camera: hsw.Camera) ->
     inside = np.all(np.abs(neighbours[..., 3] - reference[..., 3]) < 1e-7, axis=0) & (reference[..., 3] > 0)
     low, high = np.nanmin(neighbours, axis=0), np.nanmax(neighbours, axis=0)
     assert inside.mean() > 0.1
-    assert np.all(image[inside] >= low[inside] - 1e-5) and np.all(image[inside] <= high[inside] + 1e-5)
+    assert np.all(image[inside] >= low[inside] - tolerance) and np.all(image[inside] <= high[inside] + tolerance)
 
 
 @pytest.mark.parametrize("perspective", [False, True])
@@ -229,6 +229,43 @@ def test_meshes_of_their_own_material_are_lit_with_it_in_both_renderers(perspect
     assert shapes.merge([made(sphere, shiny), made(box, shiny)]).material == shiny
     with pytest.raises(ValueError, match="material must be a hybrid_shearwarp.Material"):
         made(sphere, (0.2, 0.7, 0.5, 10))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("perspective", [False, True])
+def test_metals_keep_only_a_highlight_of_their_own_colour(perspective):
+    """Metallic m scales a surface's ambient, diffuse and white highlight by 1 - m and adds m times a highlight in
+    its own colour at full strength: at 1 an orange sphere is dark but where it reflects the light, orange; the
+    image is linear in m; renderer and reference agree. Flat metal triangles in perspective (one colour, whose
+    highlight varies) and smooth ones both take it."""
+    light = hsw.Light((0.5, -1.0, 0.8))
+    camera = orbit_camera(np.zeros(3), 60.0, (0.0, -1.0, 0.17), perspective, 96, 30.0)
+    orange = (1.0, 0.6, 0.2, 1.0)
+    images = {}
+    for smooth in (True, False):
+        base = shapes.uv_sphere((0, 0, 0), 10, orange, segments=48, rings=24, smooth=smooth)
+        for metallic in (0.0, 0.5, 1.0):
+            mesh = hsw.Mesh(base.vertices, base.triangles, base.colors, normals=base.normals,
+                            material=hsw.Material(shininess=30, metallic=metallic))
+            scene = hsw.Scene(meshes=[mesh], lights=[light])
+            images[smooth, metallic] = hsw.render(scene, camera, **EXACT)
+            # The highlight's exponent magnifies the rounding of single-precision normals: measured up to 3.6e-5
+            # outside the range in perspective, for the dielectric as for the metals.
+            _assert_within_the_reference_around(scene, camera, tolerance=1e-4)
+        metal, dielectric = images[smooth, 1.0], images[smooth, 0.0]
+        np.testing.assert_allclose(images[smooth, 0.5], 0.5 * (metal + dielectric), atol=1e-6)  # measured 1.2e-7
+        covered = metal[..., 3] > 0.999
+        brightest = np.unravel_index(np.argmax(np.where(covered, metal[..., 0], 0)), covered.shape)
+        # The highlight is orange at full strength, where the dielectric's is whitened: its channels keep orange's
+        # proportions (measured within 1e-7).
+        np.testing.assert_allclose(metal[brightest][:3] / metal[brightest][0], (1.0, 0.6, 0.2), atol=1e-5)
+        assert metal[brightest][0] > 0.9
+        white = dielectric[brightest][:3] - dielectric[brightest][0] * np.array((1.0, 0.6, 0.2))
+        assert white.max() > 0.1  # the dielectric's own highlight adds white
+        # Away from the highlight the metal keeps no diffuse light: the darkest covered pixels are black.
+        assert np.min(np.where(covered, metal[..., :3].sum(axis=2), 9)) < 1e-3
+        assert np.min(np.where(covered, dielectric[..., :3].sum(axis=2), 9)) > 0.1  # ambient
+    with pytest.raises(ValueError, match=r"metallic must be in \[0, 1\]"):
+        hsw.Material(metallic=1.5)
 
 
 @pytest.mark.parametrize("perspective", [False, True])

@@ -64,6 +64,15 @@ std::array<float, 4> to_rgba(const py::sequence& s, const char* name) {
     return {s[0].cast<float>(), s[1].cast<float>(), s[2].cast<float>(), s[3].cast<float>()};
 }
 
+MaterialData to_material(const py::sequence& v, const char* name) {
+    if (py::len(v) != 5)
+        throw std::invalid_argument(std::string(name) + " must be (ambient, diffuse, specular, shininess, metallic)");
+    const MaterialData m{v[0].cast<double>(), v[1].cast<double>(), v[2].cast<double>(), v[3].cast<double>(),
+                         v[4].cast<double>()};
+    if (!(m.metallic >= 0 && m.metallic <= 1)) throw std::invalid_argument(std::string(name) + ": metallic must be in [0, 1]");
+    return m;
+}
+
 std::shared_ptr<VolumeGrid> make_grid(const py::array& data, const py::array& matrix) {
     if (!(data.flags() & py::array::c_style)) throw std::invalid_argument("volume data must be C-contiguous");
     VoxelType type;
@@ -129,11 +138,8 @@ PYBIND11_MODULE(_core, m) {
                  if (!texture.is_none()) mesh->texture = texture.cast<std::shared_ptr<Texture>>();
                  if (!emission.is_none()) mesh->emission = to_vector<float>(emission.cast<py::array>(), 3, "mesh emission");
                  if (!material.is_none()) {
-                     const auto v = material.cast<py::sequence>();
-                     if (py::len(v) != 4)
-                         throw std::invalid_argument("mesh material must be (ambient, diffuse, specular, shininess)");
                      mesh->has_material = true;
-                     mesh->material = {v[0].cast<double>(), v[1].cast<double>(), v[2].cast<double>(), v[3].cast<double>()};
+                     mesh->material = to_material(material.cast<py::sequence>(), "mesh material");
                  }
                  if (!points.is_none()) {
                      auto a = py::array_t<std::uint32_t, py::array::c_style | py::array::forcecast>::ensure(points);
@@ -211,12 +217,10 @@ PYBIND11_MODULE(_core, m) {
         .def_property(
             "material",
             [](const SceneData& s) {
-                return py::make_tuple(s.material.ambient, s.material.diffuse, s.material.specular, s.material.shininess);
+                const MaterialData& m = s.material;
+                return py::make_tuple(m.ambient, m.diffuse, m.specular, m.shininess, m.metallic);
             },
-            [](SceneData& s, const py::sequence& v) {
-                if (py::len(v) != 4) throw std::invalid_argument("material must be (ambient, diffuse, specular, shininess)");
-                s.material = {v[0].cast<double>(), v[1].cast<double>(), v[2].cast<double>(), v[3].cast<double>()};
-            })
+            [](SceneData& s, const py::sequence& v) { s.material = to_material(v, "material"); })
         .def_property(
             "world_to_camera", [](const SceneData& s) { return from_mat4(s.world_to_camera); },
             [](SceneData& s, const py::array& a) { s.world_to_camera = to_mat4(a, "world_to_camera"); })

@@ -172,6 +172,8 @@ void MeshData::validate() {
     for (double c : {material.ambient, material.diffuse, material.specular, material.shininess})
         if (has_material && !(std::isfinite(c) && c >= 0))
             throw std::invalid_argument(which + ": material coefficients must be finite and >= 0");
+    if (has_material && !(material.metallic >= 0 && material.metallic <= 1))
+        throw std::invalid_argument(which + ": material metallic must be in [0, 1]");
     if (!normals.empty() && normals.size() != vertices.size())
         throw std::invalid_argument(which + ": normals must be given per vertex");
     for (float v : normals)

@@ -497,7 +497,7 @@ TriangleShading triangle_shading(const RasterInput& in, const MeshData& mesh, co
     if (ts.normal.constant()) {
         ts.flat = true;
         unit_normal(ts.normal, 0, 0, ts.unit_normal);
-        if (one_colour) {
+        if (one_colour && !shader.is_metal()) {  // a metal's gain takes its highlight: it varies too
             ts.kind = Varying::Highlight;  // only in perspective: orthographic flat triangles are kind Key
             ts.shading.gain = shader.diffuse_gain(ts.unit_normal);
         }
@@ -650,6 +650,7 @@ void light_span(const TriangleFill& t, double ww, const double* interpolants, in
             for (int i = 0; i < 4; ++i) gain[i] = ts.shading.gain;
         } else {
             shader.diffuse_gain4(normal, gain);
+            if (shader.is_metal()) shader.metal4(normal, to_eye, gain, highlight);
         }
         for (std::size_t i = 0; i < 4; ++i) {
             const Float4 straight = one_colour ? colour : out.straight[first + i];
@@ -726,10 +727,13 @@ void fill_triangle(const TriangleFill& t, ZlistBuffer& zlists) {
                 if (!surface_at<Perspective, Kind>(ts, *t.in->view, b1, b2, straight, normal, to_eye)) return false;
                 if (!has_flat_normal<Kind>(ts)) normalize3(normal);
                 if constexpr (Perspective) normalize3(to_eye);
-                const Float4 gain = Kind == Varying::Highlight ? ts.shading.gain : ts.shader->diffuse_gain(normal);
-                colour = premultiplied(Float4{straight[0], straight[1], straight[2], 0} * gain +
-                                           ts.shader->specular_highlight(normal, Perspective ? to_eye : nullptr) +
-                                           ts.emission,
+                Float4 gain, highlight;
+                if constexpr (Kind == Varying::Highlight) {
+                    gain = ts.shading.gain, highlight = ts.shader->specular_highlight(normal, Perspective ? to_eye : nullptr);
+                } else {
+                    ts.shader->affine(normal, Perspective ? to_eye : nullptr, gain, highlight);
+                }
+                colour = premultiplied(Float4{straight[0], straight[1], straight[2], 0} * gain + highlight + ts.emission,
                                        straight[3]);
                 return true;
             } else {  // kind KeyAndColour

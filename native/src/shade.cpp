@@ -23,6 +23,7 @@ Shader make_shader(const SceneData& scene, const MaterialData& m, bool enabled, 
     }
     s.ambient = static_cast<float>(m.ambient), s.diffuse = static_cast<float>(m.diffuse);
     s.specular = static_cast<float>(m.specular), s.shininess = static_cast<float>(m.shininess);
+    s.metallic = static_cast<float>(m.metallic);
     if (m.shininess >= 0 && m.shininess <= 256 && m.shininess == std::floor(m.shininess))
         s.whole_shininess = static_cast<int>(m.shininess);
     return s;

@@ -16,7 +16,8 @@ only. Anything else (procedural textures, mixes, groups) falls back to the viewp
 The highlight follows the shader too (``finish``): Principled Roughness r sets the Blinn-Phong shininess 1.25 / r^4
 (20 at Blender's default 0.5, the renderer's default; clamped to 1..256) and Specular IOR Level s the specular
 coefficient 0.5 s (0.25 at the default 0.5, the renderer's); Glass BSDF its Roughness the same way; a Diffuse BSDF
-has none. Metallic, like the other lobes, is not rendered.
+has none. Principled Metallic is the renderer's (``Material.metallic``: a metal keeps only a highlight in its Base
+Color); the other lobes (coat, sheen, subsurface) are not rendered.
 """
 
 from __future__ import annotations
@@ -80,7 +81,8 @@ def surface_color(material: Any) -> SurfaceColor:
         transmission = (_constant(shader.inputs["Transmission Weight"]) or (0.0,))[0]
         opacity = alpha * (1.0 - transmission * (1.0 - GLASS_OPACITY))
         emission, emission_note = _principled_emission(shader)
-        finish, finish_note = _finish(shader.inputs["Roughness"], shader.inputs["Specular IOR Level"])
+        finish, finish_note = _finish(shader.inputs["Roughness"], shader.inputs["Specular IOR Level"],
+                                      shader.inputs["Metallic"])
         return SurfaceColor(_rgba(rgb, opacity), attribute=attribute, texture=_texture(image_node, image_alpha),
                             note="; ".join(n for n in (emission_note, finish_note) if n), emission=emission,
                             finish=finish)
@@ -120,18 +122,20 @@ _DEFAULT_ROUGHNESS, _DEFAULT_SPECULAR_LEVEL = 0.5, 0.5
 _MAX_SHININESS = 256.0
 
 
-def _finish(roughness_socket: Any, level_socket: Any | None) -> tuple[Material | None, str]:
-    """The lighting coefficients for a shader's Roughness and Specular IOR Level (absent, or fed by nodes the
-    renderer does not read: Blender's defaults, and a note saying so); None where they are the renderer's default
-    material."""
-    unread = [socket.name for socket in (roughness_socket, level_socket)
-              if socket is not None and _constant(socket) is None]
+def _finish(roughness_socket: Any, level_socket: Any | None,
+            metallic_socket: Any | None = None) -> tuple[Material | None, str]:
+    """The lighting coefficients for a shader's Roughness, Specular IOR Level and Metallic (absent, or fed by nodes
+    the renderer does not read: Blender's defaults, and a note saying so); None where they are the renderer's
+    default material."""
+    sockets = (roughness_socket, level_socket, metallic_socket)
+    unread = [socket.name for socket in sockets if socket is not None and _constant(socket) is None]
     note = (f"its {' and '.join(unread)} {'come' if len(unread) > 1 else 'comes'} from nodes the renderer does not "
             "read (a texture or another shader node): Blender's default is used") if unread else ""
     roughness = (_constant(roughness_socket) or (_DEFAULT_ROUGHNESS,))[0]
     level = (_constant(level_socket) or (_DEFAULT_SPECULAR_LEVEL,))[0] if level_socket is not None else \
         _DEFAULT_SPECULAR_LEVEL
-    if roughness == _DEFAULT_ROUGHNESS and level == _DEFAULT_SPECULAR_LEVEL:
+    metallic = min(max((_constant(metallic_socket) or (0.0,))[0], 0.0), 1.0) if metallic_socket is not None else 0.0
+    if roughness == _DEFAULT_ROUGHNESS and level == _DEFAULT_SPECULAR_LEVEL and metallic == 0.0:
         return None, note
     default = Material()
     rough = min(max(roughness, 0.0), 1.0)
@@ -139,7 +143,7 @@ def _finish(roughness_socket: Any, level_socket: Any | None) -> tuple[Material |
         _DEFAULT_ROUGHNESS / rough) ** 4))
     specular = default.specular * max(level, 0.0) / _DEFAULT_SPECULAR_LEVEL
     # Whole shininess values are raised by squaring (the renderer's fast path) and group equal materials together.
-    return Material(specular=specular, shininess=float(math.floor(shininess + 0.5))), note
+    return Material(specular=specular, shininess=float(math.floor(shininess + 0.5)), metallic=metallic), note
 
 
 def world_color(world: Any) -> tuple[float, float, float]:

@@ -82,10 +82,9 @@ def _native_scene(scene: Scene, camera: Camera) -> _core.SceneData:
         data.add_light(light.to_light, light.color, light.intensity)
     for plane in scene.cutting_planes:
         data.add_cutting_plane(plane.point, plane.normal, plane.show, plane.outer_color, plane.inner_color)
-    m = scene.material
     data.shading = bool(scene.shading)
     data.volume_matte = -1.0 if scene.volume_matte is None else float(scene.volume_matte)
-    data.material = (m.ambient, m.diffuse, m.specular, m.shininess)
+    data.material = scene.material.coefficients()
     data.world_to_camera = camera.world_to_camera
     data.projection = camera.projection
     data.width, data.height = camera.width, camera.height

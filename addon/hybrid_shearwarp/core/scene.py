@@ -254,18 +254,30 @@ class Light:
 
 @dataclass(frozen=True)
 class Material:
-    """Phong coefficients used to light the volume (gradient normals) and lit meshes."""
+    """Phong coefficients used to light the volume (gradient normals) and lit meshes.
+
+    ``metallic`` (0 to 1), as Principled's Metallic: a metal's share, whose ambient and diffuse light and white
+    highlight are scaled by ``1 - metallic`` and which gains a highlight in the surface's own colour at full
+    strength (whatever ``specular``): at 1 an instrument or implant is dark but for highlights of its colour, as in
+    Cycles without an environment to reflect."""
 
     ambient: float = 0.25
     diffuse: float = 0.7
     specular: float = 0.25
     shininess: float = 20.0
+    metallic: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("ambient", "diffuse", "specular", "shininess"):
+        for name in ("ambient", "diffuse", "specular", "shininess", "metallic"):
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"Material.{name} must be a finite number >= 0, got {value}")
+        if self.metallic > 1:
+            raise ValueError(f"Material.metallic must be in [0, 1], got {self.metallic}")
+
+    def coefficients(self) -> tuple[float, float, float, float, float]:
+        """What the native renderer takes."""
+        return (self.ambient, self.diffuse, self.specular, self.shininess, self.metallic)
 
 
 class Texture:
@@ -378,7 +390,7 @@ class Mesh:
         if material is not None and not isinstance(material, Material):
             raise ValueError(f"Mesh {self.name!r}: material must be a hybrid_shearwarp.Material or None, got "
                              f"{type(material).__name__}")
-        self.material = material
+        self._material = material
         # Copies: the mesh keeps read-only arrays of its own, never the caller's.
         v = np.array(vertices, dtype=np.float32, order="C")
         if v.ndim != 2 or v.shape[1] != 3:
@@ -438,10 +450,15 @@ class Mesh:
         self.per_vertex_colors = bool(per_vertex)
         self.lit = bool(lit)
         native_texture = image._native if image is not None else None
-        coefficients = None if material is None else (material.ambient, material.diffuse, material.specular,
-                                                      material.shininess)
+        coefficients = None if material is None else material.coefficients()
         self._native = (_core.MeshData(v, t, c, self.per_vertex_colors, n, self.lit, uv, native_texture, p, e,
                                        coefficients) if len(t) else None)
+
+    @property
+    def material(self) -> Material | None:
+        """The mesh's own lighting coefficients (None: the scene's). Given when the mesh is made, which hands it to
+        the renderer then: a mesh with another material is another ``Mesh``."""
+        return self._material
 
     def matte(self, grey: float) -> Mesh:
         """This mesh unlit and of one straight ``grey``, as opaque as it is (its colours' and its texture's

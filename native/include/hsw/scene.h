@@ -16,6 +16,7 @@ namespace hsw {
 // Blinn-Phong coefficients of lit surfaces (and of the volume's gradient shading).
 struct MaterialData {
     double ambient = 0.25, diffuse = 0.7, specular = 0.25, shininess = 20.0;
+    double metallic = 0;  // in [0, 1]: see Shader::metallic
 };
 
 struct MeshData {

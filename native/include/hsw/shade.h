@@ -25,6 +25,10 @@ struct Shader {
     std::vector<Light> light_terms;
     float ambient = 0, diffuse = 0, specular = 0, shininess = 0;
     int whole_shininess = -1;
+    // A metal's share m, as Principled's Metallic blends a dielectric with a metal: the ambient and diffuse light
+    // and the white highlight scaled by 1 - m, and m times a highlight in the surface's own colour at full strength
+    // (whatever `specular`), so that a metal is dark but for highlights of its colour.
+    float metallic = 0;
 
     // Lighting is affine in the colour: lit = c * gain + highlight, per channel (fourth lanes 0), for a unit
     // normal `n` (zero: no orientation, lit as if facing each light) seen from the unit direction `to_eye`.
@@ -42,6 +46,24 @@ struct Shader {
     void affine(const float nv[3], const float* to_eye, Float4& gain, Float4& highlight) const {
         gain = diffuse_gain(nv);
         highlight = specular_highlight(nv, to_eye);
+        if (is_metal()) {
+            const Float4 n[3] = {splat(nv[0]), splat(nv[1]), splat(nv[2])};
+            Float4 eye[3] = {};
+            if (to_eye) eye[0] = splat(to_eye[0]), eye[1] = splat(to_eye[1]), eye[2] = splat(to_eye[2]);
+            Float4 gains[4] = {gain}, highlights[4] = {highlight};
+            metal4(n, to_eye ? eye : nullptr, gains, highlights);
+            gain = gains[0], highlight = highlights[0];
+        }
+    }
+    // Whether metal4 changes anything (else it is not called, and dielectrics are lit as before it existed).
+    bool is_metal() const { return enabled && metallic > 0; }
+    // The diffuse gains and white highlights of four fragments (diffuse_gain4, specular_highlight4) made a metal's
+    // (see metallic).
+    void metal4(const Float4 n[3], const Float4* to_eye, Float4 gain[4], Float4 highlight[4]) const {
+        Float4 shine[4];
+        shine4(n, to_eye, shine);
+        const Float4 m = splat(metallic), rest = splat(1.0f - metallic);
+        for (int i = 0; i < 4; ++i) gain[i] = gain[i] * rest + shine[i] * m, highlight[i] *= rest;
     }
     // The parts of that: the gain does not depend on the view (a flat triangle's is the same at every fragment).
     // One fragment is lit as lane 0 of four (below), so that one and four at a time come out the same.
@@ -74,19 +96,22 @@ struct Shader {
     }
     void specular_highlight4(const Float4 n[3], const Float4* to_eye, Float4 highlight[4]) const {
         Float4 sum[4] = {};
-        if (enabled && specular > 0) {
-            const Int4 facing = oriented_lanes(n);
-            for (const Light& light : light_terms) {
-                Float4 half[3];
-                for (int q = 0; q < 3; ++q)
-                    half[q] = to_eye ? splat(light.to_light[q]) + to_eye[q] : splat(light.usual_half[q]);
-                if (to_eye) normalize_lanes(half);
-                const Float4 shine = raised_lanes(magnitude(dot_lanes(n, half)));
-                for (int i = 0; i < 4; ++i)
-                    if (facing[i]) sum[i] += light.color * splat(shine[i]);
-            }
-        }
+        if (enabled && specular > 0) shine4(n, to_eye, sum);
         for (int i = 0; i < 4; ++i) highlight[i] = splat(specular) * sum[i];
+    }
+    // The lights' Blinn-Phong highlights on four fragments, summed, before `specular` scales them.
+    void shine4(const Float4 n[3], const Float4* to_eye, Float4 sum[4]) const {
+        for (int i = 0; i < 4; ++i) sum[i] = Float4{0, 0, 0, 0};
+        const Int4 facing = oriented_lanes(n);
+        for (const Light& light : light_terms) {
+            Float4 half[3];
+            for (int q = 0; q < 3; ++q)
+                half[q] = to_eye ? splat(light.to_light[q]) + to_eye[q] : splat(light.usual_half[q]);
+            if (to_eye) normalize_lanes(half);
+            const Float4 shine = raised_lanes(magnitude(dot_lanes(n, half)));
+            for (int i = 0; i < 4; ++i)
+                if (facing[i]) sum[i] += light.color * splat(shine[i]);
+        }
     }
 
     // Lights the straight colour `c`.
