@@ -264,8 +264,13 @@ def test_metals_keep_only_a_highlight_of_their_own_colour(perspective):
         # Away from the highlight the metal keeps no diffuse light: the darkest covered pixels are black.
         assert np.min(np.where(covered, metal[..., :3].sum(axis=2), 9)) < 1e-3
         assert np.min(np.where(covered, dielectric[..., :3].sum(axis=2), 9)) > 0.1  # ambient
-    # The scene's material lights the volume as it lights meshes: a metal head, in both renderers (measured PSNR
-    # 35.8 dB as a dielectric, 36.6 dB as a metal, whose light is a fifth of the dielectric's).
+    with pytest.raises(ValueError, match=r"metallic must be in \[0, 1\]"):
+        hsw.Material(metallic=1.5)
+
+
+def test_the_scene_material_makes_the_volume_a_metal_too():
+    """The scene's material lights the volume as it lights meshes: a metal head, in both renderers (measured PSNR
+    35.8 dB as a dielectric, 36.6 dB as a metal, whose light is an eighth of the dielectric's)."""
     volume, transfer = head_phantom(), hsw.TransferFunction.ct_bone()
     head_camera = hsw.Camera.look_at((300, -400, 150), (0, 0, 0), width=96, height=96, ortho_scale=260)
     light = {}
@@ -275,8 +280,6 @@ def test_metals_keep_only_a_highlight_of_their_own_colour(perspective):
         assert psnr(image, hsw.render_reference(scene, head_camera)) > 34.0
         light[metallic] = image[..., :3].sum()
     assert light[1.0] < 0.3 * light[0.0]
-    with pytest.raises(ValueError, match=r"metallic must be in \[0, 1\]"):
-        hsw.Material(metallic=1.5)
 
 
 @pytest.mark.parametrize("perspective", [False, True])
