@@ -1,6 +1,7 @@
 #include "hsw/zlist.h"
 
 #include <algorithm>
+#include <cmath>
 #include <limits>
 #include <stdexcept>
 #include <string>
@@ -66,10 +67,13 @@ void ZlistBuffer::sort_list(std::size_t pixel, std::vector<KeyedNode>& order, ZN
                             ZlistCounts& count) {
     ZlistStorage::ListEnd& end = store_.ends[pixel];
     // Sorted by key beside the index (the nodes lie scattered through the arena), the rest of the order only
-    // between equal keys.
+    // between equal keys. std::sort needs a strict weak order, which `<` is not where a NaN might come: a NaN key
+    // sorts last (as a walk, which no comparison with it stops, appends it), so that nothing can read out of bounds.
     order.clear();
     for (NodeIndex n = store_.heads[pixel]; n != kNoNode; n = arena.at(n).next) order.push_back({arena.at(n).key, n});
     std::sort(order.begin(), order.end(), [&](const KeyedNode& x, const KeyedNode& y) {
+        const bool x_nan = std::isnan(x.key), y_nan = std::isnan(y.key);
+        if (x_nan || y_nan) return !x_nan;
         return x.key != y.key ? x.key < y.key : fragment_before(arena.at(x.node), arena.at(y.node));
     });
     // Linked in order up to the node where the accumulated opacity reaches the threshold, as the walks compute it;
