@@ -58,7 +58,7 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
         store_.ends_size = pixels;
     }
     store_.rows.assign(static_cast<std::size_t>(height_),
-                       {std::numeric_limits<float>::infinity(), false, false, false, width_, 0});
+                       {std::numeric_limits<float>::infinity(), false, width_, 0, width_, 0, width_, 0});
     if (store_.sort_scratch.size() < static_cast<std::size_t>(bands_))
         store_.sort_scratch.resize(static_cast<std::size_t>(bands_));
 }
@@ -106,27 +106,26 @@ void ZlistBuffer::sort_row(int y, bool all) {
     const std::size_t band = static_cast<std::size_t>(y >> band_shift_);
     ZNodeArena::RowFill arena(store_.arenas[band]);
     ZlistCounts count = counts_[band];
-    bool left = false;  // lists of the row still unsorted
-    for (int x = row.x_begin; x < row.x_end; ++x) {
+    for (int x = all ? row.unsorted_begin : row.due_begin, last = all ? row.unsorted_end : row.due_end; x < last; ++x) {
         const std::size_t pixel = static_cast<std::size_t>(y) * width_ + x;
         const NodeIndex head = store_.heads[pixel];
         // Only lists of three nodes or more have an end (ZlistStorage::ListEnd).
         if (head == kNoNode || arena.at(head).next == kNoNode || arena.at(arena.at(head).next).next == kNoNode) continue;
         const ZlistStorage::ListEnd& end = store_.ends[pixel];
         if (end.unsorted == 0) continue;
-        if (all || 2 * end.unsorted >= end.length)
-            sort_list(pixel, store_.sort_scratch[band].order, arena, count);
-        else
-            left = true;
+        if (all || 2 * end.unsorted >= end.length) sort_list(pixel, store_.sort_scratch[band].order, arena, count);
     }
     counts_[band] = count;
-    row.unsorted = left, row.due = false;
+    row.due_begin = width_, row.due_end = 0;
+    if (all) row.unsorted_begin = width_, row.unsorted_end = 0;
 }
 
 void ZlistBuffer::finish_band(int band) {
     const int first = band * band_rows_, last = std::min(height_, first + band_rows_);
-    for (int y = first; y < last; ++y)
-        if (store_.rows[static_cast<std::size_t>(y)].unsorted) sort_row(y, true);
+    for (int y = first; y < last; ++y) {
+        const ZlistStorage::RowState& row = store_.rows[static_cast<std::size_t>(y)];
+        if (row.unsorted_begin < row.unsorted_end) sort_row(y, true);
+    }
 }
 
 std::size_t ZlistBuffer::live_nodes() const {

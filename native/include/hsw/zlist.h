@@ -159,10 +159,11 @@ struct ZlistStorage {
     struct RowState {
         float first_key;
         bool ready;
-        // Whether lists of the row have unsorted or uncut nodes (ListEnd::unsorted), and whether one of them has as
-        // many of those as of the others.
-        bool unsorted, due;
         int x_begin, x_end;  // the pixels given fragments lie in [x_begin, x_end) (empty: width, 0)
+        // The pixels whose lists have unsorted or uncut nodes (ListEnd::unsorted) lie in [unsorted_begin,
+        // unsorted_end), and those with as many of them as of the others in [due_begin, due_end) (empty: width, 0):
+        // the lists sorted after a row is filled are looked for there, within the row's span.
+        int unsorted_begin, unsorted_end, due_begin, due_end;
     };
     std::vector<RowState> rows;
     std::vector<ZNodeArena> arenas;  // one per band of rows
@@ -231,7 +232,7 @@ public:
         state.first_key = row_first;
         // Lists are sorted once the row is filled, not as they fall due: no call in the fill's loop, which would cost
         // the Fig. 4 props' scan conversion 12% more instructions (callgrind) though it never ran there.
-        if (state.due) sort_row(y, false);
+        if (state.due_begin < state.due_end) sort_row(y, false);
     }
     const ZNode& node(NodeIndex index) const { return store_.arenas[index >> ZNodeArena::kLocalBits].at(index); }
     // Every list of row y lives in the arena of y's band (its thread filled them): walking a row's lists needs
@@ -414,10 +415,13 @@ private:
     // sorted and cut once the fragments so placed are as many as the others. No call: see insert_row.
     __attribute__((always_inline)) void deferred(std::size_t pixel, ZlistStorage::ListEnd& end, NodeIndex tail,
                                                  float a) {
-        ZlistStorage::RowState& row = store_.rows[pixel / static_cast<std::size_t>(width_)];
+        const std::size_t y = pixel / static_cast<std::size_t>(width_);
+        const int x = static_cast<int>(pixel - y * static_cast<std::size_t>(width_));
+        ZlistStorage::RowState& row = store_.rows[y];
         end = {tail, end.length + 1, end.unsorted + 1, end.accumulated, end.transmittance * (1.0f - a), false};
-        row.unsorted = true;
-        if (2 * end.unsorted >= end.length) row.due = true;
+        row.unsorted_begin = std::min(row.unsorted_begin, x), row.unsorted_end = std::max(row.unsorted_end, x + 1);
+        if (2 * end.unsorted >= end.length)
+            row.due_begin = std::min(row.due_begin, x), row.due_end = std::max(row.due_end, x + 1);
     }
     // Sorts and cuts the lists of row y that have unsorted or uncut nodes: all of them, or those fallen due.
     __attribute__((noinline, cold)) void sort_row(int y, bool all);
