@@ -397,6 +397,29 @@ def test_long_lists_come_out_the_same_in_any_order():
     np.testing.assert_allclose(image[8, 8], expected, atol=1e-5)
 
 
+def test_a_cloud_of_faint_sprites_in_any_order_matches_the_reference():
+    """1,500 faint sprites of their own colours, sizes and depths, as a particle system draws them: lists of very
+    different lengths (up to some 300 layers), many of them left unsorted and sorted as they fall due, come out as
+    when the sprites are drawn near to far, bit for bit, and as the per-pixel sorted reference (measured within
+    2.4e-7)."""
+    rng = np.random.default_rng(12)
+    count = 1500
+    centres, sizes = rng.uniform(-1, 1, (count, 2)), rng.uniform(0.1, 0.7, count)
+    depths, colours = rng.uniform(-1, 1, count), rng.uniform(0.3, 1.0, (count, 3))
+
+    def sprites(order: np.ndarray) -> hsw.Scene:
+        return hsw.Scene(meshes=[shapes.merge([shapes.quad((*centres[n], depths[n]), (sizes[n], 0, 0),
+                                                           (0, sizes[n], 0), (*colours[n], 0.02), lit=False)
+                                               for n in order])])
+
+    camera = hsw.Camera.look_at((0, 0, 10), (0, 0, 0), (0, 1, 0), width=48, height=48, ortho_scale=2.4)
+    stats: dict = {}
+    shuffled = hsw.render(sprites(rng.permutation(count)), camera, stats=stats, **EXACT)
+    assert stats["zlist_longest_list"] > 200
+    np.testing.assert_array_equal(shuffled, hsw.render(sprites(np.argsort(-depths)), camera, **EXACT))
+    np.testing.assert_allclose(shuffled, hsw.render_reference(sprites(np.arange(count)), camera), atol=1e-5)
+
+
 def test_props_outside_the_volume_render_in_order():
     volume = head_phantom((32, 32, 28), spacing=(4, 4, 4))
     c, size = box_centre_size(volume)
