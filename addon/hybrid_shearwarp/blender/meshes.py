@@ -409,7 +409,8 @@ def _finish_name(finish: _Finish) -> str:
         return "emitting surfaces"
     if material is None:
         return "lit surfaces"
-    return f"lit surfaces (specular {material.specular:g}, shininess {material.shininess:g})"
+    metal = f", metallic {material.metallic:g}" if material.metallic else ""
+    return f"lit surfaces (specular {material.specular:g}, shininess {material.shininess:g}{metal})"
 
 
 def _merged(chunks: list[_Chunk], per_vertex: bool, finish: _Finish, name: str, texture: Texture | None = None) -> Mesh:
