@@ -64,13 +64,11 @@ std::array<float, 4> to_rgba(const py::sequence& s, const char* name) {
     return {s[0].cast<float>(), s[1].cast<float>(), s[2].cast<float>(), s[3].cast<float>()};
 }
 
+// Its values are checked where they are used (MaterialData::validate).
 MaterialData to_material(const py::sequence& v, const char* name) {
     if (py::len(v) != 5)
         throw std::invalid_argument(std::string(name) + " must be (ambient, diffuse, specular, shininess, metallic)");
-    const MaterialData m{v[0].cast<double>(), v[1].cast<double>(), v[2].cast<double>(), v[3].cast<double>(),
-                         v[4].cast<double>()};
-    if (!(m.metallic >= 0 && m.metallic <= 1)) throw std::invalid_argument(std::string(name) + ": metallic must be in [0, 1]");
-    return m;
+    return {v[0].cast<double>(), v[1].cast<double>(), v[2].cast<double>(), v[3].cast<double>(), v[4].cast<double>()};
 }
 
 std::shared_ptr<VolumeGrid> make_grid(const py::array& data, const py::array& matrix) {

@@ -141,6 +141,12 @@ void find_solids(const MeshData& mesh, std::vector<std::int8_t>& orientation, st
 
 }  // namespace
 
+void MaterialData::validate(const std::string& which) const {
+    for (double c : {ambient, diffuse, specular, shininess, metallic})
+        if (!(std::isfinite(c) && c >= 0)) throw std::invalid_argument(which + " coefficients must be finite and >= 0");
+    if (metallic > 1) throw std::invalid_argument(which + " metallic must be in [0, 1]");
+}
+
 void MeshData::validate() {
     const std::string which = "mesh";
     if (vertices.size() % 3 || triangles.size() % 3)
@@ -169,11 +175,7 @@ void MeshData::validate() {
         throw std::invalid_argument(which + ": emission must have 3 channels per triangle");
     for (float e : emission)
         if (!std::isfinite(e) || e < 0) throw std::invalid_argument(which + ": emission must be finite and >= 0");
-    for (double c : {material.ambient, material.diffuse, material.specular, material.shininess})
-        if (has_material && !(std::isfinite(c) && c >= 0))
-            throw std::invalid_argument(which + ": material coefficients must be finite and >= 0");
-    if (has_material && !(material.metallic >= 0 && material.metallic <= 1))
-        throw std::invalid_argument(which + ": material metallic must be in [0, 1]");
+    if (has_material) material.validate(which + ": material");
     if (!normals.empty() && normals.size() != vertices.size())
         throw std::invalid_argument(which + ": normals must be given per vertex");
     for (float v : normals)

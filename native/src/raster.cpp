@@ -645,12 +645,11 @@ void light_span(const TriangleFill& t, double ww, const double* interpolants, in
         if (!flat) normalize_lanes(normal);
         if (Perspective) normalize_lanes(to_eye);
         Float4 gain[4], highlight[4];
-        shader.specular_highlight4(normal, to_eye, highlight);
         if constexpr (Kind == Varying::Highlight) {
+            shader.specular_highlight4(normal, to_eye, highlight);
             for (int i = 0; i < 4; ++i) gain[i] = ts.shading.gain;
         } else {
-            shader.diffuse_gain4(normal, gain);
-            if (shader.is_metal()) shader.metal4(normal, to_eye, gain, highlight);
+            shader.lighting4(normal, to_eye, gain, highlight);
         }
         for (std::size_t i = 0; i < 4; ++i) {
             const Float4 straight = one_colour ? colour : out.straight[first + i];

@@ -70,6 +70,7 @@ void validate(const SceneData& scene, const RenderSettings& settings) {
             throw std::invalid_argument("light direction and colour must be finite, direction non-zero");
     if (!std::isfinite(scene.unit_length) || scene.unit_length < 0)
         throw std::invalid_argument("unit_length must be a positive length");
+    scene.material.validate("material");
     if (!(scene.volume_matte <= 1))
         throw std::invalid_argument("volume_matte must be a grey in [0, 1], or negative for none");
 }

@@ -93,9 +93,7 @@ VoxelShading::VoxelShading(const Shader& shader, Vec3 to_eye, float color_scale,
             for (int q = 0; q < 3; ++q) n[q][lane] = normals[3 * code + static_cast<std::size_t>(q)];
         }
         Float4 gain[4], highlight[4];
-        shader.diffuse_gain4(n, gain);
-        shader.specular_highlight4(n, usual ? nullptr : eye, highlight);
-        if (shader.is_metal()) shader.metal4(n, usual ? nullptr : eye, gain, highlight);
+        shader.lighting4(n, usual ? nullptr : eye, gain, highlight);
         for (std::size_t lane = 0; lane < 4 && 4 * group + lane < kCodes; ++lane) {
             Entry& entry = table[4 * group + lane];
             entry.gain = gain[lane], entry.highlight = highlight[lane];

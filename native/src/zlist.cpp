@@ -53,7 +53,7 @@ ZlistBuffer::ZlistBuffer(int width, int height, int band_rows, float opacity_thr
     std::size_t pixels = static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_);
     hold_at_least(store_.heads, pixels);  // a row's are set up when it is first given fragments
     hold_at_least(store_.head_keys, pixels);
-    if (store_.ends_size < pixels) {  // read only where a list has two nodes, which writes it first
+    if (store_.ends_size < pixels) {  // read only where a list has three nodes, which writes it first
         store_.ends.allocate(pixels);
         store_.ends_size = pixels;
     }
@@ -109,8 +109,7 @@ void ZlistBuffer::sort_row(int y, bool all) {
     for (int x = all ? row.unsorted_begin : row.due_begin, last = all ? row.unsorted_end : row.due_end; x < last; ++x) {
         const std::size_t pixel = static_cast<std::size_t>(y) * width_ + x;
         const NodeIndex head = store_.heads[pixel];
-        // Only lists of three nodes or more have an end (ZlistStorage::ListEnd).
-        if (head == kNoNode || arena.at(head).next == kNoNode || arena.at(arena.at(head).next).next == kNoNode) continue;
+        if (head == kNoNode || !keeps_end(arena, head)) continue;
         const ZlistStorage::ListEnd& end = store_.ends[pixel];
         if (end.unsorted == 0) continue;
         if (all || 2 * end.unsorted >= end.length) sort_list(pixel, store_.sort_scratch[band].order, arena, count);

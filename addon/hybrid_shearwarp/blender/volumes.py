@@ -245,11 +245,16 @@ class VolumeFacts:
     material: Any = None
 
 
+def volume_material(obj: Any) -> Any:
+    """The material a volume object renders with, as in Blender: its first slot's (None: the default volume)."""
+    slots = obj.material_slots
+    return slots[0].material if len(slots) else None
+
+
 def volume_facts(obj: Any, grid_name: str, dense: DenseGrid | None, volume: Volume | None) -> VolumeFacts:
     """The facts of the evaluated Volume object ``obj`` (or volume instance) rendering ``dense`` as ``volume``
     (both None: empty)."""
-    slots = obj.material_slots
-    material = slots[0].material if len(slots) else None
+    material = volume_material(obj)
     grid_names = tuple(grid.name for grid in obj.data.grids)
     if dense is None or volume is None:
         return VolumeFacts((0.0, 1.0), grid_name, grid_names, 1.0, material)

@@ -8,6 +8,7 @@ from typing import Any
 import bpy
 
 from ..blender.engine import ENGINE_ID
+from ..blender.volumes import volume_material
 from .operators import IMPORT_LABEL, HYBRID_SHEARWARP_OT_import_volume
 
 
@@ -69,7 +70,7 @@ class OBJECT_PT_hybrid_shearwarp_volume(_EnginePanel, bpy.types.Panel):
             layout.prop(settings, "window_width")
             layout.prop(settings, "window_level")
         elif settings.transfer_preset == "MATERIAL":
-            material = context.object.active_material
+            material = volume_material(obj)
             layout.label(text=f"Material: {material.name}" if material else "No material: Blender's default volume",
                          icon="MATERIAL")
         layout.prop(settings, "opacity_scale")

@@ -17,6 +17,8 @@ namespace hsw {
 struct MaterialData {
     double ambient = 0.25, diffuse = 0.7, specular = 0.25, shininess = 20.0;
     double metallic = 0;  // in [0, 1]: see Shader::metallic
+    // Throws std::invalid_argument naming `which` unless the coefficients are finite and >= 0, metallic at most 1.
+    void validate(const std::string& which) const;
 };
 
 struct MeshData {

@@ -42,29 +42,30 @@ struct Shader {
     bool usual(Vec3 to_eye) const {
         return to_eye.x == usual_to_eye.x && to_eye.y == usual_to_eye.y && to_eye.z == usual_to_eye.z;
     }
-    // The same in single precision, as the fill of lit fragments calls it: `to_eye` null for usual_to_eye.
+    // The same in single precision, as the fill of lit fragments calls it: `to_eye` null for usual_to_eye. Lit as
+    // lane 0 of four (lighting4), so that one and four at a time come out the same.
     void affine(const float nv[3], const float* to_eye, Float4& gain, Float4& highlight) const {
-        gain = diffuse_gain(nv);
-        highlight = specular_highlight(nv, to_eye);
-        if (is_metal()) {
-            const Float4 n[3] = {splat(nv[0]), splat(nv[1]), splat(nv[2])};
-            Float4 eye[3] = {};
-            if (to_eye) eye[0] = splat(to_eye[0]), eye[1] = splat(to_eye[1]), eye[2] = splat(to_eye[2]);
-            Float4 gains[4] = {gain}, highlights[4] = {highlight};
-            metal4(n, to_eye ? eye : nullptr, gains, highlights);
-            gain = gains[0], highlight = highlights[0];
-        }
+        const Float4 n[3] = {splat(nv[0]), splat(nv[1]), splat(nv[2])};
+        Float4 eye[3] = {};
+        if (to_eye) eye[0] = splat(to_eye[0]), eye[1] = splat(to_eye[1]), eye[2] = splat(to_eye[2]);
+        Float4 gains[4], highlights[4];
+        lighting4(n, to_eye ? eye : nullptr, gains, highlights);
+        gain = gains[0], highlight = highlights[0];
     }
-    // Whether metal4 changes anything (else it is not called, and dielectrics are lit as before it existed).
-    bool is_metal() const { return enabled && metallic > 0; }
-    // The diffuse gains and white highlights of four fragments (diffuse_gain4, specular_highlight4) made a metal's
-    // (see metallic).
-    void metal4(const Float4 n[3], const Float4* to_eye, Float4 gain[4], Float4 highlight[4]) const {
-        Float4 shine[4];
-        shine4(n, to_eye, shine);
+    // affine for four fragments: lanes of n[0], n[1], n[2] are the unit normals' x, y, z, and of to_eye[0..2] the
+    // directions' (null: usual_to_eye); gain[i] and highlight[i] are lane i's. A metal's (see metallic) takes its
+    // share of the lights' highlights into its gain.
+    void lighting4(const Float4 n[3], const Float4* to_eye, Float4 gain[4], Float4 highlight[4]) const {
+        diffuse_gain4(n, gain);
+        Float4 shine[4] = {};
+        if (enabled && (specular > 0 || is_metal())) shine4(n, to_eye, shine);
+        for (int i = 0; i < 4; ++i) highlight[i] = splat(specular) * shine[i];
+        if (!is_metal()) return;
         const Float4 m = splat(metallic), rest = splat(1.0f - metallic);
         for (int i = 0; i < 4; ++i) gain[i] = gain[i] * rest + shine[i] * m, highlight[i] *= rest;
     }
+    // Whether the surface is a metal's in part (its gain then depends on the view).
+    bool is_metal() const { return enabled && metallic > 0; }
     // The parts of that: the gain does not depend on the view (a flat triangle's is the same at every fragment).
     // One fragment is lit as lane 0 of four (below), so that one and four at a time come out the same.
     Float4 diffuse_gain(const float nv[3]) const {

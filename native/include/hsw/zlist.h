@@ -274,6 +274,11 @@ private:
     // How far the running product's opacity 1 - transmittance may lie from the walks' accumulated opacity for a
     // list of `length` nodes: each step of either rounds by at most about 6e-8, taken four times over.
     static float surely_short(std::uint32_t length) { return 1e-5f + 2.4e-7f * static_cast<float>(length); }
+    // Whether the list from `head` (which has a node) has an end kept in ZlistStorage::ends: three nodes or more.
+    static bool keeps_end(const ZNodeArena::RowFill& arena, NodeIndex head) {
+        const NodeIndex second = arena.at(head).next;
+        return second != kNoNode && arena.at(second).next != kNoNode;
+    }
     // The nodes a fragment walks down a list of three or more, to its place or on to the cut, before the list is
     // left unsorted or uncut instead (see ZlistStorage::ListEnd).
     static constexpr std::size_t kLongestWalk = 32;
@@ -315,7 +320,7 @@ private:
         // Lists of two (two props crossing, the usual join after the first) are walked: their end is kept from three
         // nodes on, so that it costs the props nothing until lists grow long (kept for every list of two, it cost
         // the Fig. 4 props' scan conversion 0.1 ms, a third: the ends' lines are cold).
-        const bool kept_end = arena.at(only.next).next != kNoNode;
+        const bool kept_end = keeps_end(arena, head);
         // Found from the head's place rather than kept at hand in the fill's loop, which it would crowd.
         const std::size_t pixel = static_cast<std::size_t>(&head - store_.heads.data());
         ZlistStorage::ListEnd& end = store_.ends[pixel];
